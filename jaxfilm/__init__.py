@@ -1,0 +1,3 @@
+"""jaxfilm: differentiable simulation of ageing paint films on triangle meshes."""
+
+__version__ = "0.1.0"
