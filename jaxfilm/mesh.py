@@ -1,0 +1,378 @@
+"""Film meshes: built-in scenes, loading with safe repairs, validation, remeshing, checks.
+
+A film mesh is an oriented 2-manifold triangle mesh (boundaries allowed). Cracks follow mesh
+edges, so a simulation wants a homogeneous *random* triangulation: built-in scenes are generated
+that way and :func:`remesh` turns any input into one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pathlib
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
+
+from . import scenes as _scenes
+from .errors import MeshError, SceneError
+from .topology import (
+    TopologyError,
+    _directed_twins,
+    boundary_loop_labels,
+    build_topology,
+    corner_fans,
+)
+
+__all__ = [
+    "Mesh",
+    "MeshReport",
+    "scene",
+    "load",
+    "prepare",
+    "remesh",
+    "check",
+    "save",
+    "homogeneity",
+    "SCENE_NAMES",
+]
+
+SCENE_NAMES = tuple(_scenes.SCENES)
+_MAX_LISTED = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class Mesh:
+    """A validated film mesh.
+
+    vertices: (V, 3) float64 rest positions.
+    faces: (F, 3) int64 vertex indices, wound counter-clockwise seen from the film's outside.
+    name: where it came from (scene name or file name).
+    repairs: what :func:`prepare` changed to make the input simulable.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    name: str = "mesh"
+    repairs: tuple[str, ...] = ()
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    def to_trimesh(self):
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices, self.faces, process=False)
+
+
+def _listed(items) -> str:
+    items = list(items)
+    head = ", ".join(str(i) for i in items[:_MAX_LISTED])
+    return head + (f", ... ({len(items)} in all)" if len(items) > _MAX_LISTED else "")
+
+
+def scene(name: str = "plate", **settings) -> Mesh:
+    """A built-in scene (``"plate"``, ``"curved_plate"``, ``"sphere"``, ...) as a :class:`Mesh`.
+
+    Settings are the generator's keywords: ``n_faces``, ``size``/``radius``, ``seed``, ...
+    """
+    if name not in _scenes.SCENES:
+        raise SceneError(f"unknown scene {name!r}; built-in scenes are: {', '.join(SCENE_NAMES)}")
+    try:
+        vertices, faces = _scenes.make_scene(name, **settings)
+    except TypeError as exc:  # unknown keyword
+        raise SceneError(f"scene {name!r}: {exc}") from None
+    except ValueError as exc:
+        raise SceneError(f"scene {name!r}: {exc}") from None
+    return Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), name=name)
+
+
+def prepare(vertices, faces, name: str = "mesh", repair: bool = True) -> Mesh:
+    """Validate a triangle mesh and apply the repairs that are safe.
+
+    Safe repairs (reported in ``Mesh.repairs``): merge duplicate vertices, drop degenerate and
+    duplicate faces, drop unreferenced vertices, unify the winding. Refused with a
+    :class:`MeshError` naming the offending elements: NaN/Inf coordinates, no faces,
+    non-manifold edges or vertices, and a non-orientable surface (more than one film
+    orientation).
+    """
+    import trimesh
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise MeshError(f"{name}: vertices must be an (V, 3) array, got shape {vertices.shape}")
+    if faces.size == 0:
+        raise MeshError(f"{name}: the mesh has no faces")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise MeshError(f"{name}: faces must be triangles, an (F, 3) array, got {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
+        raise MeshError(f"{name}: face indices must be integers, got {faces.dtype}")
+    if faces.min() < 0 or faces.max() >= vertices.shape[0]:
+        bad = np.flatnonzero(((faces < 0) | (faces >= vertices.shape[0])).any(1))
+        raise MeshError(f"{name}: faces {_listed(bad)} index vertices that do not exist")
+    bad = np.flatnonzero(~np.isfinite(vertices).all(axis=1))
+    if bad.size:
+        raise MeshError(f"{name}: vertices {_listed(bad)} have NaN or infinite coordinates")
+
+    repairs: list[str] = []
+    m = trimesh.Trimesh(vertices, faces.astype(np.int64), process=False)
+    if repair:
+        n0 = len(m.vertices)
+        m.merge_vertices()
+        if len(m.vertices) < n0:
+            repairs.append(f"merged {n0 - len(m.vertices)} duplicate vertices")
+        f0 = len(m.faces)
+        m.update_faces(m.nondegenerate_faces())
+        if len(m.faces) < f0:
+            repairs.append(f"dropped {f0 - len(m.faces)} degenerate faces")
+        f0 = len(m.faces)
+        m.update_faces(m.unique_faces())
+        if len(m.faces) < f0:
+            repairs.append(f"dropped {f0 - len(m.faces)} duplicate faces")
+        n0 = len(m.vertices)
+        m.remove_unreferenced_vertices()
+        if len(m.vertices) < n0:
+            repairs.append(f"dropped {n0 - len(m.vertices)} unreferenced vertices")
+    if len(m.faces) == 0:
+        raise MeshError(f"{name}: no faces left after dropping degenerate ones")
+
+    V = np.asarray(m.vertices, dtype=np.float64)
+    F = np.asarray(m.faces, dtype=np.int64)
+    undirected = np.sort(np.stack([F, F[:, [1, 2, 0]]], axis=2).reshape(-1, 2), axis=1)
+    uniq, counts = np.unique(undirected, axis=0, return_counts=True)
+    if (counts > 2).any():
+        raise MeshError(
+            f"{name}: {int((counts > 2).sum())} non-manifold edges (shared by more than two "
+            f"faces), vertex pairs {_listed(map(tuple, uniq[counts > 2].tolist()))}"
+        )
+
+    _, repeated, origin, target = _directed_twins(F, len(V))
+    if repeated.any() and repair:
+        before = F.copy()
+        trimesh.repair.fix_winding(m)
+        F = np.asarray(m.faces, dtype=np.int64)
+        flipped = int((F != before).any(axis=1).sum())
+        _, repeated, origin, target = _directed_twins(F, len(V))
+        if flipped:
+            repairs.append(f"flipped the winding of {flipped} faces")
+    if repeated.any():
+        faces_bad = np.unique(np.flatnonzero(repeated) // 3)
+        raise MeshError(
+            f"{name}: more than one film orientation: the surface is not orientable (or its "
+            f"winding cannot be unified), conflicting faces {_listed(faces_bad)}"
+        )
+    twin, _, origin, target = _directed_twins(F, len(V))
+    _, n_fans = corner_fans(twin, origin)
+    bad = np.flatnonzero(n_fans > 1)
+    if bad.size:
+        raise MeshError(
+            f"{name}: {bad.size} non-manifold vertices (several separate face fans meet "
+            f"there), vertices {_listed(bad)}"
+        )
+    return Mesh(V, F, name=name, repairs=tuple(repairs))
+
+
+def load(path: str | os.PathLike, repair: bool = True) -> Mesh:
+    """Load any mesh file trimesh reads (OBJ, PLY, STL, OFF, GLB, ...) and :func:`prepare` it."""
+    import trimesh
+
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise MeshError(f"{path}: no such file")
+    if path.is_dir():
+        raise MeshError(f"{path}: is a directory, not a mesh file")
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise MeshError(f"{path}: cannot read it as a mesh ({type(exc).__name__}: {exc})") from None
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if faces.size == 0:
+        raise MeshError(f"{path}: the file holds no triangle faces")
+    return prepare(vertices.reshape(-1, 3), faces.reshape(-1, 3), name=path.name, repair=repair)
+
+
+def remesh(mesh: Mesh, n_faces: int, iterations: int = 10) -> Mesh:
+    """Isotropic remesh (Botsch & Kobbelt, via gpytoolbox) to about ``n_faces`` faces.
+
+    Boundaries (holes) are kept as boundaries. The target edge length comes from the surface
+    area, ``h = sqrt(4 A / (sqrt(3) n_faces))``, the edge of an equilateral triangle of the
+    mean face area.
+    """
+    import gpytoolbox
+
+    if not (isinstance(n_faces, (int, np.integer)) and 8 <= n_faces <= 5_000_000):
+        raise MeshError(f"remesh: n_faces must be an integer in [8, 5000000], got {n_faces!r}")
+    p = mesh.vertices[mesh.faces]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    h = float(np.sqrt(4.0 * area / (np.sqrt(3.0) * n_faces)))
+    V, F = gpytoolbox.remesh_botsch(
+        np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+        np.ascontiguousarray(mesh.faces, dtype=np.int32),
+        i=int(iterations),
+        h=h,
+        project=True,
+    )
+    return prepare(V, F, name=f"{mesh.name} remeshed to {len(F)} faces")
+
+
+def save(mesh: Mesh, path: str | os.PathLike) -> None:
+    """Write a mesh to any format trimesh writes (chosen by the file extension)."""
+    mesh.to_trimesh().export(str(path))
+
+
+def homogeneity(vertices: np.ndarray, faces: np.ndarray) -> dict:
+    """Edge-length spread and triangle quality of a mesh.
+
+    Returns ``edge_cv`` (std / mean of unique edge lengths), ``min_angle_p1`` and
+    ``min_angle_median`` (degrees, percentiles of each face's smallest angle), and
+    ``valence6_fraction`` (share of interior vertices with six neighbours: near 1 for a grid).
+    """
+    V = np.asarray(vertices, np.float64)
+    F = np.asarray(faces, np.int64)
+    e = np.sort(np.stack([F, F[:, [1, 2, 0]]], axis=2).reshape(-1, 2), axis=1)
+    e, counts = np.unique(e, axis=0, return_counts=True)
+    length = np.linalg.norm(V[e[:, 1]] - V[e[:, 0]], axis=1)
+    p = V[F]
+    angles = []
+    for k in range(3):
+        a = p[:, (k + 1) % 3] - p[:, k]
+        b = p[:, (k + 2) % 3] - p[:, k]
+        angles.append(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), (a * b).sum(1)))
+    min_angle = np.degrees(np.min(np.stack(angles, 1), axis=1))
+    boundary_v = np.unique(e[counts == 1])
+    valence = np.bincount(e.ravel(), minlength=len(V))
+    interior = np.ones(len(V), bool)
+    interior[boundary_v] = False
+    interior &= valence > 0
+    v6 = float((valence[interior] == 6).mean()) if interior.any() else float("nan")
+    return {
+        "edge_cv": float(length.std() / length.mean()),
+        "min_angle_p1": float(np.percentile(min_angle, 1)),
+        "min_angle_median": float(np.median(min_angle)),
+        "valence6_fraction": v6,
+        "mean_edge_length": float(length.mean()),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class MeshReport:
+    """What :func:`check` found: counts, topology, homogeneity and problems."""
+
+    name: str
+    n_vertices: int
+    n_faces: int
+    n_edges: int
+    n_boundary_edges: int
+    n_boundary_loops: int
+    n_components: int
+    euler_characteristic: int
+    genus: int
+    area: float
+    homogeneity: dict
+    repairs: tuple[str, ...]
+    problems: tuple[str, ...]
+
+    def format(self) -> str:
+        h = self.homogeneity
+        rows = [
+            ("mesh", self.name),
+            ("vertices", self.n_vertices),
+            ("faces", self.n_faces),
+            ("edges", self.n_edges),
+            ("boundary edges", self.n_boundary_edges),
+            ("boundary loops", self.n_boundary_loops),
+            ("components", self.n_components),
+            ("Euler characteristic", self.euler_characteristic),
+            ("genus", self.genus),
+            ("area", f"{self.area:.6g}"),
+            ("mean edge length", f"{h['mean_edge_length']:.6g}"),
+            ("edge length CV", f"{h['edge_cv']:.3f}  (homogeneous: <= 0.25)"),
+            ("min angle, 1st pct", f"{h['min_angle_p1']:.1f} deg  (homogeneous: >= 20)"),
+            ("interior valence-6 share", f"{h['valence6_fraction']:.2f}  (grid-like: > 0.8)"),
+        ]
+        width = max(len(r[0]) for r in rows)
+        out = [f"{k:<{width}}  {v}" for k, v in rows]
+        out += [f"repaired: {r}" for r in self.repairs]
+        out += [f"problem: {p}" for p in self.problems] or ["problems: none"]
+        return "\n".join(out)
+
+
+def check(mesh: Mesh) -> MeshReport:
+    """Count a mesh's elements, boundary loops, components and genus; judge its homogeneity."""
+    try:
+        topo = build_topology(mesh.vertices, mesh.faces, split_budget=0)
+    except TopologyError as exc:
+        raise MeshError(f"{mesh.name}: {exc}") from None
+    F = mesh.faces
+    n_f = len(F)
+    h = np.arange(3 * n_f)
+    twin = topo.twin
+    inner = twin >= 0
+    adj = scipy.sparse.coo_matrix(
+        (np.ones(int(inner.sum()), np.int8), (h[inner] // 3, twin[inner] // 3)), shape=(n_f, n_f)
+    )
+    n_comp, face_comp = scipy.sparse.csgraph.connected_components(adj, directed=False)
+    origin = F.reshape(-1)
+    target = F[:, [1, 2, 0]].reshape(-1)
+    b, loop_label, n_loops = boundary_loop_labels(twin, origin, target)
+
+    v_comp = np.zeros(mesh.n_vertices, np.int64)
+    v_comp[origin] = face_comp[h // 3]
+    chi = (
+        np.bincount(v_comp, minlength=n_comp)
+        - np.bincount(face_comp[topo.edge_he // 3], minlength=n_comp)
+        + np.bincount(face_comp, minlength=n_comp)
+    )
+    loops_per_comp = np.zeros(n_comp, np.int64)
+    if n_loops:
+        first = np.zeros(n_loops, np.int64)
+        first[loop_label] = b
+        np.add.at(loops_per_comp, face_comp[first // 3], 1)
+    genus_c = (2 - chi - loops_per_comp) // 2
+
+    hom = homogeneity(mesh.vertices, F)
+    problems = []
+    if hom["edge_cv"] > 0.25:
+        problems.append(
+            f"not homogeneous: edge-length CV {hom['edge_cv']:.3f} > 0.25 (cracks will follow "
+            "the uneven edges; try `jaxfilm mesh FILE --remesh N`)"
+        )
+    if hom["min_angle_p1"] < 20:
+        problems.append(
+            f"sliver triangles: 1st percentile of the smallest angle {hom['min_angle_p1']:.1f} "
+            "deg < 20 deg (try remeshing)"
+        )
+    if hom["valence6_fraction"] > 0.8:
+        problems.append(
+            "grid-like connectivity (most interior vertices have valence 6): cracks may come "
+            "out grid-shaped; a random triangulation is better"
+        )
+    if n_comp > 1:
+        problems.append(f"{n_comp} separate components (each is simulated as its own film)")
+    zero = np.flatnonzero(topo.rest_face_area <= 1e-12 * max(hom["mean_edge_length"], 1e-300) ** 2)
+    if zero.size:
+        problems.append(f"{zero.size} near-zero-area faces: {_listed(zero)}")
+
+    return MeshReport(
+        name=mesh.name,
+        n_vertices=mesh.n_vertices,
+        n_faces=n_f,
+        n_edges=topo.n_edges,
+        n_boundary_edges=int(topo.edge_boundary.sum()),
+        n_boundary_loops=n_loops,
+        n_components=int(n_comp),
+        euler_characteristic=int(chi.sum()),
+        genus=int(genus_c.sum()),
+        area=float(topo.rest_face_area.sum()),
+        homogeneity=hom,
+        repairs=mesh.repairs,
+        problems=tuple(problems),
+    )

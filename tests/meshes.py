@@ -1,0 +1,116 @@
+"""Small hand-built meshes and an independent topology checker shared by the tests."""
+
+import networkx as nx
+import numpy as np
+from scipy.spatial import Delaunay
+
+from jaxfilm.topology import half_edge_origin, half_edge_target, next_half_edge
+
+
+def hinge():
+    """Two triangles sharing the edge (0, 1), flat in z = 0, both wound +z."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [0.5, 0.8, 0], [0.5, -0.8, 0]], float)
+    f = np.array([[0, 1, 2], [1, 0, 3]])
+    return v, f
+
+
+def delaunay_disk(n_points, seed=0):
+    rng = np.random.default_rng(seed)
+    pts = rng.random((n_points, 2))
+    tri = Delaunay(pts)
+    f = tri.simplices.copy()
+    v = np.c_[pts, np.zeros(n_points)]
+    # Delaunay may wind either way: make all faces +z.
+    e1 = v[f[:, 1]] - v[f[:, 0]]
+    e2 = v[f[:, 2]] - v[f[:, 0]]
+    flip = np.cross(e1, e2)[:, 2] < 0
+    f[flip] = f[flip][:, [0, 2, 1]]
+    return v, f
+
+
+def mobius(n=12):
+    """A Moebius strip: a non-orientable band."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    v = []
+    for ti in t:
+        for s in (-0.3, 0.3):
+            r = 1 + s * np.cos(ti / 2)
+            v.append([r * np.cos(ti), r * np.sin(ti), s * np.sin(ti / 2)])
+    f = []
+    for i in range(n):
+        a, b = 2 * i, 2 * i + 1
+        if i < n - 1:
+            c, d = 2 * i + 2, 2 * i + 3
+        else:  # the half twist: the strip reconnects flipped
+            c, d = 1, 0
+        f += [[a, c, b], [b, c, d]]
+    return np.array(v, float), np.array(f)
+
+
+def reference_counts(faces):
+    """Edges, boundary loops and components counted independently with networkx."""
+    faces = np.asarray(faces)
+    und = {}
+    for f in faces:
+        for k in range(3):
+            e = tuple(sorted((int(f[k]), int(f[(k + 1) % 3]))))
+            und[e] = und.get(e, 0) + 1
+    boundary = [e for e, c in und.items() if c == 1]
+    g = nx.Graph(boundary)
+    loops = nx.number_connected_components(g) if boundary else 0
+    fg = nx.Graph()
+    fg.add_nodes_from(range(len(faces)))
+    owner = {}
+    for i, f in enumerate(faces):
+        for k in range(3):
+            e = tuple(sorted((int(f[k]), int(f[(k + 1) % 3]))))
+            if e in owner:
+                fg.add_edge(owner[e], i)
+            owner[e] = i
+    return {
+        "n_edges": len(und),
+        "n_boundary_edges": len(boundary),
+        "n_loops": loops,
+        "n_components": nx.number_connected_components(fg),
+    }
+
+
+def assert_topology_invariants(topo, vertices):
+    """Twin symmetry, next cycles, edge bookkeeping, vertex tables and rest geometry."""
+    faces = np.asarray(topo.faces)
+    twin = np.asarray(topo.twin)
+    n_he = 3 * faces.shape[0]
+    h = np.arange(n_he)
+    inner = twin >= 0
+    assert (twin[twin[inner]] == h[inner]).all(), "twin is not an involution"
+    assert (twin[inner] != h[inner]).all()
+    o, t = half_edge_origin(faces, h), half_edge_target(faces, h)
+    assert (o[twin[inner]] == t[inner]).all() and (t[twin[inner]] == o[inner]).all()
+    assert (next_half_edge(next_half_edge(next_half_edge(h))) == h).all()
+    assert (next_half_edge(h) // 3 == h // 3).all()
+    he_edge = np.asarray(topo.he_edge)
+    assert (he_edge[twin[inner]] == he_edge[inner]).all()
+    edges = np.asarray(topo.edges)
+    assert (np.sort(edges[he_edge], 1) == np.sort(np.stack([o, t], 1), 1)).all()
+    assert (np.asarray(topo.edge_he)[he_edge] <= h).all()
+    assert topo.n_edges == int(inner.sum()) // 2 + int((~inner).sum())
+    assert (np.asarray(topo.edge_boundary) == (twin[topo.edge_he] < 0)).all()
+    # every half-edge listed exactly once, under its origin
+    vh = np.asarray(topo.vert_he)
+    mask = np.asarray(topo.vert_he_mask)
+    assert vh.shape[0] == topo.n_vert_slots
+    listed = vh[mask]
+    assert np.sort(listed).tolist() == h.tolist()
+    rows = np.nonzero(mask)[0]
+    assert (o[vh[mask]] == rows).all()
+    assert (vh[~mask] == n_he).all()
+    live = np.asarray(topo.vertex_live)
+    assert live[: topo.n_verts].all() and not live[topo.n_verts:].any()
+    vb = np.zeros(topo.n_vert_slots, bool)
+    vb[o[~inner]] = True
+    assert (np.asarray(topo.vertex_boundary) == vb).all()
+    le = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    np.testing.assert_allclose(np.asarray(topo.rest_edge_length), le, rtol=1e-12)
+    p = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    np.testing.assert_allclose(np.asarray(topo.rest_face_area), area, rtol=1e-12)

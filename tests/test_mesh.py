@@ -1,0 +1,171 @@
+"""Loading, safe repairs, refusals with clear errors, remeshing and the mesh report."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from jaxfilm import mesh as meshmod
+from jaxfilm.errors import MeshError, SceneError
+from meshes import delaunay_disk, hinge, mobius, reference_counts
+
+
+def _write_obj(path, v, f):
+    lines = [f"v {a} {b} {c}" for a, b, c in v] + [f"f {a+1} {b+1} {c+1}" for a, b, c in f]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# ---- refusals: one test per case, each error names the problem and the elements -------------
+
+
+def test_non_manifold_edge(tmp_path):
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]], float)
+    f = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    with pytest.raises(MeshError, match=r"non-manifold edges .*\(0, 1\)"):
+        meshmod.load(_write_obj(tmp_path / "fin.obj", v, f))
+
+
+def test_non_manifold_vertex(tmp_path):
+    # two triangles touching only at vertex 0 (a bowtie)
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0], [-1, -1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 3, 4]])
+    with pytest.raises(MeshError, match=r"non-manifold vertices.*vertices 0"):
+        meshmod.load(_write_obj(tmp_path / "bowtie.obj", v, f))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_coordinates(bad):
+    v, f = hinge()
+    v[2, 1] = bad
+    with pytest.raises(MeshError, match=r"vertices 2 have NaN or infinite"):
+        meshmod.prepare(v, f)
+
+
+def test_no_faces(tmp_path):
+    p = tmp_path / "points.obj"
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    with pytest.raises(MeshError, match="no triangle faces"):
+        meshmod.load(p)
+    with pytest.raises(MeshError, match="no faces"):
+        meshmod.prepare(np.zeros((3, 3)), np.zeros((0, 3), int))
+
+
+def test_only_degenerate_faces():
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]], float)
+    with pytest.raises(MeshError, match="no faces left"):
+        meshmod.prepare(v, np.array([[0, 1, 2]]))
+
+
+def test_non_orientable(tmp_path):
+    v, f = mobius()
+    with pytest.raises(MeshError, match="more than one film orientation"):
+        meshmod.load(_write_obj(tmp_path / "mobius.obj", v, f))
+
+
+def test_missing_unreadable_and_directory(tmp_path):
+    with pytest.raises(MeshError, match="no such file"):
+        meshmod.load(tmp_path / "nope.obj")
+    with pytest.raises(MeshError, match="is a directory"):
+        meshmod.load(tmp_path)
+    junk = tmp_path / "junk.ply"
+    junk.write_bytes(b"\x00\xffnot a ply file at all" * 10)
+    with pytest.raises(MeshError, match="junk.ply"):
+        meshmod.load(junk)
+
+
+def test_out_of_range_indices_and_shapes():
+    v, f = hinge()
+    with pytest.raises(MeshError, match="index vertices that do not exist"):
+        meshmod.prepare(v, np.array([[0, 1, 9]]))
+    with pytest.raises(MeshError, match="triangles"):
+        meshmod.prepare(v, np.array([[0, 1, 2, 3]]))
+    with pytest.raises(MeshError, match=r"\(V, 3\)"):
+        meshmod.prepare(v[:, :2], f)
+
+
+def test_unknown_scene_and_bad_settings():
+    with pytest.raises(SceneError, match="unknown scene 'teapot'.*plate"):
+        meshmod.scene("teapot")
+    with pytest.raises(SceneError):
+        meshmod.scene("plate", n_faces=2)
+    with pytest.raises(SceneError):
+        meshmod.scene("plate", wobble=3)
+
+
+# ---- safe repairs ------------------------------------------------------------------------------
+
+
+def test_repairs_are_applied_and_reported():
+    v, f = delaunay_disk(80, 5)
+    # a triangle soup (every face with its own vertices), a duplicate face, a degenerate face,
+    # one flipped face
+    soup_v = v[f].reshape(-1, 3)
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
+    soup_f = np.vstack([soup_f, soup_f[:1], [[0, 0, 1]]])
+    soup_f[5] = soup_f[5, [0, 2, 1]]
+    m = meshmod.prepare(soup_v, soup_f)
+    text = " | ".join(m.repairs)
+    assert "merged" in text and "duplicate faces" in text and "degenerate" in text
+    assert "flipped the winding of 1 faces" in text
+    assert m.n_faces == len(f) and m.n_vertices == len(v)
+    # consistent orientation: all +z like the source
+    p = m.vertices[m.faces]
+    assert (np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[:, 2] > 0).all() or (
+        np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])[:, 2] < 0
+    ).all()
+
+
+@pytest.mark.parametrize("ext", ["obj", "ply", "stl", "off", "glb"])
+def test_formats_round_trip(tmp_path, ext):
+    m = meshmod.scene("plate", n_faces=300, seed=2)
+    path = tmp_path / f"plate.{ext}"
+    meshmod.save(m, path)
+    back = meshmod.load(path)
+    assert back.n_faces == m.n_faces
+    assert back.n_vertices == m.n_vertices  # STL is a soup: merging must rebuild sharing
+    np.testing.assert_allclose(
+        np.sort(back.vertices, axis=0), np.sort(m.vertices, axis=0), atol=1e-5
+    )
+
+
+# ---- remeshing and the report ----------------------------------------------------------------
+
+
+def test_remeshed_bunny_is_manifold_with_holes(bunny_10k):
+    assert 9_500 <= bunny_10k.n_faces <= 10_500
+    report = meshmod.check(bunny_10k)
+    ref = reference_counts(bunny_10k.faces)
+    assert report.n_boundary_loops == ref["n_loops"] == 5  # the bunny's holes are kept
+    assert report.n_components == 1 and report.genus == 0
+    assert report.homogeneity["edge_cv"] <= 0.25
+    assert bunny_10k.to_trimesh().is_winding_consistent
+
+
+def test_remesh_changes_face_count_and_keeps_area():
+    m = meshmod.scene("sphere", n_faces=2000, seed=0)
+    r = meshmod.remesh(m, 500)
+    assert 400 <= r.n_faces <= 600
+    assert meshmod.check(r).genus == 0 and meshmod.check(r).n_boundary_loops == 0
+    assert abs(r.to_trimesh().area / m.to_trimesh().area - 1) < 0.05
+    with pytest.raises(MeshError, match="n_faces"):
+        meshmod.remesh(m, 0)
+
+
+def test_check_report_counts_and_flags_a_grid():
+    grid = trimesh.creation.box().subdivide().subdivide().subdivide()
+    rep = meshmod.check(meshmod.prepare(grid.vertices, grid.faces, name="box"))
+    assert rep.n_boundary_loops == 0 and rep.genus == 0 and rep.euler_characteristic == 2
+    assert rep.n_faces == len(grid.faces)
+    assert any("homogeneous" in p or "sliver" in p or "grid" in p for p in rep.problems)
+    text = rep.format()
+    assert "boundary loops" in text and "genus" in text
+
+    torus = trimesh.creation.torus(major_radius=1.0, minor_radius=0.3)
+    rep = meshmod.check(meshmod.prepare(torus.vertices, torus.faces, name="torus"))
+    assert rep.genus == 1 and rep.euler_characteristic == 0
+
+    v, f = delaunay_disk(60, 1)
+    two = meshmod.prepare(np.vstack([v, v + [2, 0, 0]]), np.vstack([f, f + len(v)]))
+    rep = meshmod.check(two)
+    assert rep.n_components == 2 and rep.n_boundary_loops == 2
+    assert any("2 separate components" in p for p in rep.problems)
