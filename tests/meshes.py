@@ -114,3 +114,22 @@ def assert_topology_invariants(topo, vertices):
     p = vertices[faces]
     area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
     np.testing.assert_allclose(np.asarray(topo.rest_face_area), area, rtol=1e-12)
+
+
+def strip(n_quads=8, w=0.5, width=1.0):
+    """A strip of quads along x (each split on its diagonal), rungs along y.
+
+    Returns vertices, faces and a per-half-edge flag marking rung edges."""
+    cols = np.arange(n_quads + 1) * w
+    v = np.concatenate([np.c_[cols, np.zeros_like(cols), np.zeros_like(cols)],
+                        np.c_[cols, np.full_like(cols, width), np.zeros_like(cols)]])
+    n = n_quads + 1
+    f = []
+    for i in range(n_quads):
+        a, b, c, d = i, i + 1, n + i + 1, n + i
+        f += [[a, b, c], [a, c, d]]
+    f = np.array(f)
+    origin = f.reshape(-1)
+    target = f[:, [1, 2, 0]].reshape(-1)
+    rung = (origin % n) == (target % n)
+    return v, f, rung

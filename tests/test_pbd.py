@@ -1,0 +1,265 @@
+"""Bend simulation: analytic cases, convergence, gradients, transformations and hard cases."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxfilm import mesh as meshmod
+from jaxfilm import pbd
+from jaxfilm.topology import build_topology
+from meshes import hinge, strip
+
+PI = np.pi
+
+
+def _hinge_model(phi0, solver, dtype=jnp.float64, iterations=20):
+    v, f = hinge()
+    topo = build_topology(v, f, split_budget=0)
+    free = np.array([0, 0, 0, 1], bool)
+    return pbd.make_bend(topo, v, phi0=phi0, free=free, dtype=dtype,
+                         settings=pbd.SolverSettings(iterations=iterations, solver=solver))
+
+
+def _dihedral_and_side(x):
+    """Dihedral angle on the film's normal (+z) side and the height of the free tip."""
+    e = x[1] - x[0]
+    e = e / np.linalg.norm(e)
+    d1 = x[2] - x[0] - ((x[2] - x[0]) @ e) * e
+    d2 = x[3] - x[0] - ((x[3] - x[0]) @ e) * e
+    ang = np.arccos(np.clip(d1 @ d2 / np.linalg.norm(d1) / np.linalg.norm(d2), -1, 1))
+    # a valley (tip above) is the angle itself, a mountain (tip below) its complement
+    return (ang if x[3, 2] >= 0 else 2 * PI - ang), x[3, 2]
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
+@pytest.mark.parametrize("phi0", [0.5 * PI, 0.9 * PI, 1.1 * PI, 1.5 * PI])
+def test_hinge_converges_with_the_right_fold(phi0, solver):
+    model, state = _hinge_model(phi0, solver)
+    state, _ = jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 50, 0)
+    x = np.asarray(state.x)
+    angle, tip_z = _dihedral_and_side(x)
+    assert angle == pytest.approx(phi0, abs=1e-9)
+    assert (tip_z > 0) == (phi0 < PI)  # valley folds toward the normal side
+    np.testing.assert_allclose(x[:3], np.asarray(model.rest_x)[:3])  # attached stay put
+    np.testing.assert_allclose(np.linalg.norm(x[3] - x[0]), np.linalg.norm(hinge()[0][3]),
+                               rtol=1e-9)
+
+
+def _strip_model(phi_rung, solver, iterations, dtype=jnp.float64, n_quads=8, w=0.5):
+    v, f, rung = strip(n_quads=n_quads, w=w)
+    topo = build_topology(v, f, split_budget=0)
+    phi0 = np.where(rung, phi_rung, PI)
+    free = np.ones(len(v), bool)
+    free[[0, n_quads + 1]] = False  # the first rung is fixed
+    return pbd.make_bend(topo, v, phi0=phi0, free=free, dtype=dtype,
+                         settings=pbd.SolverSettings(iterations=iterations, solver=solver))
+
+
+@pytest.mark.parametrize("phi_rung", [0.75 * PI, 1.2 * PI])
+def test_rolled_strip_forms_its_regular_polygon(phi_rung):
+    w = 0.5
+    model, state = _strip_model(phi_rung, "gauss_seidel", 20, w=w)
+    state, _ = jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 600, 0)
+    x = np.asarray(state.x)
+    xz = x[:, [0, 2]]
+    # least-squares circle through the side view
+    a = np.c_[2 * xz, np.ones(len(xz))]
+    c = np.linalg.lstsq(a, (xz**2).sum(1), rcond=None)[0]
+    radius = np.linalg.norm(xz - c[:2], axis=1)
+    expected = w / (2 * np.sin((PI - phi_rung) / 2)) if phi_rung < PI else \
+        w / (2 * np.sin((phi_rung - PI) / 2))
+    np.testing.assert_allclose(radius, expected, rtol=1e-3)
+    np.testing.assert_allclose(x[:, 1], np.asarray(model.rest_x)[:, 1], atol=1e-6)  # no twist
+    # the roll curls toward the film's normal side for a valley and away for a mountain:
+    # the polygon's centre lies on the normal side of every face exactly for a valley
+    v, f, _ = strip(n_quads=8, w=w)
+    p = x[f]
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    centre = np.array([c[0], 0.0, c[1]])
+    side = np.einsum("ij,ij->i", normal, centre - p.mean(axis=1))
+    assert ((side > 0) == (phi_rung < PI)).all()
+
+
+def _residual_history(solver, chunks=16, steps=50):
+    """Residual of the rolling strip after every ``steps`` quasi-static steps of 10 iterations."""
+    model, state = _strip_model(0.75 * PI, solver, 10)
+    run = jax.jit(pbd.rollout, static_argnums=(2, 3))
+    out = []
+    for _ in range(chunks):
+        state, _ = run(model, state, steps, 0)
+        r = pbd.residuals(model, state)
+        out.append(float(np.hypot(r["length_rms"], r["bend_rms"])))
+    return np.array(out)
+
+
+def test_residual_falls_with_iterations_and_gauss_seidel_needs_fewer():
+    res = {s: _residual_history(s) for s in ("jacobi", "gauss_seidel")}
+    for s, r in res.items():
+        assert (np.diff(r) < 0).all(), (s, r)
+    # Gauss-Seidel reaches Jacobi's final residual in under a quarter of the iterations
+    target = res["jacobi"][-1]
+    gs_chunks = int(np.argmax(res["gauss_seidel"] <= target)) + 1
+    assert res["gauss_seidel"][gs_chunks - 1] <= target
+    assert gs_chunks < len(res["jacobi"]) / 4
+    assert res["gauss_seidel"][-1] < 1e-6
+
+
+def test_gradients_match_finite_differences():
+    v, f, rung = strip(n_quads=3, w=0.5)
+    topo = build_topology(v, f, split_budget=0)
+    free = np.ones(len(v), bool)
+    free[[0, 4]] = False
+    model, state = pbd.make_bend(topo, v, phi0=PI, free=free, dtype=jnp.float64,
+                                 settings=pbd.SolverSettings(iterations=2, solver="jacobi"))
+    rung = jnp.asarray(rung)
+    weights = jnp.asarray(np.random.default_rng(0).normal(size=state.x.shape))
+
+    def loss(phi_rung, k_bend):
+        m = dataclasses.replace(model, phi0=jnp.where(rung, phi_rung, PI),
+                                stiffness_bend=k_bend)
+        final, _ = pbd.rollout(m, state, 20, 0)
+        return jnp.sum(final.x * weights)
+
+    p, k = 0.8 * PI, 0.6
+    g = jax.jit(jax.grad(loss, argnums=(0, 1)))(p, k)
+    h = 1e-6
+    fd_p = (loss(p + h, k) - loss(p - h, k)) / (2 * h)
+    fd_k = (loss(p, k + h) - loss(p, k - h)) / (2 * h)
+    assert abs(float(g[0])) > 1e-3 and abs(float(g[1])) > 1e-3
+    np.testing.assert_allclose(float(g[0]), float(fd_p), rtol=1e-4)
+    np.testing.assert_allclose(float(g[1]), float(fd_k), rtol=1e-4)
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
+def test_jit_equals_eager_and_vmap_equals_loop(solver):
+    model, state = _strip_model(0.8 * PI, solver, 5)
+    eager = pbd.step(model, pbd.step(model, state))
+    fast = jax.jit(pbd.step)
+    jitted = fast(model, fast(model, state))
+    np.testing.assert_allclose(np.asarray(eager.x), np.asarray(jitted.x), atol=1e-12)
+
+    def final_x(phi):
+        m = dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi))
+        return pbd.rollout(m, state, 5, 0)[0].x
+
+    phis = jnp.array([0.6, 0.9, 1.2, 1.6]) * PI
+    batched = jax.jit(jax.vmap(final_x))(phis)
+    looped = np.stack([np.asarray(jax.jit(final_x)(p)) for p in phis])
+    np.testing.assert_allclose(np.asarray(batched), looped, atol=1e-12)
+
+
+def test_rollout_frames_and_dtype():
+    for dtype in (jnp.float32, jnp.float64):
+        model, state = _strip_model(0.8 * PI, "jacobi", 3, dtype=dtype)
+        final, frames = pbd.rollout(model, state, 12, 4)
+        assert frames.shape == (3,) + state.x.shape
+        assert frames.dtype == dtype and final.x.dtype == dtype
+        np.testing.assert_allclose(np.asarray(frames[-1]), np.asarray(final.x))
+        again, _ = pbd.rollout(model, pbd.rollout(model, state, 4, 0)[0], 8, 0)
+        np.testing.assert_allclose(np.asarray(again.x), np.asarray(final.x), atol=1e-5)
+
+
+def test_float32_agrees_with_float64():
+    out = {}
+    for dtype in (jnp.float32, jnp.float64):
+        model, state = _strip_model(0.75 * PI, "gauss_seidel", 10, dtype=dtype)
+        out[dtype] = np.asarray(jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 200,
+                                                                           0)[0].x)
+    np.testing.assert_allclose(out[jnp.float32], out[jnp.float64], atol=2e-5)
+
+
+def test_activity_masks_and_attached_vertices():
+    model, state = _strip_model(0.7 * PI, "jacobi", 10)
+    off = dataclasses.replace(model, bend_mask=jnp.zeros_like(model.bend_mask))
+    s, _ = pbd.rollout(off, state, 20, 0)
+    np.testing.assert_allclose(np.asarray(s.x), np.asarray(state.x), atol=1e-12)  # flat stays
+    s, _ = pbd.rollout(model, state, 20, 0)
+    assert np.abs(np.asarray(s.x)[:, 2]).max() > 0.1
+    np.testing.assert_array_equal(np.asarray(s.x)[[0, 9]], np.asarray(state.x)[[0, 9]])
+    attached = dataclasses.replace(state, free=jnp.zeros_like(state.free))
+    s, _ = pbd.rollout(model, attached, 20, 0)
+    np.testing.assert_array_equal(np.asarray(s.x), np.asarray(state.x))
+
+
+def test_substrate_keeps_separated_film_above_the_metal():
+    for substrate in (False, True):
+        model, state = _strip_model(1.3 * PI, "gauss_seidel", 10)  # a mountain: dives below
+        model = dataclasses.replace(model, settings=dataclasses.replace(model.settings,
+                                                                         substrate=substrate))
+        s, _ = pbd.rollout(model, state, 100, 0)
+        zmin = float(np.asarray(s.x)[:, 2].min())
+        if substrate:
+            assert zmin >= -1e-9
+        else:
+            assert zmin < -0.1
+
+
+def test_inertia_free_fall_is_symplectic_euler():
+    """A free vertex with no active constraint falls as v += g dt, x += v dt."""
+    model, state = _hinge_model(PI, "jacobi")
+    g, dt, n = -9.81, 0.01, 30
+    model = dataclasses.replace(
+        model, gravity=jnp.array([0.0, 0.0, g]), dt=jnp.asarray(dt),
+        length_mask=jnp.zeros_like(model.length_mask), bend_mask=jnp.zeros_like(model.bend_mask),
+        settings=dataclasses.replace(model.settings, inertia=True))
+    s, _ = pbd.rollout(model, state, n, 0)
+    z = float(s.x[3, 2])
+    assert z == pytest.approx(g * dt * dt * n * (n + 1) / 2, rel=1e-12)
+    assert float(s.x[0, 2]) == 0.0  # attached vertices do not fall
+
+
+def test_colouring_is_valid():
+    m = meshmod.scene("plate", n_faces=400, seed=3)
+    topo = build_topology(m.vertices, m.faces)
+    model, state = pbd.make_bend(topo, m.vertices)
+    f = np.asarray(topo.faces)
+    H = 3 * len(f)
+    h = np.arange(H)
+    origin, target, opp = f.reshape(-1), f.reshape(-1)[pbd.next_half_edge(h)], \
+        f.reshape(-1)[pbd.prev_half_edge(h)]
+    far = opp[np.maximum(np.asarray(topo.twin), 0)]
+    for colours, verts, n_expected in (
+        (model.length_colours, np.stack([origin, target], 1), H),
+        (model.bend_colours, np.stack([origin, target, opp, far], 1),
+         int((np.asarray(topo.twin) >= 0).sum())),
+    ):
+        c = np.asarray(colours)
+        ids = c[c < H]
+        assert len(ids) == len(set(ids.tolist())) == n_expected
+        for row in c:
+            row = row[row < H]
+            vs = verts[row].ravel()
+            assert len(vs) == len(set(vs.tolist()))
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
+def test_hard_cases_stay_finite_and_bounded(dtype, solver):
+    """Zero-area and collinear faces, a zero-length edge, a fully folded pair, phi0 near 0
+    and near 2 pi, stiffness 1, 10,000 steps: never NaN or Inf, never blowing up."""
+    v = np.array([
+        [0, 0, 0], [1, 0, 0], [0.5, 0.8, 0], [0.5, -0.8, 0],  # a hinge
+        [1.5, 0, 0], [2.0, 0, 0],                              # collinear with 0-1: zero area
+        [1.0, 0.8, 0], [1.0, 0.8, 0],                          # 7 duplicates 6
+    ], float)
+    # faces 0, 1: the hinge; face 2 (1, 4, 5) is collinear; face 3 (1, 6, 2) and face 4
+    # (1, 7, 6) share the zero-length edge (6, 7)... as a fan around vertex 1
+    f = np.array([[0, 1, 2], [1, 0, 3], [1, 5, 4], [1, 6, 2], [1, 7, 6], [1, 3, 5]])
+    topo = build_topology(v, f, split_budget=2)
+    x0 = v.copy()
+    x0[3] = [0.5, 0.8, 1e-12]  # the tip folded onto the other face: n1 + n2 = 0
+    for phi0 in (1e-4, 2 * PI - 1e-4, 0.5 * PI):
+        model, state = pbd.make_bend(topo, v, phi0=phi0, dtype=dtype,
+                                     settings=pbd.SolverSettings(iterations=5, solver=solver))
+        free = np.ones(topo.n_vert_slots, bool)
+        free[[0, 1]] = False
+        free[topo.n_verts:] = False
+        state = dataclasses.replace(state, x=jnp.asarray(np.r_[x0, np.zeros((2, 3))], dtype),
+                                    free=jnp.asarray(free))
+        out, frames = jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 10_000, 1000)
+        xs = np.asarray(frames)
+        assert np.isfinite(xs).all()
+        assert np.abs(xs).max() < 50.0
