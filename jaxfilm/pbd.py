@@ -397,38 +397,76 @@ def _gather_vertex_sums(corner, count, vert_he):
     return dx, n
 
 
-def _jacobi_iteration(model, state, x, w, on_len, on_bend, origin, target, opp, tiny):
-    """One averaged Jacobi sweep over all constraints; ``x`` is (3, S).
+def _jacobi_plan(model, state, w, on_len, on_bend, opp):
+    """Loop-invariant arrays of the Jacobi sweep, per face corner (corner-major layout).
 
-    Corrections are summed per face corner (corner c is the origin of half-edge c: it receives
-    the origin role of c, the target role of prev(c), the tip role of next(c) and the twin-tip
-    role of twin(next(c))), then gathered per vertex through the vertex table: no scatter."""
-    H = origin.shape[0]
+    Corner k of face f is half-edge ``3 f + k``; here arrays of one corner index are (F,) and a
+    flat corner-major index is ``k F + f``."""
+    H = opp.shape[0]
+    F = H // 3
     twin = state.twin
     has_twin = twin >= 0
     tw = jnp.maximum(twin, 0)
-    far = opp[tw]  # tip of the twin's face
-    po, pt, pq, pr = x[:, origin], x[:, target], x[:, opp], x[:, far]
-    wo, wt, wq, wr = w[origin], w[target], w[opp], w[far]
-    lo, lt, okl = _length_correction(po, pt, wo, wt, model.rest_length, model.stiffness_length,
-                                     tiny)
-    bo, bt, bq, br, okb = _bend_correction(po, pt, pq, pr, wo, wt, wq, wr, model.phi0,
-                                           model.stiffness_bend, tiny)
-    al = on_len * okl
-    ab = on_bend * okb
+    per = lambda a: [a.reshape(F, 3)[:, k] for k in range(3)]  # noqa: E731
+    corner_major = lambda h: (h % 3) * F + h // 3  # noqa: E731
     h = jnp.arange(H)
-    nxt, prv = next_half_edge(h), prev_half_edge(h)
-    back = tw[nxt]
-    from_twin = has_twin[nxt]
-    corner = (al * lo + ab * bo) + (al * lt + ab * bt)[:, prv] + (ab * bq)[:, nxt] \
-        + jnp.where(from_twin, (ab * br)[:, back], 0.0)
-    count = (al + ab) + (al + ab)[prv] + ab[nxt] + jnp.where(from_twin, ab[back], 0.0)
-    corner = jnp.concatenate([corner, jnp.zeros((3, 1), x.dtype)], axis=1)
-    count = jnp.concatenate([count, jnp.zeros((1,), x.dtype)])
+    far = opp[tw]  # the tip of the twin's face
+    # corner c receives the twin-tip role of half-edge twin(next(c))
+    back = jnp.where(has_twin[next_half_edge(h)], corner_major(tw[next_half_edge(h)]), H)
+    vert = [state.faces[:, k] for k in range(3)]
+    return {
+        "vert": vert,
+        "far": per(far),
+        "w": [w[v] for v in vert],
+        "w_far": per(w[far]),
+        "rest": per(model.rest_length),
+        "phi0": per(model.phi0),
+        "on_len": per(on_len),
+        "on_bend": per(on_bend),
+        "back": per(back),
+        "vert_he": jnp.where(state.vert_he < H, corner_major(state.vert_he), H),
+    }
+
+
+def _jacobi_iteration(model, plan, x, tiny):
+    """One averaged Jacobi sweep over all constraints; ``x`` is (3, S).
+
+    Corrections are summed per face corner (corner c receives the origin role of half-edge c,
+    the target role of prev(c), the tip role of next(c) and the twin-tip role of
+    twin(next(c))), then gathered per vertex through the vertex table: no scatter."""
+    p = [x[:, v] for v in plan["vert"]]
+    wc = plan["w"]
+    delta = [jnp.zeros_like(p[0])] * 3
+    count = [jnp.zeros_like(wc[0])] * 3
+    tip_of_twin, tip_count = [], []
+    for k in range(3):
+        o, t, q = k, (k + 1) % 3, (k + 2) % 3
+        lo, lt, okl = _length_correction(p[o], p[t], wc[o], wc[t], plan["rest"][k],
+                                         model.stiffness_length, tiny)
+        bo, bt, bq, br, okb = _bend_correction(
+            p[o], p[t], p[q], x[:, plan["far"][k]], wc[o], wc[t], wc[q], plan["w_far"][k],
+            plan["phi0"][k], model.stiffness_bend, tiny)
+        al, ab = plan["on_len"][k] * okl, plan["on_bend"][k] * okb
+        delta[o] = delta[o] + al * lo + ab * bo
+        delta[t] = delta[t] + al * lt + ab * bt
+        delta[q] = delta[q] + ab * bq
+        count[o] = count[o] + al + ab
+        count[t] = count[t] + al + ab
+        count[q] = count[q] + ab
+        tip_of_twin.append(ab * br)
+        tip_count.append(ab)
+    zero3, zero1 = jnp.zeros((3, 1), x.dtype), jnp.zeros((1,), x.dtype)
+    tips = jnp.concatenate(tip_of_twin + [zero3], axis=1)
+    tipn = jnp.concatenate(tip_count + [zero1])
+    for c in range(3):
+        delta[c] = delta[c] + tips[:, plan["back"][c]]
+        count[c] = count[c] + tipn[plan["back"][c]]
+    corner = jnp.concatenate(delta + [zero3], axis=1)
+    n_corner = jnp.concatenate(count + [zero1])
     # Materialise the corner sums: fused into the gather below, XLA would recompute them for
     # every vertex-table entry.
-    corner, count = jax.lax.optimization_barrier((corner, count))
-    dx, n = _gather_vertex_sums(corner, count, state.vert_he)
+    corner, n_corner = jax.lax.optimization_barrier((corner, n_corner))
+    dx, n = _gather_vertex_sums(corner, n_corner, plan["vert_he"])
     return x + dx * (model.settings.relaxation / jnp.maximum(n, 1.0))
 
 
@@ -469,11 +507,16 @@ def _project(model: BendModel, state: BendState, x):
     on_len, on_bend, origin, target, opp = _activity(model, state)
     w = state.free.astype(x.dtype)
     tiny = model.eps * model.mean_edge_length
-    it = _jacobi_iteration if model.settings.solver == "jacobi" else _gs_iteration
     rest, normal = model.rest_x.T, model.rest_normal.T
+    if model.settings.solver == "jacobi":
+        plan = _jacobi_plan(model, state, w, on_len, on_bend, opp)
+        it = lambda xs: _jacobi_iteration(model, plan, xs, tiny)  # noqa: E731
+    else:
+        it = lambda xs: _gs_iteration(model, state, xs, w, on_len, on_bend, origin, target,  # noqa: E731
+                                      opp, tiny)
 
     def body(_, xs):
-        xs = it(model, state, xs, w, on_len, on_bend, origin, target, opp, tiny)
+        xs = it(xs)
         if model.settings.substrate:
             depth = _dot(xs - rest, normal)
             xs = xs - (jnp.minimum(depth, 0.0) * w) * normal

@@ -1,0 +1,153 @@
+"""Speed against error of the bend simulation: solver x iterations x dtype.
+
+Scenario (well-posed, so the exact answer is known): targets are the rest mesh's own edge lengths
+and dihedral angles, a patch of vertices is pinned, and every free vertex starts displaced by
+random noise of 5 % of the mean edge length. One step with N iterations should pull the film
+back to its rest shape. Reported per configuration: compile time, median time per step over
+several runs, RMS and max relative residual of the active constraints, and the RMS distance (in
+mean edge lengths) to a float64 Gauss-Seidel reference solved to convergence.
+
+    python benchmarks/bench_pbd.py [--quick] [--out benchmarks/results/pbd.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxfilm import mesh as meshmod  # noqa: E402
+from jaxfilm import pbd  # noqa: E402
+from jaxfilm.topology import build_topology  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+BUNNY = ROOT.parent / "shared" / "data" / "stanford-bunny.obj"
+
+
+def scenario(m: meshmod.Mesh, pinned: np.ndarray, seed: int = 0):
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    free = ~pinned
+    base, st = pbd.make_bend(topo, m.vertices, free=free, dtype=jnp.float64)
+    r = pbd.residuals(base, st)
+    phi0 = np.where(np.asarray(r["bend_active"]), 2 * np.asarray(r["phi"]), np.pi)
+    phi0 = np.clip(phi0, 1e-3, 2 * np.pi - 1e-3)
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=m.vertices.shape) * 0.05 * topo.mean_edge_length
+    start = m.vertices + noise * free[:, None]
+    return topo, free, phi0, start
+
+
+def make(topo, m, free, phi0, start, solver, iterations, dtype):
+    model, state = pbd.make_bend(
+        topo, m.vertices, phi0=phi0, free=free, dtype=dtype,
+        settings=pbd.SolverSettings(iterations=iterations, solver=solver))
+    return model, dataclasses.replace(state, x=jnp.asarray(start, dtype))
+
+
+def measure(fn, model, state, repeats):
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(model, state).compile()
+    compile_s = time.perf_counter() - t0
+    out = compiled(model, state)
+    jax.block_until_ready(out)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = compiled(model, state)
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t0)
+    return out, compile_s, float(np.median(times))
+
+
+def run(quick: bool):
+    scenes = []
+    plate = meshmod.scene("plate")
+    scenes.append(("plate", plate, plate.vertices[:, 0] < 0.1))
+    if BUNNY.exists():
+        bunny = meshmod.remesh(meshmod.load(BUNNY), 10_000)
+        y = bunny.vertices[:, 1]
+        scenes.append(("bunny", bunny, y < np.quantile(y, 0.05)))
+    iterations = [1, 2, 5, 10, 20, 50] if not quick else [1, 10]
+    rows = []
+    for name, m, pinned in scenes:
+        topo, free, phi0, start = scenario(m, pinned)
+        ref_model, ref_state = make(topo, m, free, phi0, start, "gauss_seidel", 4000,
+                                    jnp.float64)
+        ref = np.asarray(jax.jit(pbd.step)(ref_model, ref_state).x)
+        ell = float(topo.mean_edge_length)
+        rr = pbd.residuals(ref_model, dataclasses.replace(ref_state, x=jnp.asarray(ref)))
+        print(f"{name}: {m.n_faces} faces, {int(free.sum())} free vertices; reference residual "
+              f"rms {float(rr['length_rms']):.1e} / {float(rr['bend_rms']):.1e}, distance of "
+              f"reference to rest {np.sqrt(((ref - m.vertices) ** 2).sum(1).mean()) / ell:.1e}",
+              flush=True)
+        for solver in ("jacobi", "gauss_seidel"):
+            for dtype in (jnp.float32, jnp.float64):
+                for it in iterations:
+                    model, state = make(topo, m, free, phi0, start, solver, it, dtype)
+                    out, c_s, t_s = measure(pbd.step, model, state, 5 if quick else 10)
+                    r = pbd.residuals(model, out)
+                    x = np.asarray(out.x, np.float64)
+                    dist = np.sqrt(((x - ref) ** 2).sum(1)[free].mean()) / ell
+                    rows.append({
+                        "mesh": name, "faces": m.n_faces, "solver": solver,
+                        "dtype": np.dtype(dtype).name, "iterations": it,
+                        "compile_s": c_s, "ms_per_step": 1e3 * t_s,
+                        "length_rms": float(r["length_rms"]),
+                        "length_max": float(r["length_max"]),
+                        "bend_rms": float(r["bend_rms"]), "bend_max": float(r["bend_max"]),
+                        "dist_to_ref": float(dist),
+                    })
+                    row = rows[-1]
+                    print(f"  {solver:12s} {row['dtype']:7s} it={it:3d}  compile "
+                          f"{c_s:5.2f} s  {row['ms_per_step']:8.2f} ms/step  length rms "
+                          f"{row['length_rms']:.1e} max {row['length_max']:.1e}  bend rms "
+                          f"{row['bend_rms']:.1e} max {row['bend_max']:.1e}  dist "
+                          f"{row['dist_to_ref']:.1e}", flush=True)
+    return rows
+
+
+def table(rows) -> str:
+    head = ("| mesh | faces | solver | dtype | iterations | compile s | ms / step | length rms | "
+            "length max | bend rms | bend max | dist to ref (edge lengths) |")
+    out = [head, "|" + "---|" * 12]
+    for r in rows:
+        out.append(
+            f"| {r['mesh']} | {r['faces']} | {r['solver']} | {r['dtype']} | {r['iterations']} | "
+            f"{r['compile_s']:.2f} | {r['ms_per_step']:.2f} | {r['length_rms']:.1e} | "
+            f"{r['length_max']:.1e} | {r['bend_rms']:.1e} | {r['bend_max']:.1e} | "
+            f"{r['dist_to_ref']:.1e} |")
+    return "\n".join(out)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="iterations 1 and 10 only")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "pbd.md"))
+    args = ap.parse_args(argv)
+    rows = run(args.quick)
+    machine = (f"{platform.processor() or platform.machine()}, {jax.local_device_count()} "
+               f"{jax.default_backend()} device(s), {len(__import__('os').sched_getaffinity(0))} "
+               f"cores, jax {jax.__version__}, python {sys.version.split()[0]}")
+    text = (f"# Bend simulation: speed against error\n\nMachine: {machine}. Median of repeated "
+            f"single steps (compile excluded); the start is the rest shape plus 5 % noise, the "
+            f"reference is float64 Gauss-Seidel at 4,000 iterations.\n\n{table(rows)}\n")
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    out.with_suffix(".json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
+    print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+    main()
