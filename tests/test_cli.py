@@ -1,0 +1,39 @@
+"""The command line: default run, a file with a remesh, and clear errors (exit 2, no traceback)."""
+
+import subprocess
+import sys
+
+import trimesh
+
+from jaxfilm.cli import main
+
+
+def test_default_mesh_job_writes_the_plate(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["mesh"]) == 0
+    out = capsys.readouterr().out
+    assert "boundary loops" in out and "problems: none" in out
+    m = trimesh.load(tmp_path / "plate.obj", process=False)
+    assert 2900 <= len(m.faces) <= 3100
+
+
+def test_file_remesh_and_output(tmp_path, capsys):
+    src = tmp_path / "s.ply"
+    assert main(["mesh", "--scene", "sphere", "--faces", "800", "-o", str(src)]) == 0
+    dst = tmp_path / "r.obj"
+    assert main(["mesh", str(src), "--remesh", "400", "-o", str(dst)]) == 0
+    assert "remeshing" in capsys.readouterr().out
+    assert 300 <= len(trimesh.load(dst, process=False).faces) <= 500
+
+
+def test_errors_are_one_clear_line(tmp_path):
+    cases = [
+        (["mesh", str(tmp_path / "missing.obj")], "no such file"),
+        (["mesh", "--scene", "teapot"], "unknown scene 'teapot'"),
+        (["mesh", "--scene", "plate", "--faces", "3"], "n_faces"),
+    ]
+    for args, expected in cases:
+        r = subprocess.run([sys.executable, "-m", "jaxfilm", *args], capture_output=True,
+                           text=True, cwd=tmp_path)
+        assert r.returncode == 2, r.stderr
+        assert expected in r.stderr and "Traceback" not in r.stderr
