@@ -398,76 +398,81 @@ def _gather_vertex_sums(corner, count, vert_he):
 
 
 def _jacobi_plan(model, state, w, on_len, on_bend, opp):
-    """Loop-invariant arrays of the Jacobi sweep, per face corner (corner-major layout).
+    """Loop-invariant arrays of the Jacobi sweep, stacked over the face corner k (corner k of
+    face f is half-edge ``3 f + k``), shape (3, F); corner sums are laid out corner-major,
+    ``k F + f``.
 
-    Corner k of face f is half-edge ``3 f + k``; here arrays of one corner index are (F,) and a
-    flat corner-major index is ``k F + f``."""
+    A half-edge's bending constraint and its twin's are the same constraint (same value, same
+    gradient), so each face applies both: its tip gets the pair's multiplicity, its edge ends
+    half of it (the twin's face applies the other half). Averaging divides by the number of
+    active constraints at each vertex, counted once here."""
     H = opp.shape[0]
     F = H // 3
-    twin = state.twin
-    has_twin = twin >= 0
-    tw = jnp.maximum(twin, 0)
-    per = lambda a: [a.reshape(F, 3)[:, k] for k in range(3)]  # noqa: E731
-    corner_major = lambda h: (h % 3) * F + h // 3  # noqa: E731
-    h = jnp.arange(H)
-    far = opp[tw]  # the tip of the twin's face
-    # corner c receives the twin-tip role of half-edge twin(next(c))
-    back = jnp.where(has_twin[next_half_edge(h)], corner_major(tw[next_half_edge(h)]), H)
-    vert = [state.faces[:, k] for k in range(3)]
+    tw = jnp.maximum(state.twin, 0)
+    per = lambda a: a.reshape(F, 3).T  # noqa: E731
+    roll = lambda a, r: jnp.roll(a, -r, axis=0)  # noqa: E731
+    vert = per(state.faces.reshape(-1))
+    far = per(opp[tw])  # the tip of the twin's face
+    on_l = per(on_len)
+    on_b = per(on_bend + jnp.where(state.twin >= 0, on_bend[tw], 0.0))
+    # corner c: origin of half-edge c, target of half-edge c - 1, tip of half-edge c + 1
+    count = on_l + 0.5 * on_b + roll(on_l + 0.5 * on_b, -1) + roll(on_b, 1)
+    vert_he = jnp.where(state.vert_he < H, (state.vert_he % 3) * F + state.vert_he // 3, H)
+    n = _gather_vertex_sums(jnp.zeros((3, H + 1), count.dtype),
+                            jnp.concatenate([count.reshape(-1), jnp.zeros((1,), count.dtype)]),
+                            vert_he)[1]
     return {
-        "vert": vert,
-        "far": per(far),
-        "w": [w[v] for v in vert],
-        "w_far": per(w[far]),
-        "rest": per(model.rest_length),
-        "phi0": per(model.phi0),
-        "on_len": per(on_len),
-        "on_bend": per(on_bend),
-        "back": per(back),
-        "vert_he": jnp.where(state.vert_he < H, corner_major(state.vert_he), H),
+        "vert": vert, "far": far, "w": w[vert], "w_far": w[far],
+        "rest": per(model.rest_length), "phi0": per(model.phi0),
+        "on_len": on_l, "on_bend": on_b, "vert_he": vert_he,
+        "scale": model.settings.relaxation / jnp.maximum(n, 1.0),
     }
 
 
-def _jacobi_iteration(model, plan, x, tiny):
-    """One averaged Jacobi sweep over all constraints; ``x`` is (3, S).
-
-    Corrections are summed per face corner (corner c receives the origin role of half-edge c,
-    the target role of prev(c), the tip role of next(c) and the twin-tip role of
-    twin(next(c))), then gathered per vertex through the vertex table: no scatter."""
+def _jacobi_corners(model, plan, x, tiny):
+    """Every constraint's corrections summed per face corner, (3, H + 1) with a zero last
+    column (the padding target of the vertex table)."""
     p = [x[:, v] for v in plan["vert"]]
     wc = plan["w"]
     delta = [jnp.zeros_like(p[0])] * 3
-    count = [jnp.zeros_like(wc[0])] * 3
-    tip_of_twin, tip_count = [], []
     for k in range(3):
         o, t, q = k, (k + 1) % 3, (k + 2) % 3
         lo, lt, okl = _length_correction(p[o], p[t], wc[o], wc[t], plan["rest"][k],
                                          model.stiffness_length, tiny)
-        bo, bt, bq, br, okb = _bend_correction(
+        bo, bt, bq, _, okb = _bend_correction(
             p[o], p[t], p[q], x[:, plan["far"][k]], wc[o], wc[t], wc[q], plan["w_far"][k],
             plan["phi0"][k], model.stiffness_bend, tiny)
-        al, ab = plan["on_len"][k] * okl, plan["on_bend"][k] * okb
+        al, ab = plan["on_len"][k] * okl, 0.5 * plan["on_bend"][k] * okb
         delta[o] = delta[o] + al * lo + ab * bo
         delta[t] = delta[t] + al * lt + ab * bt
-        delta[q] = delta[q] + ab * bq
-        count[o] = count[o] + al + ab
-        count[t] = count[t] + al + ab
-        count[q] = count[q] + ab
-        tip_of_twin.append(ab * br)
-        tip_count.append(ab)
-    zero3, zero1 = jnp.zeros((3, 1), x.dtype), jnp.zeros((1,), x.dtype)
-    tips = jnp.concatenate(tip_of_twin + [zero3], axis=1)
-    tipn = jnp.concatenate(tip_count + [zero1])
-    for c in range(3):
-        delta[c] = delta[c] + tips[:, plan["back"][c]]
-        count[c] = count[c] + tipn[plan["back"][c]]
-    corner = jnp.concatenate(delta + [zero3], axis=1)
-    n_corner = jnp.concatenate(count + [zero1])
-    # Materialise the corner sums: fused into the gather below, XLA would recompute them for
-    # every vertex-table entry.
-    corner, n_corner = jax.lax.optimization_barrier((corner, n_corner))
-    dx, n = _gather_vertex_sums(corner, n_corner, plan["vert_he"])
-    return x + dx * (model.settings.relaxation / jnp.maximum(n, 1.0))
+        delta[q] = delta[q] + (2.0 * ab) * bq
+    return jnp.concatenate(delta + [jnp.zeros((3, 1), x.dtype)], axis=1)
+
+
+def _jacobi_apply(plan, x, corner):
+    """Gather the corner sums per vertex (no scatter) and apply their relaxed average."""
+    dx, _ = _gather_vertex_sums(corner, corner[0], plan["vert_he"])
+    return x + dx * plan["scale"]
+
+
+def _jacobi_sweeps(model, plan, x, tiny, iterations):
+    """``iterations`` averaged Jacobi sweeps on ``x`` (3, S).
+
+    The corner sums are carried through the loop and gathered at the start of the next
+    iteration: as a loop-carried buffer they are materialised, whereas computed and gathered in
+    one go XLA fuses the constraint kernel into the gather and re-evaluates it per table entry
+    (measured: about 2x slower on CPU)."""
+    if iterations == 0:
+        return x
+
+    def body(_, carry):
+        x, corner = carry
+        x = _jacobi_apply(plan, x, corner)
+        return x, _jacobi_corners(model, plan, x, tiny)
+
+    carry = (x, _jacobi_corners(model, plan, x, tiny))
+    x, corner = jax.lax.fori_loop(0, iterations - 1, body, carry)
+    return _jacobi_apply(plan, x, corner)
 
 
 def _gs_iteration(model, state, x, w, on_len, on_bend, origin, target, opp, tiny):
@@ -508,16 +513,20 @@ def _project(model: BendModel, state: BendState, x):
     w = state.free.astype(x.dtype)
     tiny = model.eps * model.mean_edge_length
     rest, normal = model.rest_x.T, model.rest_normal.T
+    substrate = model.settings.substrate
+    if model.settings.solver == "jacobi" and not substrate:
+        plan = _jacobi_plan(model, state, w, on_len, on_bend, opp)
+        return _jacobi_sweeps(model, plan, x.T, tiny, model.settings.iterations).T
     if model.settings.solver == "jacobi":
         plan = _jacobi_plan(model, state, w, on_len, on_bend, opp)
-        it = lambda xs: _jacobi_iteration(model, plan, xs, tiny)  # noqa: E731
+        it = lambda xs: _jacobi_sweeps(model, plan, xs, tiny, 1)  # noqa: E731
     else:
         it = lambda xs: _gs_iteration(model, state, xs, w, on_len, on_bend, origin, target,  # noqa: E731
                                       opp, tiny)
 
     def body(_, xs):
         xs = it(xs)
-        if model.settings.substrate:
+        if substrate:
             depth = _dot(xs - rest, normal)
             xs = xs - (jnp.minimum(depth, 0.0) * w) * normal
         return xs
