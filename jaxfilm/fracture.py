@@ -1,0 +1,429 @@
+"""Static fracture of the film (DESIGN section 2): separation, tearing, flaking and the vertex
+splits that let cracks open, applied between bend-simulation steps on padded arrays.
+
+Per step, at time ``t = step * dt``:
+
+* separation: a vertex separates once ``L(t) * (alive faces around it) > A_v(t)``;
+* tearing (``cascade_iterations`` rounds): an interior edge with both ends separated tears when
+  ``S_e = (T_f1 + T_f2) (1 + kappa tip_e) > B_e``;
+* flaking: a face whose three edges are torn or boundary falls off; optionally a whole
+  separated fragment cut loose by cracks (``region_flaking``);
+* splits: every vertex whose corners fall into several groups (joined through untorn edges)
+  gets one new slot per extra group, at the same position, carrying its per-vertex data.
+
+Split slots come from a fixed capacity; running out sets ``overflow`` and the caller grows
+the arrays and redoes the chunk (:mod:`jaxfilm.simulate`), never silently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import noise, pbd
+from .params import Params
+from .topology import Topology, build_topology, next_half_edge, prev_half_edge
+
+__all__ = ["FilmModel", "FilmState", "init", "step", "observables", "grow", "twin_now"]
+
+NEVER = -1
+
+
+def _static(**kw):
+    return dataclasses.field(metadata={"static": True}, **kw)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Forces:
+    """Continuous force parameters as traced scalars (differentiable, no recompile)."""
+
+    lift: Any
+    lift_rate: Any
+    adhesion_decay: Any
+    tension: Any
+    tension_growth: Any
+    bond: Any
+    bond_decay: Any
+    defect_bond: Any
+    kappa: Any
+    rho: Any
+    dt: Any
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FilmModel:
+    """What a run holds fixed. H = 3F half-edges, E edges, F faces.
+
+    twin0: (H,) int32 twin in the intact mesh, -1 on its boundary.
+    he_edge: (H,) int32 edge of each half-edge; edge_he: (E,) its canonical half-edge.
+    interior: (E,) bool edge has two faces.
+    defect: (E,) bool material defect (weak bond).
+    edge_length: (E,) rest length / mean edge length.
+    face_area: (F,) rest area / mean face area.
+    edge_length_world, face_area_world: the same in world units.
+    forces: :class:`Forces`.
+    bend: :class:`jaxfilm.pbd.BendModel` (its rest arrays are taken from the state).
+    cascade_iterations, region_flaking, with_pbd: static settings.
+    """
+
+    twin0: Any
+    he_edge: Any
+    edge_he: Any
+    interior: Any
+    defect: Any
+    edge_length: Any
+    face_area: Any
+    edge_length_world: Any
+    face_area_world: Any
+    forces: Forces
+    bend: pbd.BendModel
+    cascade_iterations: int = _static(default=1)
+    region_flaking: bool = _static(default=False)
+    with_pbd: bool = _static(default=True)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class FilmState:
+    """What changes. S vertex slots, K = max valence.
+
+    step: () int32 steps done.
+    x, v: (S, 3) positions and velocities.
+    rest_x, rest_normal: (S, 3) substrate position and normal of each slot.
+    adhesion0: (S,) adhesion at t = 0, ``a0 (1 + a_amp N(x))``.
+    vertex: (S,) int32 mesh vertex a slot belongs to (-1 unused).
+    live: (S,) bool slot in use; n_live: () int32 slots in use.
+    separated: (S,) bool vertex detached from the substrate.
+    faces: (F, 3) int32 slot of each face corner.
+    torn: (E,) bool edge torn.
+    removed: (F,) bool face flaked off.
+    vert_he: (S, K) int32 corners (half-edges) of each slot, padded with H.
+    t_separated: (S,), t_torn: (E,), t_removed: (F,) int32 step it happened, -1 never.
+    overflow: () bool the split budget ran out (results after it are invalid).
+    """
+
+    step: Any
+    x: Any
+    v: Any
+    rest_x: Any
+    rest_normal: Any
+    adhesion0: Any
+    vertex: Any
+    live: Any
+    n_live: Any
+    separated: Any
+    faces: Any
+    torn: Any
+    removed: Any
+    vert_he: Any
+    t_separated: Any
+    t_torn: Any
+    t_removed: Any
+    overflow: Any
+
+    @property
+    def n_slots(self) -> int:
+        return self.x.shape[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# construction (host)
+
+
+def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarray:
+    """``a0 (1 + a_amp N(x))`` at each vertex; N is fractal improved Perlin noise whose feature
+    size is ``noise_size`` times the mesh's largest extent, offset by the seed."""
+    v = np.asarray(vertices, np.float64)
+    extent = float(np.ptp(v, axis=0).max()) or 1.0
+    offset = np.random.default_rng([seed, 1]).uniform(0.0, 256.0, 3)
+    n = noise.fractal(jnp.asarray(v / (params.noise_size * extent), jnp.float64)
+                      if jax.config.jax_enable_x64 else jnp.asarray(v / (params.noise_size *
+                                                                        extent), jnp.float32),
+                      octaves=int(params.noise_octaves), persistence=params.noise_persistence,
+                      lacunarity=params.noise_lacunarity, offset=tuple(offset))
+    return params.adhesion * (1.0 + params.noise_amplitude * np.asarray(n, np.float64))
+
+
+def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: int = 0, *,
+         settings: pbd.SolverSettings = pbd.SolverSettings(), with_pbd: bool = True,
+         dtype=jnp.float32) -> tuple[FilmModel, FilmState]:
+    """Model and intact initial state for a mesh (its topology built with a split budget)."""
+    H, E, F, S = topo.n_half_edges, topo.n_edges, topo.n_faces, topo.n_vert_slots
+    V = topo.n_verts
+    twin0 = np.asarray(topo.twin)
+    interior = ~np.asarray(topo.edge_boundary)
+    rng = np.random.default_rng([seed, 0])
+    defect = (rng.random(E) < params.defect_rate) & interior
+    bend, bstate = pbd.make_bend(topo, vertices, phi0=params.phi0,
+                                 stiffness_length=params.stiffness_length,
+                                 stiffness_bend=params.stiffness_bend, settings=settings,
+                                 free=np.zeros(V, bool), dt=params.dt, dtype=dtype)
+    f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
+    forces = Forces(**{k: f(getattr(params, k)) for k in (
+        "lift", "lift_rate", "adhesion_decay", "tension", "tension_growth", "bond",
+        "bond_decay", "defect_bond", "kappa", "rho", "dt")})
+    model = FilmModel(
+        twin0=jnp.asarray(twin0, jnp.int32), he_edge=jnp.asarray(topo.he_edge),
+        edge_he=jnp.asarray(topo.edge_he), interior=jnp.asarray(interior),
+        defect=jnp.asarray(defect),
+        edge_length=f(np.asarray(topo.rest_edge_length) / topo.mean_edge_length),
+        face_area=f(np.asarray(topo.rest_face_area) / topo.mean_face_area),
+        edge_length_world=f(topo.rest_edge_length), face_area_world=f(topo.rest_face_area),
+        forces=forces, bend=bend, cascade_iterations=int(params.cascade_iterations),
+        region_flaking=bool(params.region_flaking), with_pbd=with_pbd)
+    a0 = np.zeros(S)
+    a0[:V] = adhesion_field(vertices, params, seed)
+    vertex = np.full(S, -1, np.int32)
+    vertex[:V] = np.arange(V)
+    state = FilmState(
+        step=jnp.asarray(0, jnp.int32), x=bstate.x, v=bstate.v, rest_x=bend.rest_x,
+        rest_normal=bend.rest_normal, adhesion0=f(a0), vertex=jnp.asarray(vertex),
+        live=jnp.asarray(np.asarray(topo.vertex_live)), n_live=jnp.asarray(V, jnp.int32),
+        separated=jnp.zeros(S, bool), faces=bstate.faces, torn=jnp.zeros(E, bool),
+        removed=jnp.zeros(F, bool), vert_he=bstate.vert_he,
+        t_separated=jnp.full(S, NEVER, jnp.int32), t_torn=jnp.full(E, NEVER, jnp.int32),
+        t_removed=jnp.full(F, NEVER, jnp.int32), overflow=jnp.asarray(False))
+    del H
+    return model, state
+
+
+def grow(state: FilmState, n_slots: int) -> FilmState:
+    """The same state with ``n_slots`` vertex slots (host side, outside jit)."""
+    S = state.n_slots
+    if n_slots < S:
+        raise ValueError("cannot shrink the vertex capacity")
+    pad = n_slots - S
+    H = 3 * state.faces.shape[0]
+
+    def p(a, value):
+        a = np.asarray(a)
+        return jnp.asarray(np.concatenate([a, np.full((pad,) + a.shape[1:], value, a.dtype)]))
+
+    return dataclasses.replace(
+        state, x=p(state.x, 0), v=p(state.v, 0), rest_x=p(state.rest_x, 0),
+        rest_normal=p(state.rest_normal, 0), adhesion0=p(state.adhesion0, 0),
+        vertex=p(state.vertex, -1), live=p(state.live, False),
+        separated=p(state.separated, False), vert_he=p(state.vert_he, H),
+        t_separated=p(state.t_separated, NEVER), overflow=jnp.asarray(False))
+
+
+# ---------------------------------------------------------------------------------------------
+# the fracture update (pure, jit-able)
+
+
+def twin_now(model: FilmModel, state: FilmState):
+    """(H,) current twin: -1 across torn edges and on the boundary."""
+    return jnp.where(state.torn[model.he_edge], -1, model.twin0)
+
+
+def _corner_sum(vert_he, values):
+    """Per slot, the sum of a per-corner (H,) array over the slot's corners."""
+    padded = jnp.concatenate([values, jnp.zeros((1,), values.dtype)])
+    return padded[vert_he].sum(axis=1)
+
+
+def _separate(model, state, t):
+    H = model.twin0.shape[0]
+    alive_corner = (~state.removed)[jnp.arange(H) // 3].astype(state.x.dtype)
+    n_alive = _corner_sum(state.vert_he, alive_corner)
+    F = model.forces
+    lift = (F.lift + F.lift_rate * t) * n_alive
+    adhesion = state.adhesion0 - F.adhesion_decay * t
+    new = state.live & ~state.separated & (lift > adhesion)
+    return dataclasses.replace(state, separated=state.separated | new,
+                               t_separated=jnp.where(new, state.step, state.t_separated))
+
+
+def edge_load(model: FilmModel, state: FilmState, t):
+    """Per edge: tearing load S_e and bond B_e at time t (DESIGN section 2)."""
+    F = model.forces
+    H = model.twin0.shape[0]
+    h = jnp.arange(H)
+    torn_he = state.torn[model.he_edge] & model.interior[model.he_edge]
+    k_f = torn_he.reshape(-1, 3).sum(axis=1).astype(state.x.dtype)
+    relief = 1.0 - F.rho * k_f / 3.0
+    tension = (F.tension + F.tension_growth * t) * model.face_area * relief * (~state.removed)
+    on_crack = _corner_sum(state.vert_he, (torn_he | torn_he[prev_half_edge(h)])
+                           .astype(state.x.dtype)) > 0
+    he = model.edge_he
+    flat = state.faces.reshape(-1)
+    o, tt = flat[he], flat[next_half_edge(he)]
+    f1, f2 = he // 3, jnp.maximum(model.twin0[he], 0) // 3
+    t2 = jnp.where(model.interior, tension[f2], 0.0)
+    tip = (on_crack[o] | on_crack[tt]).astype(state.x.dtype)
+    load = (tension[f1] + t2) * (1.0 + F.kappa * tip)
+    base = jnp.where(model.defect, F.defect_bond, F.bond)
+    bond = jnp.maximum(0.0, base - F.bond_decay * t) * 2.0 * model.edge_length
+    both = state.separated[o] & state.separated[tt]
+    return load, bond, both
+
+
+def _tear(model, state, t):
+    for _ in range(model.cascade_iterations):
+        load, bond, both = edge_load(model, state, t)
+        new = model.interior & ~state.torn & both & (load > bond)
+        state = dataclasses.replace(state, torn=state.torn | new,
+                                    t_torn=jnp.where(new, state.step, state.t_torn))
+    return state
+
+
+def _fragments(model, state):
+    """Label of each face's fragment: faces joined through untorn interior edges."""
+    twin = twin_now(model, state)
+    F = state.faces.shape[0]
+    nb = jnp.where(twin >= 0, twin // 3, jnp.arange(3 * F) // 3).reshape(F, 3)
+    big = jnp.iinfo(jnp.int32).max
+    label0 = jnp.where(state.removed, big, jnp.arange(F, dtype=jnp.int32))
+
+    def body(c):
+        label, _ = c
+        new = jnp.minimum(label, jnp.where(state.removed, big, label[nb].min(axis=1)))
+        new = jnp.where(state.removed, big, new)
+        return new, jnp.any(new != label)
+
+    label, _ = jax.lax.while_loop(lambda c: c[1], body, (label0, jnp.asarray(True)))
+    return label
+
+
+def _flake(model, state):
+    torn_he = state.torn[model.he_edge] | (model.twin0 < 0)
+    flake = ~state.removed & torn_he.reshape(-1, 3).all(axis=1)
+    if model.region_flaking:
+        F = state.faces.shape[0]
+        label = jnp.minimum(_fragments(model, state), F - 1)
+        face_sep = state.separated[state.faces].all(axis=1) | state.removed
+        all_sep = jax.ops.segment_min(face_sep.astype(jnp.int32), label, F) > 0
+        cracked = (state.torn[model.he_edge].reshape(-1, 3).any(axis=1)) & ~state.removed
+        loose = jax.ops.segment_max(cracked.astype(jnp.int32), label, F) > 0
+        flake = flake | (~state.removed & all_sep[label] & loose[label])
+    return dataclasses.replace(state, removed=state.removed | flake,
+                               t_removed=jnp.where(flake, state.step, state.t_removed))
+
+
+def _corner_groups(model, state):
+    """Group label of every corner: corners of one slot joined through untorn edges, by
+    min-label propagation around the vertex (converges within the max valence)."""
+    H = model.twin0.shape[0]
+    h = jnp.arange(H, dtype=jnp.int32)
+    big = jnp.int32(H)
+    cut = state.torn[model.he_edge] | (model.twin0 < 0)
+    prev = prev_half_edge(h)
+    back = jnp.where(cut[prev], H, model.twin0[prev])          # corner across incoming edge
+    fwd = jnp.where(cut, H, next_half_edge(jnp.maximum(model.twin0, 0)))  # across outgoing
+    alive = ~state.removed[h // 3]
+    label = jnp.where(alive, h, big)
+
+    def body(_, label):
+        lp = jnp.concatenate([label, jnp.full((1,), big, jnp.int32)])
+        return jnp.where(alive, jnp.minimum(label, jnp.minimum(lp[back], lp[fwd])), big)
+
+    return jax.lax.fori_loop(0, state.vert_he.shape[1], body, label), alive
+
+
+def _split(model, state):
+    """Give every extra corner group around a slot its own new slot (DESIGN: topology updates)."""
+    H = model.twin0.shape[0]
+    S = state.n_slots
+    h = jnp.arange(H, dtype=jnp.int32)
+    label, alive = _corner_groups(model, state)
+    slot = state.faces.reshape(-1)
+    main = jax.ops.segment_min(jnp.where(alive, label, H), slot, S)
+    keeps = ~alive | (label == main[slot])
+    leader = alive & (label == h) & ~keeps
+    rank = jnp.cumsum(leader.astype(jnp.int32)) - 1
+    n_new = leader.sum(dtype=jnp.int32)
+    new_id = jnp.where(leader, state.n_live + rank, S)        # S: dropped by scatters
+    overflow = state.overflow | (state.n_live + n_new > S)
+    new_slot = jnp.where(keeps, slot, new_id[jnp.minimum(label, H - 1)])
+    src = jnp.where(leader, slot, 0)
+    copy = lambda a: a.at[new_id].set(a[src], mode="drop")  # noqa: E731
+    live = state.live.at[new_id].set(True, mode="drop")
+    faces = new_slot.reshape(-1, 3)
+    return dataclasses.replace(
+        state, x=copy(state.x), v=copy(state.v), rest_x=copy(state.rest_x),
+        rest_normal=copy(state.rest_normal), adhesion0=copy(state.adhesion0),
+        vertex=copy(state.vertex), separated=copy(state.separated),
+        t_separated=copy(state.t_separated), live=live,
+        n_live=jnp.minimum(state.n_live + n_new, S), faces=faces,
+        vert_he=_vertex_table(faces, S, state.vert_he.shape[1]), overflow=overflow)
+
+
+def _vertex_table(faces, n_slots, max_valence):
+    """(S, K) corners of each slot, padded with H: rebuilt after splits."""
+    flat = faces.reshape(-1)
+    H = flat.shape[0]
+    order = jnp.argsort(flat, stable=True).astype(jnp.int32)
+    sorted_slot = flat[order]
+    counts = jnp.zeros(n_slots + 1, jnp.int32).at[flat].add(1, mode="drop")
+    start = jnp.cumsum(counts) - counts
+    rank = jnp.arange(H, dtype=jnp.int32) - start[sorted_slot]
+    table = jnp.full((n_slots, max_valence), H, jnp.int32)
+    return table.at[sorted_slot, rank].set(order, mode="drop")
+
+
+def _bend(model, state):
+    bstate = pbd.BendState(x=state.x, v=state.v, free=state.separated & state.live,
+                           faces=state.faces, twin=twin_now(model, state),
+                           vert_he=state.vert_he, face_alive=~state.removed)
+    bmodel = dataclasses.replace(model.bend, rest_x=state.rest_x, rest_normal=state.rest_normal)
+    out = jax.lax.cond(jnp.any(bstate.free), pbd.step, lambda m, s: s, bmodel, bstate)
+    return dataclasses.replace(state, x=out.x, v=out.v)
+
+
+def step(model: FilmModel, state: FilmState) -> FilmState:
+    """One step: separation, tearing, flaking, vertex splits, then the bend simulation."""
+    t = state.step.astype(state.x.dtype) * model.forces.dt
+    torn_before = state.torn
+    state = _separate(model, state, t)
+    state = _tear(model, state, t)
+    state = _flake(model, state)
+    state = jax.lax.cond(jnp.any(state.torn != torn_before), _split, lambda m, s: s,
+                         model, state)
+    if model.with_pbd:
+        state = _bend(model, state)
+    return dataclasses.replace(state, step=state.step + 1)
+
+
+def observables(model: FilmModel, state: FilmState) -> dict:
+    """Crack density (torn interior edge length per film area, world units and per mean edge
+    length), separated and flaked area fractions."""
+    area = model.face_area_world
+    total = area.sum()
+    torn_len = jnp.where(state.torn & model.interior, model.edge_length_world, 0.0).sum()
+    face_sep = state.separated[state.faces].all(axis=1)
+    mean_edge = model.edge_length_world.mean()
+    return {
+        "crack_density": torn_len / total,
+        "crack_density_per_edge": torn_len / total * mean_edge,
+        "separated_fraction": jnp.where(face_sep | state.removed, area, 0.0).sum() / total,
+        "flaked_fraction": jnp.where(state.removed, area, 0.0).sum() / total,
+    }
+
+
+def fragment_count(model: FilmModel, state: FilmState) -> int:
+    """Number of pieces of remaining film (host side)."""
+    import scipy.sparse
+    import scipy.sparse.csgraph
+
+    twin = np.asarray(twin_now(model, state))
+    removed = np.asarray(state.removed)
+    F = removed.shape[0]
+    h = np.flatnonzero(twin >= 0)
+    keep = ~removed[h // 3] & ~removed[twin[h] // 3]
+    g = scipy.sparse.coo_matrix((np.ones(keep.sum()), (h[keep] // 3, twin[h][keep] // 3)),
+                                shape=(F, F))
+    _, lab = scipy.sparse.csgraph.connected_components(g, directed=False)
+    return int(np.unique(lab[~removed]).size)
+
+
+def build(mesh_vertices, mesh_faces, params: Params = Params(), seed: int = 0,
+          split_budget: int | None = None, **kw):
+    """Topology with a split budget, model and initial state for a mesh."""
+    topo = build_topology(mesh_vertices, mesh_faces, split_budget=split_budget)
+    return topo, *init(topo, mesh_vertices, params, seed, **kw)

@@ -1,0 +1,115 @@
+"""Parameters of the film-ageing model (DESIGN section 2), with units and validated ranges.
+
+Lengths are in units of the mesh's mean edge length, areas in units of its mean face area, so
+the same parameters mean the same thing at any mesh resolution. Time is ``step * dt``; rates
+are per unit time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+
+from .errors import JaxfilmError
+
+
+class ParameterError(JaxfilmError, ValueError):
+    """A parameter is out of range, of the wrong type, or unknown."""
+
+
+def _p(default, lo, hi, doc, *, lo_open=False, hi_open=False, kind=float):
+    return dataclasses.field(default=default, metadata={
+        "range": (lo, hi, lo_open, hi_open), "doc": doc, "kind": kind})
+
+
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """Model parameters. Every field has a documented unit and a validated range."""
+
+    # adhesion A_v(t) = adhesion * (1 + noise_amplitude * N(x_v)) - adhesion_decay * t
+    adhesion: float = _p(1.0, 0.0, 1e6, "mean adhesion a0 (force)", lo_open=True)
+    adhesion_decay: float = _p(0.0025, 0.0, 1e3, "adhesion loss r_A per unit time")
+    noise_amplitude: float = _p(1.5, 0.0, 100.0, "relative adhesion variation a_amp")
+    noise_size: float = _p(1 / 3, 0.0, 1e3, "noise feature size, fraction of the mesh extent",
+                           lo_open=True)
+    noise_octaves: int = _p(3, 1, 12, "fractal octaves", kind=int)
+    noise_persistence: float = _p(0.5, 0.0, 1.0, "amplitude ratio between octaves")
+    noise_lacunarity: float = _p(2.0, 1.0, 16.0, "frequency ratio between octaves")
+    # lift per face around a vertex: L(t) = lift + lift_rate * t
+    lift: float = _p(0.15, 0.0, 1e6, "lift L per half-edge on its opposite vertex (force)")
+    lift_rate: float = _p(0.0, -1e3, 1e3, "lift growth r_L per unit time")
+    # face tension T_f(t) = (tension + tension_growth * t) * area_f / mean area * relief_f
+    tension: float = _p(0.3, 0.0, 1e6, "tension tau0 per mean face area")
+    tension_growth: float = _p(0.0015, 0.0, 1e3, "tension growth r_T per unit time")
+    # edge bond B_e(t) = max(0, bond - bond_decay * t) * 2 * len_e / mean edge length
+    bond: float = _p(1.0, 0.0, 1e6, "bond strength beta0 per mean edge length")
+    bond_decay: float = _p(0.0003, 0.0, 1e3, "bond loss r_B per unit time")
+    defect_rate: float = _p(0.01, 0.0, 1.0, "fraction of edges that are material defects")
+    defect_bond: float = _p(0.05, 0.0, 1e6, "bond strength of a defect edge")
+    kappa: float = _p(0.8, 0.0, 100.0, "stress concentration at crack tips")
+    rho: float = _p(1.0, 0.0, 3.0, "tension relief per torn half-edge of a face (x 1/3)")
+    cascade_iterations: int = _p(1, 1, 1000, "tearing rounds per step", kind=int)
+    region_flaking: bool = dataclasses.field(default=False, metadata={
+        "doc": "remove whole separated fragments cut loose by cracks", "kind": bool})
+    # bend simulation
+    phi0: float = _p(0.8 * math.pi, 0.0, 2 * math.pi, "target dihedral angle (rad); < pi "
+                     "curls away from the metal", lo_open=True, hi_open=True)
+    stiffness_length: float = _p(1.0, 0.0, 1.0, "length stiffness", lo_open=True)
+    stiffness_bend: float = _p(0.5, 0.0, 1.0, "bending stiffness", lo_open=True)
+    dt: float = _p(1.0, 0.0, 1e6, "time per step", lo_open=True)
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            kind = f.metadata["kind"]
+            if kind is bool:
+                if not isinstance(v, bool):
+                    raise ParameterError(f"{f.name} must be true or false, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ParameterError(f"{f.name} must be a number, got {v!r}")
+            if kind is int and int(v) != v:
+                raise ParameterError(f"{f.name} must be a whole number, got {v!r}")
+            if not math.isfinite(v):
+                raise ParameterError(f"{f.name} must be finite, got {v!r}")
+            lo, hi, lo_open, hi_open = f.metadata["range"]
+            if v < lo or v > hi or (lo_open and v == lo) or (hi_open and v == hi):
+                lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
+                raise ParameterError(
+                    f"{f.name} = {v!r} is out of range {lb}{lo}, {hi}{rb}: {f.metadata['doc']}")
+
+    def replace(self, **changes) -> "Params":
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ParameterError(f"unknown parameters: {', '.join(sorted(unknown))}; known: "
+                                 f"{', '.join(f.name for f in dataclasses.fields(self))}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike) -> "Params":
+        """Parameters from a TOML file: top-level keys (or a ``[params]`` table) override the
+        defaults."""
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ParameterError(f"{path}: no such parameters file") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+        data = data.get("params", data)
+        return cls().replace(**data)
+
+    @classmethod
+    def describe(cls) -> str:
+        """A table of every parameter: default, range and meaning."""
+        rows = []
+        for f in dataclasses.fields(cls):
+            rng = f.metadata.get("range")
+            r = "true/false" if rng is None else f"{rng[0]} .. {rng[1]}"
+            rows.append(f"{f.name:20s} {str(f.default):>22s}  {r:>18s}  {f.metadata['doc']}")
+        return "\n".join(rows)
