@@ -42,7 +42,7 @@ class Params:
     lift_rate: float = _p(0.0, -1e3, 1e3, "lift growth r_L per unit time")
     # face tension T_f(t) = (tension + tension_growth * t) * area_f / mean area * relief_f
     tension: float = _p(0.3, 0.0, 1e6, "tension tau0 per mean face area")
-    tension_growth: float = _p(0.0015, 0.0, 1e3, "tension growth r_T per unit time")
+    tension_growth: float = _p(0.0011, 0.0, 1e3, "tension growth r_T per unit time")
     # edge bond B_e(t) = max(0, bond - bond_decay * t) * 2 * len_e / mean edge length
     bond: float = _p(1.0, 0.0, 1e6, "bond strength beta0 per mean edge length")
     bond_decay: float = _p(0.0003, 0.0, 1e3, "bond loss r_B per unit time")
