@@ -223,9 +223,11 @@ def twin_now(model: FilmModel, state: FilmState):
 
 
 def _corner_sum(vert_he, values):
-    """Per slot, the sum of a per-corner (H,) array over the slot's corners."""
+    """Per slot, the sum of a per-corner (H,) array over the slot's corners (one 1-D gather
+    per table column: much faster on CPU than a 2-D gather)."""
     padded = jnp.concatenate([values, jnp.zeros((1,), values.dtype)])
-    return padded[vert_he].sum(axis=1)
+    table = vert_he.T
+    return sum(padded[table[j]] for j in range(table.shape[0]))
 
 
 def _separate(model, state, t):
