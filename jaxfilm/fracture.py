@@ -353,20 +353,24 @@ def _split(model, state):
         vertex=copy(state.vertex), separated=copy(state.separated),
         t_separated=copy(state.t_separated), live=live,
         n_live=jnp.minimum(state.n_live + n_new, S), faces=faces,
-        vert_he=_vertex_table(faces, S, state.vert_he.shape[1]), overflow=overflow)
+        vert_he=_vertex_table(state.vert_he, faces, S), overflow=overflow)
 
 
-def _vertex_table(faces, n_slots, max_valence):
-    """(S, K) corners of each slot, padded with H: rebuilt after splits."""
+def _vertex_table(vert_he, faces, n_slots):
+    """The (S, K) corner table after splits, padded with H. Corners only move from a slot to
+    its copies, so every corner is found in its old row: each entry goes to its new slot's row,
+    at its rank among the entries of that row bound for the same slot (no sort needed)."""
     flat = faces.reshape(-1)
     H = flat.shape[0]
-    order = jnp.argsort(flat, stable=True).astype(jnp.int32)
-    sorted_slot = flat[order]
-    counts = jnp.zeros(n_slots + 1, jnp.int32).at[flat].add(1, mode="drop")
-    start = jnp.cumsum(counts) - counts
-    rank = jnp.arange(H, dtype=jnp.int32) - start[sorted_slot]
-    table = jnp.full((n_slots, max_valence), H, jnp.int32)
-    return table.at[sorted_slot, rank].set(order, mode="drop")
+    K = vert_he.shape[1]
+    valid = vert_he < H
+    dest = jnp.where(valid, jnp.concatenate([flat, jnp.full((1,), n_slots, flat.dtype)])[
+        jnp.minimum(vert_he, H)], n_slots)
+    earlier = jnp.tril(jnp.ones((K, K), bool), -1)              # [k, k'] = k' < k
+    same = dest[:, :, None] == dest[:, None, :]
+    rank = (same & earlier[None]).sum(axis=2)
+    table = jnp.full((n_slots, K), H, jnp.int32)
+    return table.at[dest, rank].set(vert_he, mode="drop")
 
 
 def _bend(model, state):

@@ -25,6 +25,7 @@ pair with ``n1 + n2 = 0``) are skipped for that iteration, never turned into NaN
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -283,9 +284,39 @@ def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+def _sub(a, b):
+    return [a[i] - b[i] for i in range(3)]
+
+
 def _cross(a, b):
-    return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                      a[0] * b[1] - a[1] * b[0]])
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+# minimax coefficients of atan(a) / a as a polynomial in a^2 on [0, 1] (float32 error 1e-7)
+_ATAN = (0.9999998807907104, -0.33332598209381104, 0.19985906779766083, -0.14161229133605957,
+         0.10498946160078049, -0.07234857231378555, 0.03978122025728226, -0.014401355758309364,
+         0.0024567239452153444)
+
+
+def _atan2(y, x):
+    """``arctan2``; in float32 a polynomial, since XLA's CPU atan2 costs about 20 ns per
+    element (the polynomial well under 1)."""
+    if y.dtype != jnp.float32:
+        return jnp.arctan2(y, x)
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    swap = ay > ax
+    num, den = jnp.where(swap, ax, ay), jnp.where(swap, ay, ax)
+    ok = den > 0
+    a = jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+    s = a * a
+    p = _ATAN[-1]
+    for coef in _ATAN[-2::-1]:
+        p = p * s + coef
+    r = a * p
+    r = jnp.where(swap, np.pi / 2 - r, r)
+    r = jnp.where(jnp.signbit(x), np.pi - r, r)
+    return jnp.where(jnp.signbit(y), -r, r)
+
 
 
 def _safe_norm(v, tiny):
@@ -319,7 +350,7 @@ def _face_frame(po, pt, pq, tiny):
     le = jnp.sqrt(jnp.where(okl, l2, 1.0))
     ok = okl & okh
     inv_h = jnp.where(ok, 1.0 / jnp.where(ok, h3, 1.0), 0.0)
-    nf = _cross(e, qp) * (inv_h / le)
+    nf = jnp.stack(_cross(e, qp)) * (inv_h / le)
     d = qp * inv_h
     return nf, d, h3, s, ok
 
@@ -399,7 +430,7 @@ def _gather_vertex_sums(corner, count, vert_he):
 
 def _jacobi_plan(model, state, w, on_len, on_bend, opp):
     """Loop-invariant arrays of the Jacobi sweep, stacked over the face corner k (corner k of
-    face f is half-edge ``3 f + k``), shape (3, F); corner sums are laid out corner-major,
+    face f is half-edge ``3 f + k``), shape (3, F); flat per-corner arrays are corner-major,
     ``k F + f``.
 
     A half-edge's bending constraint and its twin's are the same constraint (same value, same
@@ -408,13 +439,13 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp):
     active constraints at each vertex, counted once here."""
     H = opp.shape[0]
     F = H // 3
+    has_twin = state.twin >= 0
     tw = jnp.maximum(state.twin, 0)
     per = lambda a: a.reshape(F, 3).T  # noqa: E731
     roll = lambda a, r: jnp.roll(a, -r, axis=0)  # noqa: E731
     vert = per(state.faces.reshape(-1))
-    far = per(opp[tw])  # the tip of the twin's face
     on_l = per(on_len)
-    on_b = per(on_bend + jnp.where(state.twin >= 0, on_bend[tw], 0.0))
+    on_b = per(on_bend + jnp.where(has_twin, on_bend[tw], 0.0))
     # corner c: origin of half-edge c, target of half-edge c - 1, tip of half-edge c + 1
     count = on_l + 0.5 * on_b + roll(on_l + 0.5 * on_b, -1) + roll(on_b, 1)
     vert_he = jnp.where(state.vert_he < H, (state.vert_he % 3) * F + state.vert_he // 3, H)
@@ -422,30 +453,123 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp):
                             jnp.concatenate([count.reshape(-1), jnp.zeros((1,), count.dtype)]),
                             vert_he)[1]
     return {
-        "vert": vert, "far": far, "w": w[vert], "w_far": w[far],
+        "vert": vert, "w": w[vert], "w_far": per(w[opp[tw]]),
+        "twin": per((tw % 3) * F + tw // 3), "twin_face": per(tw // 3),
         "rest": per(model.rest_length), "phi0": per(model.phi0),
         "on_len": on_l, "on_bend": on_b, "vert_he": vert_he,
         "scale": model.settings.relaxation / jnp.maximum(n, 1.0),
+        "active": (jnp.sum(on_l) + jnp.sum(on_b)) > 0,
     }
+
+
+def _staged(active, f, *args):
+    """``f(*args)``, as its own computation on CPU: ``active`` must be False only where the
+    results would be zero anyway (no active constraint).
+
+    XLA CPU fuses every cheap producer into each of its consumers and re-evaluates it per output
+    element; a chain feeding the nine components of three corner sums costs nine times over
+    (measured: the Jacobi sweep about 3x slower). The operands and results of a ``lax.cond``
+    are materialised, so each stage's work is done once."""
+    if jax.default_backend() != "cpu":
+        return f(*args)
+    zeros = lambda *a: jax.tree_util.tree_map(  # noqa: E731
+        lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(f, *a))
+    return jax.lax.cond(active, f, zeros, *args)
+
+
+def _vec(a):
+    return [a[i] for i in range(3)]
+
+
+def _jacobi_geometry(tiny, vert, x):
+    """Per face corner k (lists over k of (F,) arrays, vectors as lists of components): the
+    positions ``p``, the face's unit normal ``nf``; per half-edge k (corner k -> k + 1): its
+    length ``le``, 0.5 / the face's height over it ``ih`` (0 where degenerate), the foot
+    parameter ``s`` of the tip along it, and ``okl`` (length not degenerate)."""
+    x = _vec(x)
+    p = [[c[v] for c in x] for v in vert]
+    e = [_sub(p[(k + 1) % 3], p[k]) for k in range(3)]
+    normal = _cross(e[0], e[1])
+    nn = _dot(normal, normal)
+    area2 = jnp.sqrt(jnp.where(nn > 0, nn, 1.0))
+    nf = [a / area2 for a in normal]
+    l2 = [_dot(a, a) for a in e]
+    okl = [a > tiny * tiny for a in l2]
+    le = [jnp.sqrt(jnp.where(o, a, 1.0)) for o, a in zip(okl, l2)]
+    # the height over edge k, area2 / le, must exceed tiny
+    ih = [jnp.where(o & (nn > tiny * tiny * a), 0.5 * b / area2, 0.0)
+          for o, a, b in zip(okl, l2, le)]
+    s = [jnp.where(o, -_dot(e[k - 1], e[k]) / jnp.where(o, l2[k], 1.0), 0.0)
+         for k, o in enumerate(okl)]
+    return p, nf, le, ih, s, okl
+
+
+def _jacobi_twin(plan, nf, ih, s):
+    ih_all, s_all = jnp.concatenate(ih), jnp.concatenate(s)
+    nf2 = [[c[f] for c in nf] for f in plan["twin_face"]]
+    ih2 = [ih_all[t] for t in plan["twin"]]
+    s2 = [s_all[t] for t in plan["twin"]]
+    return nf2, ih2, s2
+
+
+def _jacobi_coefficients(model, plan, geometry, twin):
+    """Scalar weights of the five vectors whose combination is each corner's correction sum:
+    the face normal, the twins' normals of the two half-edges at the corner, and the two edges.
+    Also returns the twins' normals.
+
+    With unit normals ``nf``, ``nf2`` and ``d`` the in-plane direction toward the tip,
+    ``phi = atan2(1 + nf . nf2, nf2 . d)`` (the neutral axis need not be normalised), and the
+    gradients' squared norms follow from ``nf . nf2``."""
+    p, nf, le, ih, s, okl = geometry
+    e = [_sub(p[(k + 1) % 3], p[k]) for k in range(3)]
+    nf2, ih2, s2 = twin
+    w = _vec(plan["w"])
+    mu, a, at, b, bt, sl = [], [], [], [], [], []
+    for k in range(3):
+        c = _dot(nf, nf2[k])
+        xd = (2.0 * ih[k]) * (-_dot(nf2[k], e[k - 1]) - s[k] * _dot(nf2[k], e[k]))  # nf2 . d
+        y = 1.0 + c
+        ok = (ih[k] > 0) & (ih2[k] > 0) & (y > 5e-7)  # |nf + nf2| > 1e-3, as in _half_angle
+        phi = _atan2(jnp.where(ok, y, 1.0), jnp.where(ok, xd, 0.0))
+        # gradient at the origin a nf + b nf2, at the target at nf + bt nf2
+        a.append((1.0 - s[k]) * ih[k])
+        b.append(s2[k] * ih2[k])
+        at.append(s[k] * ih[k])
+        bt.append((1.0 - s2[k]) * ih2[k])
+        wsum = (w[k] * (a[k] * a[k] + b[k] * b[k] + 2.0 * c * a[k] * b[k])
+                + w[(k + 1) % 3] * (at[k] * at[k] + bt[k] * bt[k] + 2.0 * c * at[k] * bt[k])
+                + w[k - 1] * ih[k] * ih[k] + plan["w_far"][k] * ih2[k] * ih2[k])
+        ok = ok & (wsum > 0)
+        mu.append(jnp.where(ok, (0.5 * model.stiffness_bend) * plan["on_bend"][k]
+                            * (phi - 0.5 * plan["phi0"][k]) / jnp.where(ok, wsum, 1.0), 0.0))
+        wl = w[k] + w[(k + 1) % 3]
+        ok = okl[k] & (wl > 0)
+        sl.append(jnp.where(ok, model.stiffness_length * plan["on_len"][k]
+                            * (le[k] - plan["rest"][k]) / jnp.where(ok, wl * le[k], 1.0), 0.0))
+    # corner c: origin of half-edge c, target of c - 1, tip of c + 1
+    coef = []
+    for c in range(3):
+        n, q = (c + 1) % 3, c - 1
+        coef.append([w[c] * (2.0 * mu[n] * ih[n] - mu[c] * a[c] - mu[q] * at[q]),
+                     -w[c] * mu[c] * b[c], -w[c] * mu[q] * bt[q], w[c] * sl[c], -w[c] * sl[q]])
+    return coef, nf2
 
 
 def _jacobi_corners(model, plan, x, tiny):
     """Every constraint's corrections summed per face corner, (3, H + 1) with a zero last
     column (the padding target of the vertex table)."""
-    p = [x[:, v] for v in plan["vert"]]
-    wc = plan["w"]
-    delta = [jnp.zeros_like(p[0])] * 3
-    for k in range(3):
-        o, t, q = k, (k + 1) % 3, (k + 2) % 3
-        lo, lt, okl = _length_correction(p[o], p[t], wc[o], wc[t], plan["rest"][k],
-                                         model.stiffness_length, tiny)
-        bo, bt, bq, _, okb = _bend_correction(
-            p[o], p[t], p[q], x[:, plan["far"][k]], wc[o], wc[t], wc[q], plan["w_far"][k],
-            plan["phi0"][k], model.stiffness_bend, tiny)
-        al, ab = plan["on_len"][k] * okl, 0.5 * plan["on_bend"][k] * okb
-        delta[o] = delta[o] + al * lo + ab * bo
-        delta[t] = delta[t] + al * lt + ab * bt
-        delta[q] = delta[q] + (2.0 * ab) * bq
+    active = plan["active"]
+    geometry = _staged(active, _jacobi_geometry, tiny, plan["vert"], x)
+    twin = _staged(active, functools.partial(_jacobi_twin, plan), geometry[1], geometry[3], geometry[4])
+    coef, nf2 = _staged(active, functools.partial(_jacobi_coefficients, model, plan), geometry, twin)
+    p, nf = geometry[:2]
+    e = [_sub(p[(k + 1) % 3], p[k]) for k in range(3)]
+    delta = []
+    for c in range(3):
+        q = c - 1
+        ca, cb, cc, cl, cm = coef[c]
+        delta.append(jnp.stack([ca * nf[i] + cb * nf2[c][i] + cc * nf2[q][i] + cl * e[c][i]
+                                + cm * e[q][i] for i in range(3)]))
     return jnp.concatenate(delta + [jnp.zeros((3, 1), x.dtype)], axis=1)
 
 
@@ -470,8 +594,8 @@ def _jacobi_sweeps(model, plan, x, tiny, iterations):
         x = _jacobi_apply(plan, x, corner)
         return x, _jacobi_corners(model, plan, x, tiny)
 
-    carry = (x, _jacobi_corners(model, plan, x, tiny))
-    x, corner = jax.lax.fori_loop(0, iterations - 1, body, carry)
+    carry = (x, jnp.zeros((3, plan["vert"].size + 1), x.dtype))
+    x, corner = jax.lax.fori_loop(0, iterations, body, carry)
     return _jacobi_apply(plan, x, corner)
 
 
