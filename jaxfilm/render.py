@@ -1,0 +1,111 @@
+"""Pictures of a film state: a lit, headless matplotlib rendering to PNG.
+
+The film is drawn with two-sided Lambert lighting in its vertex colours on the outside and a
+paler primer colour on its underside (so curled flakes show their back), over the bare metal
+substrate (drawn slightly inside the object, so it shows wherever the film has flaked off or
+curled away).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["render_state", "render_mesh", "PAINT", "METAL", "UNDERSIDE"]
+
+PAINT = np.array([0.25, 0.42, 0.62])      # blue-grey paint
+UNDERSIDE = np.array([0.86, 0.83, 0.74])  # primer on the back of the film
+METAL = np.array([0.55, 0.55, 0.58])      # bare steel
+
+
+def _normals(v, f):
+    p = v[f]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(ln > 0, ln, 1.0)
+
+
+def _view_dir(elev, azim):
+    e, a = np.radians(elev), np.radians(azim)
+    return np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+
+
+def render_mesh(layers, path=None, *, size=(800, 600), elev=35.0, azim=-60.0,
+                light=(0.3, -0.5, 1.0), ortho=False, background="white", zoom=1.05):
+    """Render triangle layers to a PNG (returns the RGB image as an (h, w, 3) uint8 array).
+
+    layers: list of ``(vertices (V, 3), faces (F, 3), front (F, 3) colours, back (F, 3)
+    colours)``; faces seen from behind use their back colour. Shading is two-sided Lambert.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    w, h = size
+    fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
+    fig.patch.set_facecolor(background)
+    ax = fig.add_axes([0, 0, 1, 1], projection="3d")
+    ax.set_facecolor(background)
+    if ortho:
+        ax.set_proj_type("ortho")
+    ax.view_init(elev=elev, azim=azim)
+    eye = _view_dir(elev, azim)
+    l_dir = np.asarray(light, float)
+    l_dir /= np.linalg.norm(l_dir)
+    allv = np.concatenate([np.asarray(v) for v, *_ in layers if len(v)] or [np.zeros((1, 3))])
+    polys, colours = [], []
+    for v, f, front, back in layers:
+        v = np.asarray(v, np.float64)
+        f = np.asarray(f)
+        if len(f) == 0:
+            continue
+        n = _normals(v, f)
+        facing = n @ eye >= 0
+        colour = np.where(facing[:, None], front, back)
+        shade = 0.35 + 0.65 * np.abs(n @ l_dir)
+        polys.append(v[f])
+        colours.append(np.clip(colour * shade[:, None], 0.0, 1.0))
+    if polys:
+        # one collection, so matplotlib depth-sorts every triangle against every other
+        rgb = np.concatenate(colours)
+        ax.add_collection3d(Poly3DCollection(np.concatenate(polys), facecolors=rgb,
+                                             edgecolors=rgb, linewidths=0.2))
+    lo, hi = allv.min(0), allv.max(0)
+    centre = (lo + hi) / 2
+    half = np.maximum((hi - lo) / 2, 0.05 * ((hi - lo).max() or 1.0))
+    for setter, c, r in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, half):
+        setter(c - r, c + r)
+    ax.set_box_aspect(tuple(half), zoom=zoom)
+    ax.set_axis_off()
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    if path is not None:
+        fig.savefig(path, dpi=100, facecolor=background)
+    plt.close(fig)
+    return img
+
+
+def render_state(model, state, path=None, *, vertex_colours=None, inset=0.3, **kw):
+    """Render a :class:`jaxfilm.fracture.FilmState`: the remaining film over the metal.
+
+    vertex_colours: optional (S, 3) colours of the film's outside (default: the paint colour).
+    inset: how far (in mean edge lengths) the metal is drawn inside the object's surface.
+    """
+    x = np.asarray(state.x, np.float64)
+    faces = np.asarray(state.faces)
+    removed = np.asarray(state.removed)
+    film = faces[~removed]
+    if vertex_colours is None:
+        front = np.broadcast_to(PAINT, (len(film), 3))
+    else:
+        front = np.asarray(vertex_colours, np.float64)[film].mean(axis=1)
+    back = np.broadcast_to(UNDERSIDE, (len(film), 3))
+    # the substrate: every face at its slots' rest positions, pushed inside along the normal
+    rest = np.asarray(state.rest_x, np.float64)
+    normal = np.asarray(state.rest_normal, np.float64)
+    ell = float(np.asarray(model.edge_length_world).mean())
+    metal_v = rest - inset * ell * normal
+    metal = np.broadcast_to(METAL, (len(faces), 3))
+    layers = [(metal_v, faces, metal, metal), (x, film, front, back)]
+    return render_mesh(layers, path, **kw)

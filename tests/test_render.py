@@ -1,0 +1,67 @@
+"""Rendering: size, content, and that flaked regions show bare metal."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxfilm import fracture, render
+from jaxfilm import mesh as meshmod
+from jaxfilm.params import Params
+
+
+def _plate_state(removed_left: bool):
+    m = meshmod.scene("plate", n_faces=400, seed=1)
+    topo, model, state = fracture.build(m.vertices, m.faces, Params(), seed=0, with_pbd=False)
+    centroid = m.vertices[m.faces].mean(axis=1)
+    removed = centroid[:, 0] < 0.5 if removed_left else np.zeros(len(m.faces), bool)
+    return model, dataclasses.replace(state, removed=jnp.asarray(removed))
+
+
+def _classify(img):
+    """Per pixel: 0 background, 1 metal-like, 2 paint-like (nearest reference colour)."""
+    px = img.reshape(-1, 3).astype(float) / 255
+    refs = np.stack([np.ones(3), render.METAL * 0.9, render.PAINT * 0.9])
+    d = ((px[:, None, :] - refs[None]) ** 2).sum(-1)
+    return d.argmin(1).reshape(img.shape[:2])
+
+
+def test_image_size_and_not_blank(tmp_path):
+    model, state = _plate_state(False)
+    img = render.render_state(model, state, tmp_path / "a.png", size=(320, 240))
+    assert img.shape == (240, 320, 3)
+    assert (tmp_path / "a.png").stat().st_size > 1000
+    assert img.std() > 10  # not a blank canvas
+    assert (_classify(img) == 2).mean() > 0.2
+
+
+def test_flaked_region_shows_the_metal():
+    model, state = _plate_state(True)
+    top = dict(size=(400, 400), elev=90.0, azim=-90.0, ortho=True)
+    cls = _classify(render.render_state(model, state, **top))
+    w = cls.shape[1]
+    left, right = cls[:, : w // 2], cls[:, w // 2:]
+    film_left = left[left > 0]
+    film_right = right[right > 0]
+    assert (film_left == 1).mean() > 0.9   # flaked half: bare metal
+    assert (film_right == 2).mean() > 0.9  # intact half: paint
+    intact = render.render_state(model, _plate_state(False)[1], **top)
+    assert (_classify(intact)[:, : w // 2][left > 0] == 2).mean() > 0.9
+
+
+def test_underside_colour_when_seen_from_behind():
+    model, state = _plate_state(False)
+    below = render.render_state(model, state, size=(200, 200), elev=-90.0, azim=-90.0,
+                                ortho=True, inset=-0.3)
+    px = below.reshape(-1, 3).astype(float) / 255
+    under = np.abs(px - render.UNDERSIDE * 0.9).sum(1) < 0.25
+    assert under.mean() > 0.2
+
+
+@pytest.mark.parametrize("name", ["curved_plate", "sphere"])
+def test_other_scenes_render(name):
+    m = meshmod.scene(name, n_faces=300, seed=0)
+    topo, model, state = fracture.build(m.vertices, m.faces, Params(), seed=0, with_pbd=False)
+    img = render.render_state(model, state, size=(200, 150))
+    assert img.shape == (150, 200, 3) and img.std() > 10
