@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import noise, pbd
+from . import noise, pbd, stains as stainmod
 from .params import Params
 from .topology import Topology, build_topology, next_half_edge, prev_half_edge
 
@@ -69,6 +69,7 @@ class FilmModel:
     edge_length_world, face_area_world: the same in world units.
     forces: :class:`Forces`.
     bend: :class:`jaxfilm.pbd.BendModel` (its rest arrays are taken from the state).
+    stains: :class:`jaxfilm.stains.StainParams`, or None when the run has no stains.
     cascade_iterations, region_flaking, with_pbd: static settings.
     """
 
@@ -83,6 +84,7 @@ class FilmModel:
     face_area_world: Any
     forces: Forces
     bend: pbd.BendModel
+    stains: Any = None
     cascade_iterations: int = _static(default=1)
     region_flaking: bool = _static(default=False)
     with_pbd: bool = _static(default=True)
@@ -106,6 +108,7 @@ class FilmState:
     vert_he: (S, K) int32 corners (half-edges) of each slot, padded with H.
     t_separated: (S,), t_torn: (E,), t_removed: (F,) int32 step it happened, -1 never.
     overflow: () bool the split budget ran out (results after it are invalid).
+    rust, dust: (S,) stain amounts, or None when the run has no stains.
     """
 
     step: Any
@@ -126,6 +129,8 @@ class FilmState:
     t_torn: Any
     t_removed: Any
     overflow: Any
+    rust: Any = None
+    dust: Any = None
 
     @property
     def n_slots(self) -> int:
@@ -152,8 +157,11 @@ def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarra
 
 def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: int = 0, *,
          settings: pbd.SolverSettings = pbd.SolverSettings(), with_pbd: bool = True,
+         stains: stainmod.StainParams | None = None,
          dtype=jnp.float32) -> tuple[FilmModel, FilmState]:
-    """Model and intact initial state for a mesh (its topology built with a split budget)."""
+    """Model and intact initial state for a mesh (its topology built with a split budget).
+
+    ``stains`` (from :func:`jaxfilm.stains.make_params`) switches rust and dust on."""
     H, E, F, S = topo.n_half_edges, topo.n_edges, topo.n_faces, topo.n_vert_slots
     V = topo.n_verts
     twin0 = np.asarray(topo.twin)
@@ -175,7 +183,8 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         edge_length=f(np.asarray(topo.rest_edge_length) / topo.mean_edge_length),
         face_area=f(np.asarray(topo.rest_face_area) / topo.mean_face_area),
         edge_length_world=f(topo.rest_edge_length), face_area_world=f(topo.rest_face_area),
-        forces=forces, bend=bend, cascade_iterations=int(params.cascade_iterations),
+        forces=forces, bend=bend, stains=stains,
+        cascade_iterations=int(params.cascade_iterations),
         region_flaking=bool(params.region_flaking), with_pbd=with_pbd)
     a0 = np.zeros(S)
     a0[:V] = adhesion_field(vertices, params, seed)
@@ -188,7 +197,9 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         separated=jnp.zeros(S, bool), faces=bstate.faces, torn=jnp.zeros(E, bool),
         removed=jnp.zeros(F, bool), vert_he=bstate.vert_he,
         t_separated=jnp.full(S, NEVER, jnp.int32), t_torn=jnp.full(E, NEVER, jnp.int32),
-        t_removed=jnp.full(F, NEVER, jnp.int32), overflow=jnp.asarray(False))
+        t_removed=jnp.full(F, NEVER, jnp.int32), overflow=jnp.asarray(False),
+        rust=None if stains is None else jnp.zeros(S, dtype),
+        dust=None if stains is None else jnp.zeros(S, dtype))
     del H
     return model, state
 
@@ -210,7 +221,9 @@ def grow(state: FilmState, n_slots: int) -> FilmState:
         rest_normal=p(state.rest_normal, 0), adhesion0=p(state.adhesion0, 0),
         vertex=p(state.vertex, -1), live=p(state.live, False),
         separated=p(state.separated, False), vert_he=p(state.vert_he, H),
-        t_separated=p(state.t_separated, NEVER), overflow=jnp.asarray(False))
+        t_separated=p(state.t_separated, NEVER), overflow=jnp.asarray(False),
+        rust=None if state.rust is None else p(state.rust, 0),
+        dust=None if state.dust is None else p(state.dust, 0))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -352,6 +365,8 @@ def _split(model, state):
         rest_normal=copy(state.rest_normal), adhesion0=copy(state.adhesion0),
         vertex=copy(state.vertex), separated=copy(state.separated),
         t_separated=copy(state.t_separated), live=live,
+        rust=None if state.rust is None else copy(state.rust),
+        dust=None if state.dust is None else copy(state.dust),
         n_live=jnp.minimum(state.n_live + n_new, S), faces=faces,
         vert_he=_vertex_table(state.vert_he, faces, S), overflow=overflow)
 
@@ -393,7 +408,21 @@ def step(model: FilmModel, state: FilmState) -> FilmState:
                          model, state)
     if model.with_pbd:
         state = _bend(model, state)
+    if model.stains is not None:
+        state = _stain(model, state)
     return dataclasses.replace(state, step=state.step + 1)
+
+
+def _stain(model, state):
+    sp = model.stains
+    ell = model.edge_length_world.mean()
+    dt = model.forces.dt
+    alive = ~state.removed
+    torn_he = state.torn[model.he_edge]
+    rust = stainmod.rust_step(state.x, state.faces, alive, torn_he, state.separated, state.rust,
+                              sp, ell, dt)
+    dust = state.dust + dt * stainmod.dust_rate(state.x, state.faces, alive, sp, ell)
+    return dataclasses.replace(state, rust=rust, dust=dust)
 
 
 def observables(model: FilmModel, state: FilmState) -> dict:
