@@ -243,45 +243,57 @@ def _corner_sum(vert_he, values):
     return sum(padded[table[j]] for j in range(table.shape[0]))
 
 
+# The force laws below take degrees in [0, 1] (the hard model passes 0/1, the relaxed model of
+# :mod:`jaxfilm.relaxed` soft values), so both models share them.
+
+
+def separation_margin(forces: Forces, adhesion0, n_alive, t):
+    """``L(t) * (alive faces around v) - A_v(t)``: a vertex separates where this is > 0."""
+    lift = (forces.lift + forces.lift_rate * t) * n_alive
+    return lift - (adhesion0 - forces.adhesion_decay * t)
+
+
+def edge_load(model: FilmModel, torn, removed, vert_he, faces, t):
+    """Per edge: tearing load S_e and bond B_e at time t (DESIGN section 2).
+
+    torn: (E,) and removed: (F,) degrees in [0, 1]; vert_he, faces: the current corner table
+    and face corners."""
+    F = model.forces
+    H = model.twin0.shape[0]
+    h = jnp.arange(H)
+    torn_he = torn[model.he_edge] * model.interior[model.he_edge]
+    k_f = torn_he.reshape(-1, 3).sum(axis=1)
+    relief = 1.0 - F.rho * k_f / 3.0
+    tension = (F.tension + F.tension_growth * t) * model.face_area * relief * (1.0 - removed)
+    on_crack = jnp.minimum(1.0, _corner_sum(vert_he, torn_he + torn_he[prev_half_edge(h)]))
+    he = model.edge_he
+    flat = faces.reshape(-1)
+    o, tt = flat[he], flat[next_half_edge(he)]
+    f1, f2 = he // 3, jnp.maximum(model.twin0[he], 0) // 3
+    t2 = jnp.where(model.interior, tension[f2], 0.0)
+    tip = 1.0 - (1.0 - on_crack[o]) * (1.0 - on_crack[tt])
+    load = (tension[f1] + t2) * (1.0 + F.kappa * tip)
+    base = jnp.where(model.defect, F.defect_bond, F.bond)
+    bond = jnp.maximum(0.0, base - F.bond_decay * t) * 2.0 * model.edge_length
+    return load, bond, (o, tt)
+
+
 def _separate(model, state, t):
     H = model.twin0.shape[0]
     alive_corner = (~state.removed)[jnp.arange(H) // 3].astype(state.x.dtype)
     n_alive = _corner_sum(state.vert_he, alive_corner)
-    F = model.forces
-    lift = (F.lift + F.lift_rate * t) * n_alive
-    adhesion = state.adhesion0 - F.adhesion_decay * t
-    new = state.live & ~state.separated & (lift > adhesion)
+    margin = separation_margin(model.forces, state.adhesion0, n_alive, t)
+    new = state.live & ~state.separated & (margin > 0)
     return dataclasses.replace(state, separated=state.separated | new,
                                t_separated=jnp.where(new, state.step, state.t_separated))
 
 
-def edge_load(model: FilmModel, state: FilmState, t):
-    """Per edge: tearing load S_e and bond B_e at time t (DESIGN section 2)."""
-    F = model.forces
-    H = model.twin0.shape[0]
-    h = jnp.arange(H)
-    torn_he = state.torn[model.he_edge] & model.interior[model.he_edge]
-    k_f = torn_he.reshape(-1, 3).sum(axis=1).astype(state.x.dtype)
-    relief = 1.0 - F.rho * k_f / 3.0
-    tension = (F.tension + F.tension_growth * t) * model.face_area * relief * (~state.removed)
-    on_crack = _corner_sum(state.vert_he, (torn_he | torn_he[prev_half_edge(h)])
-                           .astype(state.x.dtype)) > 0
-    he = model.edge_he
-    flat = state.faces.reshape(-1)
-    o, tt = flat[he], flat[next_half_edge(he)]
-    f1, f2 = he // 3, jnp.maximum(model.twin0[he], 0) // 3
-    t2 = jnp.where(model.interior, tension[f2], 0.0)
-    tip = (on_crack[o] | on_crack[tt]).astype(state.x.dtype)
-    load = (tension[f1] + t2) * (1.0 + F.kappa * tip)
-    base = jnp.where(model.defect, F.defect_bond, F.bond)
-    bond = jnp.maximum(0.0, base - F.bond_decay * t) * 2.0 * model.edge_length
-    both = state.separated[o] & state.separated[tt]
-    return load, bond, both
-
-
 def _tear(model, state, t):
+    dt = state.x.dtype
     for _ in range(model.cascade_iterations):
-        load, bond, both = edge_load(model, state, t)
+        load, bond, (o, tt) = edge_load(model, state.torn.astype(dt), state.removed.astype(dt),
+                                        state.vert_he, state.faces, t)
+        both = state.separated[o] & state.separated[tt]
         new = model.interior & ~state.torn & both & (load > bond)
         state = dataclasses.replace(state, torn=state.torn | new,
                                     t_torn=jnp.where(new, state.step, state.t_torn))
