@@ -1,0 +1,281 @@
+"""Fit model parameters to a target look: crack density, separated and flaked fractions.
+
+The loss is a weighted squared log-error between targets and the relaxed model's expected
+observables (mean over a batch of seeds, run with ``vmap`` and sharded across all JAX devices);
+parameters are kept in their bounds by a sigmoid reparametrisation; the temperature falls
+geometrically during the fit; the result is checked with the hard model on fresh seeds.
+Only fracture runs: no bend simulation, no stains.
+
+Status: experimental. The gradients are exact (tested against finite differences) over short
+horizons, but over hundreds of steps the tear recursion (each tear raises its neighbours' loads)
+makes them explode at low temperature while the relaxed model still deviates from the hard one
+at moderate temperature, so fits of 300-step targets do not yet converge. See the fitting issue.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import fracture, relaxed
+from . import mesh as meshmod
+from .errors import JaxfilmError
+from .params import Params
+
+__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "fit", "random_search", "hard_check"]
+
+# fitting bounds (narrower than the validity ranges: where the look changes)
+BOUNDS = {
+    "noise_amplitude": (0.0, 3.0), "noise_size": (0.05, 2.0), "noise_persistence": (0.1, 0.9),
+    "adhesion": (0.2, 3.0), "adhesion_decay": (0.0, 0.02), "lift": (0.02, 0.5),
+    "tension": (0.05, 1.0), "tension_growth": (1e-4, 0.01), "bond_decay": (0.0, 0.004),
+    "kappa": (0.0, 3.0), "rho": (0.0, 3.0),
+}
+QUANTITIES = ("crack_density_per_edge", "separated_fraction", "flaked_fraction")
+FORCE_NAMES = ("lift", "lift_rate", "adhesion_decay", "tension", "tension_growth", "bond",
+               "bond_decay", "defect_bond", "kappa", "rho", "dt")
+
+
+class FitError(JaxfilmError, ValueError):
+    """Targets that no parameters can reach, or a bad fitting request."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """What the film should look like after ``step`` steps (None: not constrained).
+
+    crack_density_per_edge: torn edge length per film area, times the mean edge length.
+    separated_fraction, flaked_fraction: area fractions in [0, 1].
+    """
+
+    step: int
+    crack_density_per_edge: float | None = None
+    separated_fraction: float | None = None
+    flaked_fraction: float | None = None
+
+    def values(self):
+        return {q: getattr(self, q) for q in QUANTITIES if getattr(self, q) is not None}
+
+
+@dataclasses.dataclass
+class FitResult:
+    params: Params
+    loss_history: list
+    simulations: int
+    seconds: float
+    check: dict
+
+
+def check_targets(targets, steps, max_density):
+    """Refuse targets no parameters can reach, naming why."""
+    if not targets:
+        raise FitError("give at least one target")
+    for t in targets:
+        if not (1 <= t.step <= steps):
+            raise FitError(f"target step {t.step} is outside the run (1..{steps})")
+        vals = t.values()
+        if not vals:
+            raise FitError(f"target at step {t.step} constrains nothing")
+        for q, v in vals.items():
+            if not math.isfinite(v) or v < 0:
+                raise FitError(f"{q} = {v} at step {t.step}: must be a non-negative number")
+        for q in ("separated_fraction", "flaked_fraction"):
+            if q in vals and vals[q] > 1:
+                raise FitError(f"{q} = {vals[q]} at step {t.step}: a fraction cannot exceed 1")
+        if vals.get("flaked_fraction", 0) > vals.get("separated_fraction", 1):
+            raise FitError(f"flaked fraction {vals['flaked_fraction']} exceeds separated "
+                           f"fraction {vals['separated_fraction']} at step {t.step}: only "
+                           "separated film can flake")
+        if vals.get("crack_density_per_edge", 0) > max_density:
+            raise FitError(f"crack density {vals['crack_density_per_edge']} per mean edge at "
+                           f"step {t.step} exceeds {max_density:.3f}, every edge of this mesh "
+                           "torn")
+
+
+class _Problem:
+    """Everything fixed during a fit: mesh, seeds, targets, which parameters move."""
+
+    def __init__(self, film, base: Params, names, targets, steps, seeds, weights=None,
+                 dtype=jnp.float32):
+        unknown = [n for n in names if n not in BOUNDS]
+        if unknown:
+            raise FitError(f"cannot fit {unknown}; fittable: {', '.join(BOUNDS)}")
+        self.names, self.base, self.steps = tuple(names), base, int(steps)
+        self.targets = list(targets)
+        topo, model, state = fracture.build(film.vertices, film.faces, base, seed=0,
+                                            split_budget=0, with_pbd=False, dtype=dtype)
+        self.model, self.su = model, relaxed.setup(model, state)
+        interior = np.asarray(model.interior)
+        area = np.asarray(topo.rest_face_area)
+        self.max_density = float(np.asarray(topo.rest_edge_length)[interior].sum()
+                                 / area.sum() * topo.mean_edge_length)
+        check_targets(self.targets, self.steps, self.max_density)
+        self.record = tuple(sorted({t.step for t in self.targets}))
+        self.dtype = dtype
+        self.lo = jnp.asarray([BOUNDS[n][0] for n in names], dtype)
+        self.hi = jnp.asarray([BOUNDS[n][1] for n in names], dtype)
+        self.weights = weights or {}
+        self.set_seeds(seeds)
+
+    def set_seeds(self, seeds):
+        seeds = list(seeds)
+        E = np.asarray(self.model.interior).shape[0]
+        interior = np.asarray(self.model.interior)
+        defects = np.stack([(np.random.default_rng([s, 0]).random(E) < self.base.defect_rate)
+                            & interior for s in seeds])
+        offsets = np.stack([np.random.default_rng([s, 1]).uniform(0.0, 256.0, 3) for s in seeds])
+        self.defects, self.offsets = _shard(jnp.asarray(defects)), _shard(
+            jnp.asarray(offsets, self.dtype))
+
+    # parameters <-> unconstrained vector
+    def to_u(self, params: Params):
+        p = jnp.asarray([getattr(params, n) for n in self.names], self.dtype)
+        frac = jnp.clip((p - self.lo) / (self.hi - self.lo), 1e-4, 1 - 1e-4)
+        return jnp.log(frac) - jnp.log1p(-frac)
+
+    def from_u(self, u):
+        return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(u)
+
+    def params_of(self, u) -> Params:
+        vals = np.asarray(self.from_u(u), np.float64)
+        return self.base.replace(**{n: float(v) for n, v in zip(self.names, vals)})
+
+    def predict(self, u, temperature):
+        """Expected observables at the target steps: dict of (n_steps,) arrays (seed mean)."""
+        p = dict(zip(self.names, self.from_u(u)))
+        get = lambda n: p.get(n, jnp.asarray(getattr(self.base, n), self.dtype))  # noqa: E731
+        forces = fracture.Forces(**{n: get(n) for n in FORCE_NAMES})
+
+        def one(defect, offset):
+            model = dataclasses.replace(self.model, defect=defect)
+            su = dataclasses.replace(self.su, model=model)
+            a0 = relaxed.adhesion(su.points, su.live, adhesion=get("adhesion"),
+                                  noise_amplitude=get("noise_amplitude"),
+                                  noise_size=get("noise_size"),
+                                  persistence=get("noise_persistence"), offset=offset,
+                                  octaves=int(self.base.noise_octaves),
+                                  lacunarity=self.base.noise_lacunarity)
+            _, obs = relaxed.run(su, forces, a0, self.steps, temperature, self.record,
+                                 int(self.base.cascade_iterations))
+            return obs
+
+        obs = jax.vmap(one)(self.defects, self.offsets)
+        return {k: v.mean(axis=0) for k, v in obs.items()}
+
+    def loss(self, u, temperature):
+        pred = self.predict(u, temperature)
+        total = 0.0
+        for t in self.targets:
+            i = self.record.index(t.step)
+            for q, v in t.values().items():
+                w = self.weights.get(q, 1.0)
+                total = total + w * (jnp.log(pred[q][i] + 1e-3) - jnp.log(v + 1e-3)) ** 2
+        return total
+
+
+def _shard(batch):
+    """Shard the seed axis across all devices when it divides evenly (one device: as is)."""
+    devices = jax.devices()
+    if len(devices) < 2 or batch.shape[0] % len(devices):
+        return batch
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("seeds",))
+    spec = jax.sharding.PartitionSpec("seeds", *([None] * (batch.ndim - 1)))
+    return jax.device_put(batch, jax.sharding.NamedSharding(mesh, spec))
+
+
+def _as_mesh(scene):
+    if isinstance(scene, meshmod.Mesh):
+        return scene
+    return meshmod.scene(scene)
+
+
+def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"), *,
+        base: Params = Params(), steps: int | None = None, seeds=range(4), iterations=80,
+        learning_rate=0.1, temperatures=(0.1, 0.01), weights=None, check_seeds=range(100, 104),
+        progress=False, dtype=jnp.float32) -> FitResult:
+    """Fit ``names`` so the film reaches ``targets``; then check with the hard model."""
+    film = _as_mesh(scene)
+    targets = list(targets)
+    steps = steps or max(t.step for t in targets)
+    prob = _Problem(film, base, names, targets, steps, seeds, weights, dtype)
+    u = prob.to_u(base)
+    opt = optax.adam(learning_rate)
+    state = opt.init(u)
+    grad = jax.jit(jax.value_and_grad(prob.loss))
+    t0, t1 = temperatures
+    history = []
+    start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=iterations, desc="fit", unit="it")
+    best = (np.inf, u)
+    for k in range(iterations):
+        temp = t0 * (t1 / t0) ** (k / max(iterations - 1, 1))
+        value, g = grad(u, jnp.asarray(temp, dtype))
+        value = float(value)
+        history.append(value)
+        if value < best[0] and k >= iterations // 2:
+            best = (value, u)
+        updates, state = opt.update(g, state)
+        u = optax.apply_updates(u, updates)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{value:.3g}", T=f"{temp:.3g}")
+    if bar is not None:
+        bar.close()
+    u = best[1] if np.isfinite(best[0]) else u
+    fitted = prob.params_of(u)
+    seconds = time.perf_counter() - start
+    check = hard_check(film, fitted, targets, steps, check_seeds)
+    return FitResult(params=fitted, loss_history=history,
+                     simulations=iterations * len(list(seeds)), seconds=seconds, check=check)
+
+
+def hard_check(film, params: Params, targets, steps, seeds) -> dict:
+    """The hard model at ``params`` on ``seeds``: achieved mean and spread vs each target."""
+    from .simulate import simulate
+
+    runs = [simulate(film, params, steps=steps, seed=s, save_every=steps, with_pbd=False)
+            for s in seeds]
+    report = {}
+    for t in targets:
+        for q, v in t.values().items():
+            got = np.array([r.observables[q][t.step - 1] for r in runs])
+            report[(t.step, q)] = {"target": v, "mean": float(got.mean()),
+                                   "std": float(got.std()),
+                                   "relative_error": float(abs(got.mean() - v) / max(v, 1e-9))}
+    return report
+
+
+def random_search(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"), *,
+                  base: Params = Params(), steps=None, seeds=range(4), samples=64, batch=8,
+                  temperature=0.01, seed=0, dtype=jnp.float32):
+    """Gradient-free baseline on the same loss: uniform samples in the bounds, evaluated in
+    vmapped batches. Returns (best params, best-loss history per batch, simulations, seconds)."""
+    film = _as_mesh(scene)
+    targets = list(targets)
+    steps = steps or max(t.step for t in targets)
+    prob = _Problem(film, base, names, targets, steps, seeds, None, dtype)
+    rng = np.random.default_rng(seed)
+    loss = jax.jit(jax.vmap(lambda u: prob.loss(u, jnp.asarray(temperature, dtype))))
+    best, best_u, history = np.inf, None, []
+    start = time.perf_counter()
+    for _ in range(max(1, samples // batch)):
+        frac = rng.uniform(1e-3, 1 - 1e-3, (batch, len(names)))
+        u = jnp.asarray(np.log(frac) - np.log1p(-frac), dtype)
+        values = np.asarray(loss(u))
+        i = int(np.argmin(values))
+        if values[i] < best:
+            best, best_u = float(values[i]), u[i]
+        history.append(best)
+    n_seeds = len(list(seeds))
+    return prob.params_of(best_u), history, len(history) * batch * n_seeds, \
+        time.perf_counter() - start

@@ -1,0 +1,110 @@
+"""The relaxed fracture model and the fitting problem built on it."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxfilm
+from jaxfilm import fit, fracture, relaxed
+from jaxfilm import mesh as meshmod
+
+FAST = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+
+
+def test_zero_temperature_reproduces_the_hard_model():
+    m = meshmod.scene("plate", n_faces=600, seed=1)
+    topo, model, state = fracture.build(m.vertices, m.faces, FAST, seed=3,
+                                        split_budget=3 * m.n_faces, with_pbd=False,
+                                        dtype=jnp.float64)
+    su = relaxed.setup(model, state)
+    offset = tuple(np.random.default_rng([3, 1]).uniform(0.0, 256.0, 3))
+    a0 = relaxed.adhesion(su.points, su.live, adhesion=FAST.adhesion,
+                          noise_amplitude=FAST.noise_amplitude, noise_size=FAST.noise_size,
+                          persistence=FAST.noise_persistence, offset=offset)
+    V = m.n_vertices
+    np.testing.assert_allclose(np.asarray(a0)[:V], np.asarray(state.adhesion0)[:V], rtol=1e-12)
+    n = 150
+    hard = jax.jit(lambda mo, s: jax.lax.fori_loop(0, n, lambda i, s: fracture.step(mo, s),
+                                                   s))(model, state)
+    rs, obs = jax.jit(relaxed.run, static_argnums=(3,))(su, model.forces, a0, n, 1e-9)
+    sep, torn, removed = (np.asarray(d) > 0.5 for d in rs.degrees(1e-9))
+    assert hard.torn.any() and hard.removed.any()
+    np.testing.assert_array_equal(sep[:V], np.asarray(hard.separated)[:V])
+    np.testing.assert_array_equal(torn, np.asarray(hard.torn))
+    np.testing.assert_array_equal(removed, np.asarray(hard.removed))
+    for k, v in fracture.observables(model, hard).items():
+        assert float(obs[k][0]) == pytest.approx(float(v), rel=1e-9), k
+
+
+def test_gradients_match_finite_differences_for_every_fittable_parameter():
+    film = meshmod.scene("plate", n_faces=300, seed=1)
+    steps = 20
+    targets = [fit.Target(steps, crack_density_per_edge=0.3, separated_fraction=0.6,
+                          flaked_fraction=0.01)]
+    prob = fit._Problem(film, FAST, tuple(fit.BOUNDS), targets, steps, range(2),
+                        dtype=jnp.float64)
+    u = prob.to_u(FAST)
+    temperature = 0.3
+    g = np.asarray(jax.jit(jax.grad(prob.loss))(u, temperature))
+    loss = jax.jit(prob.loss)
+    for i, name in enumerate(prob.names):
+        h = 1e-6
+        fd = (float(loss(u.at[i].add(h), temperature)) - float(loss(u.at[i].add(-h),
+                                                                     temperature))) / (2 * h)
+        assert abs(fd) > 1e-8, name  # the parameter matters at this horizon
+        assert g[i] == pytest.approx(fd, rel=1e-3, abs=1e-7), name
+
+
+def test_infeasible_targets_are_refused():
+    film = meshmod.scene("plate", n_faces=200, seed=0)
+    cases = [
+        (fit.Target(50, flaked_fraction=0.5, separated_fraction=0.3), "exceeds separated"),
+        (fit.Target(50, crack_density_per_edge=-1.0), "non-negative"),
+        (fit.Target(50, separated_fraction=1.5), "cannot exceed 1"),
+        (fit.Target(50, crack_density_per_edge=50.0), "every edge of this mesh torn"),
+        (fit.Target(500, flaked_fraction=0.1), "outside the run"),
+        (fit.Target(50), "constrains nothing"),
+    ]
+    for target, message in cases:
+        with pytest.raises(fit.FitError, match=message):
+            fit._Problem(film, FAST, ("tension_growth",), [target], 100, range(1))
+    with pytest.raises(fit.FitError, match="cannot fit"):
+        fit._Problem(film, FAST, ("wobble",), [fit.Target(50, flaked_fraction=0.1)], 100,
+                     range(1))
+
+
+_SHARDED = r"""
+import json, sys
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+import jaxfilm
+from jaxfilm import fit, mesh
+film = mesh.scene("plate", n_faces=200, seed=0)
+p = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+prob = fit._Problem(film, p, ("tension_growth", "bond_decay"),
+                    [fit.Target(30, crack_density_per_edge=0.2)], 30, range(4), dtype=jnp.float64)
+u = prob.to_u(p)
+value, grad = jax.jit(jax.value_and_grad(prob.loss))(u, 0.3)
+print(json.dumps({"devices": len(jax.devices()), "sharded": len(prob.defects.sharding.device_set),
+                  "value": float(value), "grad": [float(g) for g in grad]}))
+"""
+
+
+def _run(devices):
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+    out = subprocess.run([sys.executable, "-c", _SHARDED], env=env, capture_output=True,
+                         text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_two_device_sharded_batch_equals_one_device():
+    one, two = _run(1), _run(2)
+    assert one["devices"] == 1 and two["devices"] == 2 and two["sharded"] == 2
+    assert two["value"] == pytest.approx(one["value"], rel=1e-12)
+    np.testing.assert_allclose(two["grad"], one["grad"], rtol=1e-10)
