@@ -6,10 +6,10 @@ parameters are kept in their bounds by a sigmoid reparametrisation; the temperat
 geometrically during the fit; the result is checked with the hard model on fresh seeds.
 Only fracture runs: no bend simulation, no stains.
 
-Status: experimental. The gradients are exact (tested against finite differences) over short
-horizons, but over hundreds of steps the tear recursion (each tear raises its neighbours' loads)
-makes them explode at low temperature while the relaxed model still deviates from the hard one
-at moderate temperature, so fits of 300-step targets do not yet converge. See the fitting issue.
+Over hundreds of steps the exact gradient explodes (each tear raises its neighbours' loads, a
+recursion with gain above one), while at temperatures high enough to tame it the relaxed model
+deviates from the hard one. Fits therefore default to a gradient truncated at that coupling
+(forward values unchanged) and a temperature falling to where the relaxed model is the hard one.
 """
 
 from __future__ import annotations
@@ -102,7 +102,8 @@ class _Problem:
     """Everything fixed during a fit: mesh, seeds, targets, which parameters move."""
 
     def __init__(self, film, base: Params, names, targets, steps, seeds, weights=None,
-                 dtype=jnp.float32):
+                 dtype=jnp.float32, coupled_gradient=True):
+        self.coupled_gradient = bool(coupled_gradient)
         unknown = [n for n in names if n not in BOUNDS]
         if unknown:
             raise FitError(f"cannot fit {unknown}; fittable: {', '.join(BOUNDS)}")
@@ -162,7 +163,7 @@ class _Problem:
                                   octaves=int(self.base.noise_octaves),
                                   lacunarity=self.base.noise_lacunarity)
             _, obs = relaxed.run(su, forces, a0, self.steps, temperature, self.record,
-                                 int(self.base.cascade_iterations))
+                                 int(self.base.cascade_iterations), self.coupled_gradient)
             return obs
 
         obs = jax.vmap(one)(self.defects, self.offsets)
@@ -197,13 +198,17 @@ def _as_mesh(scene):
 
 def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"), *,
         base: Params = Params(), steps: int | None = None, seeds=range(4), iterations=80,
-        learning_rate=0.1, temperatures=(0.1, 0.01), weights=None, check_seeds=range(100, 104),
-        progress=False, dtype=jnp.float32) -> FitResult:
-    """Fit ``names`` so the film reaches ``targets``; then check with the hard model."""
+        learning_rate=0.1, temperatures=(0.01, 1e-5), weights=None, check_seeds=range(100, 104),
+        coupled_gradient=False, progress=False, dtype=jnp.float32) -> FitResult:
+    """Fit ``names`` so the film reaches ``targets``; then check with the hard model.
+
+    By default the gradient is truncated at the tear coupling (``coupled_gradient=False``, see
+    :func:`jaxfilm.relaxed.step`) and the temperature falls to 1e-5, where the relaxed forward
+    model is the hard one: the fit then matches what the hard model produces."""
     film = _as_mesh(scene)
     targets = list(targets)
     steps = steps or max(t.step for t in targets)
-    prob = _Problem(film, base, names, targets, steps, seeds, weights, dtype)
+    prob = _Problem(film, base, names, targets, steps, seeds, weights, dtype, coupled_gradient)
     u = prob.to_u(base)
     opt = optax.adam(learning_rate)
     state = opt.init(u)

@@ -77,11 +77,17 @@ def adhesion(points, live, *, adhesion, noise_amplitude, noise_size, persistence
 
 
 def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
-         cascade: int = 1) -> RelaxedState:
-    """One relaxed step at time t."""
+         cascade: int = 1, coupled_gradient: bool = True) -> RelaxedState:
+    """One relaxed step at time t.
+
+    ``coupled_gradient=False`` stops gradients through the loads that tears put on their
+    neighbours (the forward values are unchanged): a truncated gradient that stays bounded over
+    long horizons, where the exact one grows exponentially with the crack recursion."""
     m = su.model
     H = m.twin0.shape[0]
     _, torn, removed = rs.degrees(temperature)
+    if not coupled_gradient:
+        torn, removed = jax.lax.stop_gradient(torn), jax.lax.stop_gradient(removed)
     alive_corner = 1.0 - removed[jnp.arange(H) // 3]
     n_alive = _corner_sum(su.vert_he, alive_corner)
     separate = jnp.maximum(rs.separate, separation_margin(forces, adhesion0, n_alive, t))
@@ -92,6 +98,8 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
         drive = jnp.minimum(jnp.minimum(separate[o], separate[tt]), load - bond)
         tear = jnp.where(m.interior, jnp.maximum(tear, drive), -jnp.inf)
         torn = jax.nn.sigmoid(tear / temperature)
+        if not coupled_gradient:
+            torn = jax.lax.stop_gradient(torn)
     cut = jnp.where(m.twin0 < 0, jnp.inf, tear[m.he_edge]).reshape(-1, 3)
     flake = jnp.maximum(rs.flake, cut.min(axis=1))
     return RelaxedState(separate=separate, tear=tear, flake=flake)
@@ -116,7 +124,7 @@ def observables(su: Setup, rs: RelaxedState, temperature) -> dict:
 
 
 def run(su: Setup, forces: Forces, adhesion0, steps: int, temperature, record=None,
-        cascade: int = 1):
+        cascade: int = 1, coupled_gradient: bool = True):
     """``steps`` relaxed steps from the intact film; returns the final drives and the
     observables after each step in ``record`` (static tuple of step counts; default: last)."""
     record = (steps,) if record is None else tuple(record)
@@ -127,7 +135,7 @@ def run(su: Setup, forces: Forces, adhesion0, steps: int, temperature, record=No
 
     def body(rs, i):
         t = i.astype(dtype) * forces.dt
-        rs = step(su, forces, adhesion0, rs, t, temperature, cascade)
+        rs = step(su, forces, adhesion0, rs, t, temperature, cascade, coupled_gradient)
         return rs, observables(su, rs, temperature)
 
     rs, obs = jax.lax.scan(body, rs, jnp.arange(steps))

@@ -108,3 +108,20 @@ def test_two_device_sharded_batch_equals_one_device():
     assert one["devices"] == 1 and two["devices"] == 2 and two["sharded"] == 2
     assert two["value"] == pytest.approx(one["value"], rel=1e-12)
     np.testing.assert_allclose(two["grad"], one["grad"], rtol=1e-10)
+
+
+def test_fit_recovers_targets_made_by_hidden_parameters():
+    film = meshmod.scene("plate", n_faces=600, seed=1)
+    hidden = jaxfilm.Params(noise_amplitude=1.0, tension_growth=0.002, bond_decay=0.0006)
+    steps = 300
+    runs = [jaxfilm.simulate(film, hidden, steps=steps, seed=s, save_every=steps,
+                             with_pbd=False) for s in range(4)]
+    mean = lambda q, i: float(np.mean([r.observables[q][i] for r in runs]))  # noqa: E731
+    targets = [fit.Target(steps, crack_density_per_edge=mean("crack_density_per_edge", -1),
+                          flaked_fraction=mean("flaked_fraction", -1)),
+               fit.Target(200, crack_density_per_edge=mean("crack_density_per_edge", 199))]
+    result = fit.fit(film, targets, ("noise_amplitude", "tension_growth", "bond_decay"),
+                     seeds=range(4), iterations=80, check_seeds=range(100, 104))
+    assert result.loss_history[-1] < 0.1 * result.loss_history[0]
+    for key, row in result.check.items():  # the hard model on fresh seeds
+        assert row["relative_error"] < 0.10, (key, row)
