@@ -70,6 +70,7 @@ class FitResult:
     simulations: int
     seconds: float
     check: dict
+    trace: list = dataclasses.field(default_factory=list)
 
 
 def check_targets(targets, steps, max_density):
@@ -199,12 +200,15 @@ def _as_mesh(scene):
 def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"), *,
         base: Params = Params(), steps: int | None = None, seeds=range(4), iterations=80,
         learning_rate=0.1, temperatures=(0.01, 1e-5), weights=None, check_seeds=range(100, 104),
-        coupled_gradient=False, progress=False, dtype=jnp.float32) -> FitResult:
+        coupled_gradient=False, progress=False, trace_every=0,
+        dtype=jnp.float32) -> FitResult:
     """Fit ``names`` so the film reaches ``targets``; then check with the hard model.
 
     By default the gradient is truncated at the tear coupling (``coupled_gradient=False``, see
     :func:`jaxfilm.relaxed.step`) and the temperature falls to 1e-5, where the relaxed forward
-    model is the hard one: the fit then matches what the hard model produces."""
+    model is the hard one: the fit then matches what the hard model produces.
+    ``trace_every=k`` records ``(iteration, seconds, loss at the final temperature)`` every k
+    iterations (for benchmarks; the extra evaluations are not counted as simulations)."""
     film = _as_mesh(scene)
     targets = list(targets)
     steps = steps or max(t.step for t in targets)
@@ -222,7 +226,12 @@ def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"
 
         bar = tqdm(total=iterations, desc="fit", unit="it")
     best = (np.inf, u)
+    trace = []
+    final_loss = jax.jit(prob.loss) if trace_every else None
     for k in range(iterations):
+        if trace_every and k % trace_every == 0:
+            trace.append((k, time.perf_counter() - start,
+                          float(final_loss(u, jnp.asarray(t1, dtype)))))
         temp = t0 * (t1 / t0) ** (k / max(iterations - 1, 1))
         value, g = grad(u, jnp.asarray(temp, dtype))
         value = float(value)
@@ -240,8 +249,11 @@ def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"
     fitted = prob.params_of(u)
     seconds = time.perf_counter() - start
     check = hard_check(film, fitted, targets, steps, check_seeds)
+    if trace_every:
+        trace.append((iterations, seconds, float(final_loss(u, jnp.asarray(t1, dtype)))))
     return FitResult(params=fitted, loss_history=history,
-                     simulations=iterations * len(list(seeds)), seconds=seconds, check=check)
+                     simulations=iterations * len(list(seeds)), seconds=seconds, check=check,
+                     trace=trace)
 
 
 def hard_check(film, params: Params, targets, steps, seeds) -> dict:
@@ -284,3 +296,33 @@ def random_search(scene, targets, names=("noise_amplitude", "tension_growth", "b
     n_seeds = len(list(seeds))
     return prob.params_of(best_u), history, len(history) * batch * n_seeds, \
         time.perf_counter() - start
+
+
+def load_request(path) -> dict:
+    """A fitting request from TOML or JSON: ``scene``, ``steps``, ``fit`` (names), ``seeds``
+    (count), ``iterations`` and a list of ``target`` tables (``step`` plus quantities)."""
+    import json
+    import pathlib
+    import tomllib
+
+    path = pathlib.Path(path)
+    try:
+        text = path.read_bytes()
+    except FileNotFoundError:
+        raise FitError(f"{path}: no such targets file") from None
+    try:
+        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text.decode())
+    except (ValueError, tomllib.TOMLDecodeError) as exc:
+        raise FitError(f"{path}: cannot parse it ({exc})") from None
+    raw = data.get("target", data.get("targets"))
+    if not raw:
+        raise FitError(f"{path}: no [[target]] entries")
+    try:
+        targets = [Target(**t) for t in raw]
+    except TypeError as exc:
+        raise FitError(f"{path}: bad target ({exc}); keys: step, {', '.join(QUANTITIES)}") \
+            from None
+    return {"scene": data.get("scene", "plate"), "steps": data.get("steps"),
+            "names": tuple(data.get("fit", ("noise_amplitude", "tension_growth", "bond_decay"))),
+            "seeds": int(data.get("seeds", 4)), "iterations": int(data.get("iterations", 80)),
+            "targets": targets}
