@@ -125,3 +125,20 @@ def test_fit_recovers_targets_made_by_hidden_parameters():
     assert result.loss_history[-1] < 0.1 * result.loss_history[0]
     for key, row in result.check.items():  # the hard model on fresh seeds
         assert row["relative_error"] < 0.10, (key, row)
+
+
+def test_bend_gradient_and_phi0_fit_on_a_fixed_fracture_history():
+    film = meshmod.scene("plate", n_faces=500, seed=0)
+    run = jaxfilm.simulate(film, FAST.replace(phi0=0.8 * np.pi), steps=120, seed=0,
+                           save_every=60, with_pbd=False, dtype=jnp.float64)
+    peel, _ = fit.bend_problem(run, rollout_steps=10)
+    g = jax.jit(jax.grad(peel))(0.8 * np.pi, 0.5)
+    h = 1e-6
+    fd = (peel(0.8 * np.pi + h, 0.5) - peel(0.8 * np.pi - h, 0.5)) / (2 * h)
+    assert abs(float(fd)) > 1e-6
+    assert float(g) == pytest.approx(float(fd), rel=1e-4)
+    # a target made with phi0 = 0.6 pi is recovered from the start at 0.8 pi
+    target = float(peel(0.6 * np.pi, run.params.stiffness_bend))
+    phi0, history = fit.fit_phi0(run, target, rollout_steps=10, iterations=60)
+    assert history[-1] < 1e-2 * history[0]
+    assert phi0 == pytest.approx(0.6 * np.pi, rel=0.02)
