@@ -20,6 +20,11 @@ of constraints touching the vertex, times a relaxation factor. Gauss–Seidel wa
 colours (computed once on the host, see :func:`colour_constraints`) so that constraints of one
 colour share no vertex. Degenerate constraints (zero-length edge, zero-height face, fully folded
 pair with ``n1 + n2 = 0``) are skipped for that iteration, never turned into NaN.
+
+Both solvers are shaped for XLA's CPU backend: work shared by many outputs runs as a stage of
+its own (see :func:`_staged`), face and colour axes are padded to multiples of 64 so that loops
+vectorise, divisions are replaced by reciprocals where one serves several, and float32 uses a
+polynomial arctan2.
 """
 
 from __future__ import annotations
@@ -98,7 +103,8 @@ class BendModel:
     dt: () time step (used with inertia).
     damping: () velocity damping per step in [0, 1) (used with inertia).
     gravity: (3,) acceleration (used with inertia).
-    length_colours: (C_l, M_l) int32 half-edges of each length colour, padded with H.
+    length_colours: (C_l, M_l) int32 half-edges of each length colour, padded with H (colours of
+        canonical half-edges first, then those of the others, active only once torn).
     bend_colours: (C_b, M_b) int32 half-edges of each bend colour, padded with H.
     eps: () degeneracy tolerance relative to the mean edge length.
     mean_edge_length: () length unit.
@@ -235,8 +241,15 @@ def make_bend(
     h = np.arange(H)
     origin, target = faces.reshape(-1), faces.reshape(-1)[next_half_edge(h)]
     opp = faces.reshape(-1)[prev_half_edge(h)]
-    length_colours = colour_constraints(np.stack([origin, target], 1))
     twin = np.asarray(topo.twin)
+    # canonical half-edges (the whole edges' constraints) and the others (active once torn) in
+    # separate colours: Gauss-Seidel skips colours with no active constraint
+    canonical = (twin < 0) | (h < twin)
+    length_colours = [colour_constraints(np.stack([origin, target], 1), c)
+                      for c in (canonical, ~canonical)]
+    m = max(c.shape[1] for c in length_colours)
+    length_colours = np.concatenate([np.pad(c, ((0, 0), (0, m - c.shape[1])), constant_values=H)
+                                     for c in length_colours])
     far = opp[np.maximum(twin, 0)]
     bend_colours = colour_constraints(np.stack([origin, target, opp, far], 1), twin >= 0)
     fr = np.ones(S, bool) if free is None else np.pad(np.asarray(free, bool), (0, S - len(free)))
@@ -276,8 +289,9 @@ def make_bend(
 # constraint kernels (vectorised over any batch of half-edges)
 
 
-# Vectors are stored structure-of-arrays, shape (3, N): component-wise arithmetic vectorises and
-# fuses far better on CPU than reductions over a trailing axis of length 3.
+# Vectors are stored structure-of-arrays, shape (3, N) or a list of three (N,) components:
+# component-wise arithmetic vectorises and fuses far better on CPU than reductions over a
+# trailing axis of length 3.
 
 
 def _dot(a, b):
@@ -316,7 +330,6 @@ def _atan2(y, x):
     r = jnp.where(swap, np.pi / 2 - r, r)
     r = jnp.where(jnp.signbit(x), np.pi - r, r)
     return jnp.where(jnp.signbit(y), -r, r)
-
 
 
 def _safe_norm(v, tiny):
@@ -365,51 +378,71 @@ def _half_angle(nf, d, nf_twin):
     return jnp.arctan2(jnp.where(okr, y, 1.0), jnp.where(okr, x, 0.0)), oka & okr
 
 
-def _bend_correction(po, pt, pq, pr, wo, wt, wq, wr, phi0, k, tiny):
-    """Corrections (do, dt, dq, dr) of split bending constraints and which were applied.
+def _bend_lambda(po, pt, pq, pr, wo, wt, wq, wr, phi0, k, tiny):
+    """Split bending constraints (vectors as lists of components): unit face normals ``nf``
+    (h's face) and ``nf2`` (the twin's), gradient weights (``go = a nf + b nf2``, ``gt = at nf
+    + bt nf2``, ``gq = -ih nf``, ``gr = -ih2 nf2``) and the multiplier ``lam`` (0 where skipped).
 
-    Half-edge o -> t with opposite vertex q; its twin t -> o has opposite vertex r (all (3, N)).
-    phi is measured in h's face against the neutral axis. Because the axis bisects the two face
-    normals, phi equals half the dihedral angle in both faces, so its exact gradient is half the
-    dihedral-angle gradient over all four vertices (Bridson et al. 2003): each face contributes
-    a rotation about the edge, ``-nf / h`` at its tip and ``(1 - s) nf / h``, ``s nf / h`` at the
-    edge ends. Using the exact gradient keeps corrections free of net torque, so a film held at
-    one edge does not drift or spin.
+    Half-edge o -> t with opposite vertex q; its twin t -> o has opposite vertex r. phi is
+    measured in h's face against the neutral axis normalize(nf + nf2). Because the axis bisects
+    the two face normals, phi equals half the dihedral angle in both faces, so its exact
+    gradient is half the dihedral-angle gradient over all four vertices (Bridson et al. 2003):
+    each face contributes a rotation about the edge, ``-nf / h`` at its tip and ``(1 - s) nf /
+    h``, ``s nf / h`` at the edge ends. Using the exact gradient keeps corrections free of net
+    torque, so a film held at one edge does not drift or spin. With ``d`` the in-plane direction
+    toward q, ``phi = atan2(|nf + nf2|^2 / 2, nf2 . d)`` (the axis need not be normalised).
     """
-    nf, d, h, s, ok = _face_frame(po, pt, pq, tiny)
-    nf2, _, h2, s2, ok2 = _face_frame(pt, po, pr, tiny)
-    phi, oka = _half_angle(nf, d, nf2)
-    c = phi - 0.5 * phi0
-    ih = jnp.where(ok, 0.5 / jnp.where(ok, h, 1.0), 0.0)
-    ih2 = jnp.where(ok2, 0.5 / jnp.where(ok2, h2, 1.0), 0.0)
-    # gradients: tips along their face normals, edge ends a mix of both
-    gq, gr = -ih, -ih2
-    go = ((1.0 - s) * ih) * nf + (s2 * ih2) * nf2
-    gt = (s * ih) * nf + ((1.0 - s2) * ih2) * nf2
-    wsum = wo * _dot(go, go) + wt * _dot(gt, gt) + wq * gq * gq + wr * gr * gr
-    ok = ok & ok2 & oka & (wsum > 0)
-    lam = jnp.where(ok, k * c / jnp.where(ok, wsum, 1.0), 0.0)
-    return -(lam * wo) * go, -(lam * wt) * gt, -(lam * wq * gq) * nf, -(lam * wr * gr) * nf2, ok
+    e, q, r = _sub(pt, po), _sub(pq, po), _sub(pr, pt)
+    l2 = _dot(e, e)
+    n1, n2 = _cross(e, q), _cross(r, e)
+    nn1, nn2 = _dot(n1, n1), _dot(n2, n2)
+    okl = l2 > tiny * tiny
+    ok = okl & (nn1 > tiny * tiny * l2) & (nn2 > tiny * tiny * l2)  # both heights exceed tiny
+    le = jnp.sqrt(jnp.where(okl, l2, 1.0))
+    # reciprocals once: divisions dominate the cost of this kernel on CPU
+    inv1 = 1.0 / jnp.sqrt(jnp.where(ok, nn1, 1.0))
+    inv2 = 1.0 / jnp.sqrt(jnp.where(ok, nn2, 1.0))
+    nf, nf2 = [c * inv1 for c in n1], [c * inv2 for c in n2]
+    ih = jnp.where(ok, 0.5 * le * inv1, 0.0)  # 0.5 / height
+    ih2 = jnp.where(ok, 0.5 * le * inv2, 0.0)
+    inv_l2 = jnp.where(okl, 1.0 / jnp.where(okl, l2, 1.0), 0.0)
+    s, s2 = _dot(q, e) * inv_l2, -_dot(r, e) * inv_l2  # feet of q along o -> t, r along t -> o
+    axis = [u + v for u, v in zip(nf, nf2)]
+    y = 0.5 * _dot(axis, axis)  # 1 + nf . nf2, without its cancellation near a fold
+    ok = ok & (y > 5e-7)  # |nf + nf2| > 1e-3, as in _half_angle
+    xd = (2.0 * ih) * (_dot(nf2, q) - s * _dot(nf2, e))  # nf2 . d
+    phi = _atan2(jnp.where(ok, y, 1.0), jnp.where(ok, xd, 0.0))
+    a, b, at, bt = (1.0 - s) * ih, s2 * ih2, s * ih, (1.0 - s2) * ih2
+    go = [a * u + b * v for u, v in zip(nf, nf2)]
+    gt = [at * u + bt * v for u, v in zip(nf, nf2)]
+    wsum = wo * _dot(go, go) + wt * _dot(gt, gt) + wq * ih * ih + wr * ih2 * ih2
+    ok = ok & (wsum > 0)
+    lam = jnp.where(ok, k * (phi - 0.5 * phi0) / jnp.where(ok, wsum, 1.0), 0.0)
+    return nf, nf2, a, b, at, bt, ih, ih2, lam
 
 
 # ---------------------------------------------------------------------------------------------
 # activity
 
 
+def _corner_vertices(faces):
+    """Per half-edge: origin, target and opposite vertex (corners rolled within each face)."""
+    return (faces.reshape(-1), jnp.roll(faces, -1, axis=1).reshape(-1),
+            jnp.roll(faces, 1, axis=1).reshape(-1))
+
+
 def _activity(model: BendModel, state: BendState):
-    """Per half-edge: length active, bend active (as 0/1 in the state dtype)."""
-    H = state.twin.shape[0]
-    h = jnp.arange(H)
-    faces = state.faces.reshape(-1)
-    origin, target, opp = faces, faces[next_half_edge(h)], faces[prev_half_edge(h)]
+    """Per half-edge: length active, bend active (as 0/1 in the state dtype), origin, target
+    and opposite vertex."""
+    origin, target, opp = _corner_vertices(state.faces)
     free = state.free
-    alive = state.face_alive[h // 3]
+    alive = jnp.repeat(state.face_alive, 3)
     twin = state.twin
     has_twin = twin >= 0
     tw = jnp.where(has_twin, twin, 0)
-    canonical = ~has_twin | (h < twin)
+    canonical = ~has_twin | (jnp.arange(twin.shape[0]) < twin)
     length_on = alive & canonical & (free[origin] | free[target])
-    bend_on = alive & has_twin & state.face_alive[tw // 3] & free[opp]
+    bend_on = alive & has_twin & alive[tw] & free[opp]
     dt = state.x.dtype
     return (length_on.astype(dt) * model.length_mask, bend_on.astype(dt) * model.bend_mask,
             origin, target, opp)
@@ -419,57 +452,15 @@ def _activity(model: BendModel, state: BendState):
 # solvers
 
 
-def _gather_vertex_sums(corner, count, vert_he):
-    """Per vertex slot, the sums of ``corner`` (3, H + 1) and ``count`` (H + 1,) over its
-    half-edges. One 1-D gather per table column: far faster on CPU than one 2-D gather."""
-    table = vert_he.T
-    dx = sum(corner[:, table[j]] for j in range(table.shape[0]))
-    n = sum(count[table[j]] for j in range(table.shape[0]))
-    return dx, n
-
-
-def _jacobi_plan(model, state, w, on_len, on_bend, opp):
-    """Loop-invariant arrays of the Jacobi sweep, stacked over the face corner k (corner k of
-    face f is half-edge ``3 f + k``), shape (3, F); flat per-corner arrays are corner-major,
-    ``k F + f``.
-
-    A half-edge's bending constraint and its twin's are the same constraint (same value, same
-    gradient), so each face applies both: its tip gets the pair's multiplicity, its edge ends
-    half of it (the twin's face applies the other half). Averaging divides by the number of
-    active constraints at each vertex, counted once here."""
-    H = opp.shape[0]
-    F = H // 3
-    has_twin = state.twin >= 0
-    tw = jnp.maximum(state.twin, 0)
-    per = lambda a: a.reshape(F, 3).T  # noqa: E731
-    roll = lambda a, r: jnp.roll(a, -r, axis=0)  # noqa: E731
-    vert = per(state.faces.reshape(-1))
-    on_l = per(on_len)
-    on_b = per(on_bend + jnp.where(has_twin, on_bend[tw], 0.0))
-    # corner c: origin of half-edge c, target of half-edge c - 1, tip of half-edge c + 1
-    count = on_l + 0.5 * on_b + roll(on_l + 0.5 * on_b, -1) + roll(on_b, 1)
-    vert_he = jnp.where(state.vert_he < H, (state.vert_he % 3) * F + state.vert_he // 3, H)
-    n = _gather_vertex_sums(jnp.zeros((3, H + 1), count.dtype),
-                            jnp.concatenate([count.reshape(-1), jnp.zeros((1,), count.dtype)]),
-                            vert_he)[1]
-    return {
-        "vert": vert, "w": w[vert], "w_far": per(w[opp[tw]]),
-        "twin": per((tw % 3) * F + tw // 3), "twin_face": per(tw // 3),
-        "rest": per(model.rest_length), "phi0": per(model.phi0),
-        "on_len": on_l, "on_bend": on_b, "vert_he": vert_he,
-        "scale": model.settings.relaxation / jnp.maximum(n, 1.0),
-        "active": (jnp.sum(on_l) + jnp.sum(on_b)) > 0,
-    }
-
-
 def _staged(active, f, *args):
-    """``f(*args)``, as its own computation on CPU: ``active`` must be False only where the
-    results would be zero anyway (no active constraint).
+    """``f(*args)`` as a computation of its own on CPU; ``active`` may be False only where its
+    results are not needed (every constraint inactive), they are zeros then.
 
-    XLA CPU fuses every cheap producer into each of its consumers and re-evaluates it per output
-    element; a chain feeding the nine components of three corner sums costs nine times over
-    (measured: the Jacobi sweep about 3x slower). The operands and results of a ``lax.cond``
-    are materialised, so each stage's work is done once."""
+    XLA CPU fuses every cheap producer into each of its consumers and re-evaluates it per
+    output element, so a chain shared by many outputs (a constraint's multiplier feeds nine
+    corner components) is computed many times over; ``optimization_barrier`` is removed before
+    fusion. The operands and results of a ``lax.cond`` are materialised, so each stage's work
+    is done once (measured: the Jacobi sweep about 3x faster)."""
     if jax.default_backend() != "cpu":
         return f(*args)
     zeros = lambda *a: jax.tree_util.tree_map(  # noqa: E731
@@ -477,176 +468,235 @@ def _staged(active, f, *args):
     return jax.lax.cond(active, f, zeros, *args)
 
 
+def _when(active, f, x, *args):
+    """``f(x, *args)``, which must return ``x`` unchanged where ``active`` is False; on CPU such
+    calls are skipped at run time."""
+    if jax.default_backend() != "cpu":
+        return f(x, *args)
+    return jax.lax.cond(active, f, lambda x, *_: x, x, *args)
+
+
 def _vec(a):
     return [a[i] for i in range(3)]
 
 
-def _jacobi_geometry(tiny, vert, x):
-    """Per face corner k (lists over k of (F,) arrays, vectors as lists of components): the
-    positions ``p``, the face's unit normal ``nf``; per half-edge k (corner k -> k + 1): its
-    length ``le``, 0.5 / the face's height over it ``ih`` (0 where degenerate), the foot
-    parameter ``s`` of the tip along it, and ``okl`` (length not degenerate)."""
-    x = _vec(x)
-    p = [[c[v] for c in x] for v in vert]
-    e = [_sub(p[(k + 1) % 3], p[k]) for k in range(3)]
-    normal = _cross(e[0], e[1])
-    nn = _dot(normal, normal)
-    area2 = jnp.sqrt(jnp.where(nn > 0, nn, 1.0))
-    nf = [a / area2 for a in normal]
-    l2 = [_dot(a, a) for a in e]
-    okl = [a > tiny * tiny for a in l2]
-    le = [jnp.sqrt(jnp.where(o, a, 1.0)) for o, a in zip(okl, l2)]
-    # the height over edge k, area2 / le, must exceed tiny
-    ih = [jnp.where(o & (nn > tiny * tiny * a), 0.5 * b / area2, 0.0)
-          for o, a, b in zip(okl, l2, le)]
-    s = [jnp.where(o, -_dot(e[k - 1], e[k]) / jnp.where(o, l2[k], 1.0), 0.0)
-         for k, o in enumerate(okl)]
-    return p, nf, le, ih, s, okl
+def _gather_vertex_sums(values, vert_he):
+    """Per vertex slot, the sums of ``values`` (..., N) over its table entries ``vert_he``
+    (S, K). One 1-D gather per table column: far faster on CPU than one 2-D gather."""
+    return sum(values[..., col] for col in vert_he.T)
 
 
-def _jacobi_twin(plan, nf, ih, s):
-    ih_all, s_all = jnp.concatenate(ih), jnp.concatenate(s)
-    nf2 = [[c[f] for c in nf] for f in plan["twin_face"]]
-    ih2 = [ih_all[t] for t in plan["twin"]]
-    s2 = [s_all[t] for t in plan["twin"]]
-    return nf2, ih2, s2
+def _corner_counts(on_len, on_bend):
+    """Constraints touching each corner (3, P): corner c is the origin of half-edge c, the
+    target of c - 1 and the tip of c + 1; a bending pair counts half at each edge end per face
+    (see _jacobi_plan)."""
+    ends = on_len + 0.5 * on_bend
+    return ends + jnp.roll(ends, 1, axis=0) + jnp.roll(on_bend, -1, axis=0)
 
 
-def _jacobi_coefficients(model, plan, geometry, twin):
-    """Scalar weights of the five vectors whose combination is each corner's correction sum:
-    the face normal, the twins' normals of the two half-edges at the corner, and the two edges.
-    Also returns the twins' normals.
+def _jacobi_plan(model, state, w, on_len, on_bend, opp):
+    """Loop-invariant arrays of the Jacobi sweep, stacked over the face corner k (corner k of
+    face f is half-edge ``3 f + k``), shape (3, P); flat per-corner arrays are corner-major,
+    ``k P + f``.
+
+    The face axis is padded to P, a multiple of 64 above F, with inert faces (weight 0, no
+    active constraint): XLA's CPU loops then split evenly over threads and vectorise (with a
+    remainder they run scalar, about 4x slower), and the vertex table's padding points at an
+    inert corner.
+
+    A half-edge's bending constraint and its twin's are the same constraint (same value, same
+    gradient), so each face applies both: its tip gets the pair's multiplicity, its edge ends
+    half of it (the twin's face applies the other half). Averaging divides by the number of
+    active constraints at each vertex, counted once here."""
+    H = opp.shape[0]
+    F = H // 3
+    P = -(-(F + 1) // 64) * 64
+    h = np.arange(H)
+    corner = jnp.asarray(np.append((h % 3) * P + h // 3, 3 * P - 1), jnp.int32)
+    tw = jnp.maximum(state.twin, 0)
+    per = lambda a, fill=0: jnp.pad(a.reshape(F, 3).T, ((0, 0), (0, P - F)),  # noqa: E731
+                                    constant_values=fill)
+    on_l = per(on_len)
+    on_b = per(on_bend + jnp.where(state.twin >= 0, on_bend[tw], 0.0))
+    active = (jnp.sum(on_l) + jnp.sum(on_b)) > 0
+    vert_he = corner[state.vert_he]
+    n = _gather_vertex_sums(_staged(active, _corner_counts, on_l, on_b).reshape(-1), vert_he)
+    faces = state.faces.reshape(-1)
+    return {
+        "vert": per(faces), "far": per(opp[tw]), "w": per(w[faces]), "w_far": per(w[opp[tw]]),
+        "rest": per(model.rest_length, 1), "phi0": per(model.phi0, np.pi),
+        "on_len": on_l, "on_bend": on_b, "vert_he": vert_he, "active": active,
+        "scale": model.settings.relaxation / jnp.maximum(n, 1.0),
+    }
+
+
+def _jacobi_geometry(tiny, vert, far, x):
+    """Per corner the positions ``p`` (3, 3 P) (component, corner-major); per face the unit
+    normal ``nf`` (3, P); per half-edge k (corner k -> k + 1), each (3, P): its length ``le``,
+    ``okl`` (length not degenerate), ``ih`` = 0.5 / the face's height over it (0 where
+    degenerate) and ``s``, the foot parameter of the tip along it; the same for the twin's face
+    (from its tip ``far``): ``nf2`` (3, 3 P), ``ih2``, ``s2`` (foot along the reversed edge)."""
+    p = jnp.stack([c[vert.reshape(-1)] for c in x])
+    pc = p.reshape(3, 3, -1)
+    r = jnp.stack([c[far.reshape(-1)] for c in x]).reshape(3, 3, -1) - jnp.roll(pc, -1, axis=1)
+    e = jnp.roll(pc, -1, axis=1) - pc  # edge k: corner k -> k + 1
+    normal = jnp.stack(_cross(e[:, 0], e[:, 1]))
+    normal2 = jnp.stack(_cross(r, e))
+    nn, nn2 = _dot(normal, normal), _dot(normal2, normal2)
+    inv_area2 = 1.0 / jnp.sqrt(jnp.where(nn > 0, nn, 1.0))
+    inv_area2_twin = 1.0 / jnp.sqrt(jnp.where(nn2 > 0, nn2, 1.0))
+    l2 = _dot(e, e)
+    okl = l2 > tiny * tiny
+    le = jnp.sqrt(jnp.where(okl, l2, 1.0))
+    inv_l2 = jnp.where(okl, 1.0 / jnp.where(okl, l2, 1.0), 0.0)
+    # the height over edge k is area2 / le
+    ih = jnp.where(okl & (nn > tiny * tiny * l2), 0.5 * le * inv_area2, 0.0)
+    ih2 = jnp.where(okl & (nn2 > tiny * tiny * l2), 0.5 * le * inv_area2_twin, 0.0)
+    s = -_dot(jnp.roll(e, 1, axis=1), e) * inv_l2
+    s2 = -_dot(r, e) * inv_l2
+    return (p, normal * inv_area2, le, okl, ih, s,
+            (normal2 * inv_area2_twin).reshape(3, -1), ih2, s2)
+
+
+def _jacobi_multipliers(model, plan, geometry):
+    """Per half-edge (3, P): ``mu``, the bending multiplier times half the pair's multiplicity,
+    and ``sl``, the length multiplier (both 0 where skipped).
 
     With unit normals ``nf``, ``nf2`` and ``d`` the in-plane direction toward the tip,
-    ``phi = atan2(1 + nf . nf2, nf2 . d)`` (the neutral axis need not be normalised), and the
-    gradients' squared norms follow from ``nf . nf2``."""
-    p, nf, le, ih, s, okl = geometry
-    e = [_sub(p[(k + 1) % 3], p[k]) for k in range(3)]
-    nf2, ih2, s2 = twin
-    w = _vec(plan["w"])
-    mu, a, at, b, bt, sl = [], [], [], [], [], []
+    ``phi = atan2(|nf + nf2|^2 / 2, nf2 . d)`` (the neutral axis need not be normalised)."""
+    p, nf, le, okl, ih, s, nf2, ih2, s2 = geometry
+    p, nf2 = p.reshape(3, 3, -1), nf2.reshape(3, 3, -1)
+    w = plan["w"]
+    mu, sl = [], []
     for k in range(3):
-        c = _dot(nf, nf2[k])
-        xd = (2.0 * ih[k]) * (-_dot(nf2[k], e[k - 1]) - s[k] * _dot(nf2[k], e[k]))  # nf2 . d
-        y = 1.0 + c
+        o, t, q = k, (k + 1) % 3, k - 1
+        e, tip, n2 = p[:, t] - p[:, o], p[:, q] - p[:, o], nf2[:, k]
+        axis = nf + n2
+        y = 0.5 * _dot(axis, axis)  # 1 + nf . nf2, without its cancellation near a fold
+        xd = (2.0 * ih[k]) * (_dot(n2, tip) - s[k] * _dot(n2, e))  # nf2 . d
         ok = (ih[k] > 0) & (ih2[k] > 0) & (y > 5e-7)  # |nf + nf2| > 1e-3, as in _half_angle
         phi = _atan2(jnp.where(ok, y, 1.0), jnp.where(ok, xd, 0.0))
-        # gradient at the origin a nf + b nf2, at the target at nf + bt nf2
-        a.append((1.0 - s[k]) * ih[k])
-        b.append(s2[k] * ih2[k])
-        at.append(s[k] * ih[k])
-        bt.append((1.0 - s2[k]) * ih2[k])
-        wsum = (w[k] * (a[k] * a[k] + b[k] * b[k] + 2.0 * c * a[k] * b[k])
-                + w[(k + 1) % 3] * (at[k] * at[k] + bt[k] * bt[k] + 2.0 * c * at[k] * bt[k])
-                + w[k - 1] * ih[k] * ih[k] + plan["w_far"][k] * ih2[k] * ih2[k])
+        # gradients: a nf + b nf2 at the origin, at nf + bt nf2 at the target
+        go = ((1.0 - s[k]) * ih[k]) * nf + (s2[k] * ih2[k]) * n2
+        gt = (s[k] * ih[k]) * nf + ((1.0 - s2[k]) * ih2[k]) * n2
+        wsum = (w[o] * _dot(go, go) + w[t] * _dot(gt, gt) + w[q] * ih[k] * ih[k]
+                + plan["w_far"][k] * ih2[k] * ih2[k])
         ok = ok & (wsum > 0)
         mu.append(jnp.where(ok, (0.5 * model.stiffness_bend) * plan["on_bend"][k]
                             * (phi - 0.5 * plan["phi0"][k]) / jnp.where(ok, wsum, 1.0), 0.0))
-        wl = w[k] + w[(k + 1) % 3]
+        wl = w[o] + w[t]
         ok = okl[k] & (wl > 0)
         sl.append(jnp.where(ok, model.stiffness_length * plan["on_len"][k]
                             * (le[k] - plan["rest"][k]) / jnp.where(ok, wl * le[k], 1.0), 0.0))
-    # corner c: origin of half-edge c, target of c - 1, tip of c + 1
-    coef = []
+    return jnp.stack(mu), jnp.stack(sl)
+
+
+def _jacobi_deltas(plan, p, nf, ih, s, nf2, ih2, s2, mu, sl):
+    """The corner sums (3, 3 P): corner c is the origin of half-edge c, the target of c - 1 and
+    the tip of c + 1; its sum combines the face normal, the twins' normals of half-edges c and
+    c - 1 and the edges c and c - 1 with scalar weights."""
+    p, nf2 = p.reshape(3, 3, -1), nf2.reshape(3, 3, -1)
+    w = plan["w"]
+    out = []
     for c in range(3):
         n, q = (c + 1) % 3, c - 1
-        coef.append([w[c] * (2.0 * mu[n] * ih[n] - mu[c] * a[c] - mu[q] * at[q]),
-                     -w[c] * mu[c] * b[c], -w[c] * mu[q] * bt[q], w[c] * sl[c], -w[c] * sl[q]])
-    return coef, nf2
+        ca = w[c] * (2.0 * mu[n] * ih[n] - mu[c] * (1.0 - s[c]) * ih[c] - mu[q] * s[q] * ih[q])
+        cb = -w[c] * mu[c] * s2[c] * ih2[c]
+        cc = -w[c] * mu[q] * (1.0 - s2[q]) * ih2[q]
+        out.append(ca * nf + cb * nf2[:, c] + cc * nf2[:, q] + (w[c] * sl[c]) * (p[:, n] - p[:, c])
+                   - (w[c] * sl[q]) * (p[:, c] - p[:, q]))
+    return jnp.concatenate(out, axis=1)
 
 
-def _jacobi_corners(model, plan, x, tiny):
-    """Every constraint's corrections summed per face corner, (3, H + 1) with a zero last
-    column (the padding target of the vertex table)."""
+def _jacobi_sweep(model, plan, x, tiny):
+    """One averaged Jacobi sweep on ``x`` (3, S): every constraint's corrections summed per
+    face corner, gathered per vertex through the vertex table (no scatter), relaxed average."""
     active = plan["active"]
-    geometry = _staged(active, _jacobi_geometry, tiny, plan["vert"], x)
-    twin = _staged(active, functools.partial(_jacobi_twin, plan), geometry[1], geometry[3], geometry[4])
-    coef, nf2 = _staged(active, functools.partial(_jacobi_coefficients, model, plan), geometry, twin)
-    p, nf = geometry[:2]
-    e = [_sub(p[(k + 1) % 3], p[k]) for k in range(3)]
-    delta = []
-    for c in range(3):
-        q = c - 1
-        ca, cb, cc, cl, cm = coef[c]
-        delta.append(jnp.stack([ca * nf[i] + cb * nf2[c][i] + cc * nf2[q][i] + cl * e[c][i]
-                                + cm * e[q][i] for i in range(3)]))
-    return jnp.concatenate(delta + [jnp.zeros((3, 1), x.dtype)], axis=1)
+    geometry = _staged(active, _jacobi_geometry, tiny, plan["vert"], plan["far"], x)
+    p, nf, _, _, ih, s, nf2, ih2, s2 = geometry
+    mu, sl = _staged(active, functools.partial(_jacobi_multipliers, model, plan), geometry)
+    corner = _staged(active, functools.partial(_jacobi_deltas, plan), p, nf, ih, s, nf2, ih2, s2,
+                     mu, sl)
+    return x + _gather_vertex_sums(corner, plan["vert_he"]) * plan["scale"]
 
 
-def _jacobi_apply(plan, x, corner):
-    """Gather the corner sums per vertex (no scatter) and apply their relaxed average."""
-    dx, _ = _gather_vertex_sums(corner, corner[0], plan["vert_he"])
-    return x + dx * plan["scale"]
-
-
-def _jacobi_sweeps(model, plan, x, tiny, iterations):
-    """``iterations`` averaged Jacobi sweeps on ``x`` (3, S).
-
-    The corner sums are carried through the loop and gathered at the start of the next
-    iteration: as a loop-carried buffer they are materialised, whereas computed and gathered in
-    one go XLA fuses the constraint kernel into the gather and re-evaluates it per table entry
-    (measured: about 2x slower on CPU)."""
-    if iterations == 0:
-        return x
-
-    def body(_, carry):
-        x, corner = carry
-        x = _jacobi_apply(plan, x, corner)
-        return x, _jacobi_corners(model, plan, x, tiny)
-
-    carry = (x, jnp.zeros((3, plan["vert"].size + 1), x.dtype))
-    x, corner = jax.lax.fori_loop(0, iterations, body, carry)
-    return _jacobi_apply(plan, x, corner)
-
-
-def _gs_iteration(model, state, x, w, on_len, on_bend, origin, target, opp, tiny):
-    """One graph-coloured Gauss–Seidel sweep: length colours, then bend colours."""
-    S = x.shape[1]
+def _gs_plan(model, state, w, on_len, on_bend, origin, target, opp):
+    """Per constraint colour (loop-invariant): the vertices of each constraint by role, (C, R,
+    M), their weights, the activity and the rest length or phi0, and whether any is active;
+    padding entries point at the extra vertex slot S, with weight 0 and inactive. M is padded
+    to a multiple of 64: XLA's CPU loops then split evenly over threads and vectorise."""
+    S = w.shape[0]
     pad = lambda a, v: jnp.concatenate([a, jnp.full((1,), v, a.dtype)])  # noqa: E731
-    far = opp[jnp.maximum(state.twin, 0)]
-    origin_p, target_p, opp_p, far_p = pad(origin, S), pad(target, S), pad(opp, S), pad(far, S)
-    on_len_p, on_bend_p = pad(on_len, 0), pad(on_bend, 0)
-    rest_p, phi0_p = pad(model.rest_length, 1), pad(model.phi0, np.pi)
-    xw = jnp.concatenate([x, jnp.zeros((3, 1), x.dtype)], axis=1)
     wp = pad(w, 0)
 
-    def length_colour(xw, ids):
-        o, t = origin_p[ids], target_p[ids]
-        do, dt_, ok = _length_correction(xw[:, o], xw[:, t], wp[o], wp[t], rest_p[ids],
-                                         model.stiffness_length, tiny)
-        a = on_len_p[ids] * ok
-        return xw.at[:, o].add(a * do).at[:, t].add(a * dt_), None
+    def colours(ids, roles, on, param, fill):
+        M = ids.shape[1]
+        ids = jnp.pad(ids, ((0, 0), (0, -M % 64)), constant_values=on.shape[0])
+        v = jnp.stack([pad(r, S)[ids] for r in roles], axis=1)
+        on = pad(on, 0)[ids]
+        return v, wp[v], on, pad(param, fill)[ids], jnp.any(on > 0, axis=1)
 
-    def bend_colour(xw, ids):
-        o, t, q, r = origin_p[ids], target_p[ids], opp_p[ids], far_p[ids]
-        do, dt_, dq, dr, ok = _bend_correction(xw[:, o], xw[:, t], xw[:, q], xw[:, r], wp[o],
-                                               wp[t], wp[q], wp[r], phi0_p[ids],
-                                               model.stiffness_bend, tiny)
-        a = on_bend_p[ids] * ok
-        xw = xw.at[:, o].add(a * do).at[:, t].add(a * dt_).at[:, q].add(a * dq)
-        return xw.at[:, r].add(a * dr), None
+    far = opp[jnp.maximum(state.twin, 0)]
+    return (colours(model.length_colours, (origin, target), on_len, model.rest_length, 1),
+            colours(model.bend_colours, (origin, target, opp, far), on_bend, model.phi0, np.pi))
 
-    xw, _ = jax.lax.scan(length_colour, xw, model.length_colours)
-    xw, _ = jax.lax.scan(bend_colour, xw, model.bend_colours)
+
+def _gs_bend_weights(k, tiny, p, w, phi0, on):
+    """Bending corrections of one colour, positions ``p`` (3, 4, M) and weights ``w`` (4, M) by
+    role (o, t, q, r), as weights of the two face normals: ``do = co nf + bo nf2``, ``dt = ct
+    nf + bt nf2``, ``dq = cq nf``, ``dr = br nf2`` (see _bend_lambda)."""
+    w = [w[i] for i in range(4)]
+    nf, nf2, a, b, at, bt, ih, ih2, lam = _bend_lambda(*[_vec(p[:, i]) for i in range(4)], *w,
+                                                       phi0, k, tiny)
+    wo, wt, wq, wr = [on * lam * c for c in w]
+    return nf, nf2, (-wo * a, -wo * b, -wt * at, -wt * bt, wq * ih, wr * ih2)
+
+
+def _gs_iteration(model, plan, x, tiny):
+    """One graph-coloured Gauss–Seidel sweep: length colours, then bend colours (the vertices
+    of one colour are distinct)."""
+    S = x.shape[1]
+    xw = jnp.concatenate([x, jnp.zeros((3, 1), x.dtype)], axis=1)
+    k_len, k_bend = model.stiffness_length, model.stiffness_bend
+
+    def length_update(xw, v, w, on, rest):
+        do, dt, _ = _length_correction(xw[:, v[0]], xw[:, v[1]], w[0], w[1], rest, k_len, tiny)
+        return xw.at[:, v[0]].add(do * on).at[:, v[1]].add(dt * on)
+
+    def length_colour(xw, c):
+        v, w, on, rest, active = c
+        return _when(active, length_update, xw, v, w, on, rest), None
+
+    def bend_colour(xw, c):
+        v, w, on, phi0, active = c
+        p = jnp.stack([xw[:, r] for r in v], axis=1)
+        nf, nf2, (co, bo, ct, bt, cq, br) = _staged(
+            active, functools.partial(_gs_bend_weights, k_bend, tiny), p, w, phi0, on)
+        nf, nf2 = jnp.stack(nf), jnp.stack(nf2)
+        for r, d in zip(v, (co * nf + bo * nf2, ct * nf + bt * nf2, cq * nf, br * nf2)):
+            xw = xw.at[:, r].add(d)
+        return xw, None
+
+    xw, _ = jax.lax.scan(length_colour, xw, plan[0])
+    xw, _ = jax.lax.scan(bend_colour, xw, plan[1])
     return xw[:, :S]
 
 
 def _project(model: BendModel, state: BendState, x):
     """Run the constraint iterations on predicted positions ``x`` (S, 3)."""
-    on_len, on_bend, origin, target, opp = _activity(model, state)
+    origin, target, opp = _corner_vertices(state.faces)
+    on_len, on_bend = _staged(jnp.any(state.face_alive), lambda m, s: _activity(m, s)[:2], model,
+                              state)
     w = state.free.astype(x.dtype)
     tiny = model.eps * model.mean_edge_length
     rest, normal = model.rest_x.T, model.rest_normal.T
     substrate = model.settings.substrate
-    if model.settings.solver == "jacobi" and not substrate:
-        plan = _jacobi_plan(model, state, w, on_len, on_bend, opp)
-        return _jacobi_sweeps(model, plan, x.T, tiny, model.settings.iterations).T
     if model.settings.solver == "jacobi":
         plan = _jacobi_plan(model, state, w, on_len, on_bend, opp)
-        it = lambda xs: _jacobi_sweeps(model, plan, xs, tiny, 1)  # noqa: E731
+        it = lambda xs: _jacobi_sweep(model, plan, xs, tiny)  # noqa: E731
     else:
-        it = lambda xs: _gs_iteration(model, state, xs, w, on_len, on_bend, origin, target,  # noqa: E731
-                                      opp, tiny)
+        plan = _gs_plan(model, state, w, on_len, on_bend, origin, target, opp)
+        it = lambda xs: _gs_iteration(model, plan, xs, tiny)  # noqa: E731
 
     def body(_, xs):
         xs = it(xs)

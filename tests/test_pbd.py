@@ -263,3 +263,114 @@ def test_hard_cases_stay_finite_and_bounded(dtype, solver):
         xs = np.asarray(frames)
         assert np.isfinite(xs).all()
         assert np.abs(xs).max() < 50.0
+
+
+def _reference_corrections(x, kind, h, faces, twin, w, rest, phi0, k_len, k_bend, tiny):
+    """Textbook PBD corrections of one constraint (float64 numpy): vertex ids and (n, 3)."""
+    f = faces.reshape(-1)
+    nxt, prv = h - h % 3 + (h % 3 + 1) % 3, h - h % 3 + (h % 3 + 2) % 3
+    o, t = f[h], f[nxt]
+    if kind == "length":
+        e = x[t] - x[o]
+        length = np.linalg.norm(e)
+        if length <= tiny or w[o] + w[t] == 0:
+            return [o, t], np.zeros((2, 3))
+        s = k_len * (length - rest[h]) / ((w[o] + w[t]) * length)
+        return [o, t], np.array([s * w[o] * e, -s * w[t] * e])
+    tw = twin[h]
+    q, r = f[prv], f[tw - tw % 3 + (tw % 3 + 2) % 3]
+
+    def frame(a, b, c):
+        e, qq = x[b] - x[a], x[c] - x[a]
+        s = qq @ e / (e @ e)
+        qp = qq - s * e
+        height = np.linalg.norm(qp)
+        return np.cross(e, qp) / (height * np.linalg.norm(e)), qp / height, height, s
+
+    nf, d, h1, s1 = frame(o, t, q)
+    nf2, _, h2, s2 = frame(t, o, r)
+    axis = (nf + nf2) / np.linalg.norm(nf + nf2)
+    c = np.arctan2(axis @ nf, axis @ d) - 0.5 * phi0[h]
+    ih, ih2 = 0.5 / h1, 0.5 / h2
+    g = [(1 - s1) * ih * nf + s2 * ih2 * nf2, s1 * ih * nf + (1 - s2) * ih2 * nf2, -ih * nf,
+         -ih2 * nf2]
+    ws = [w[o], w[t], w[q], w[r]]
+    lam = k_bend * c / sum(wi * gi @ gi for wi, gi in zip(ws, g))
+    return [o, t, q, r], np.array([-lam * wi * gi for wi, gi in zip(ws, g)])
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
+def test_one_iteration_matches_a_textbook_reference(solver):
+    """One iteration on a perturbed plate against a direct per-constraint float64 reference:
+    averaged Jacobi (every correction summed per vertex, divided by the number of constraints
+    touching it, relaxed) or Gauss-Seidel colour by colour in the model's colour order."""
+    m = meshmod.scene("plate", n_faces=300, seed=4)
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    faces, twin = np.asarray(topo.faces), np.asarray(topo.twin)
+    H = 3 * len(faces)
+    rng = np.random.default_rng(1)
+    edge_phi = rng.uniform(0.7 * PI, 1.3 * PI, topo.n_edges)
+    phi0 = edge_phi[np.asarray(topo.he_edge)]  # the same target for both halves of an edge
+    free = np.ones(topo.n_verts, bool)
+    free[np.argsort(m.vertices[:, 0])[:12]] = False
+    relax = 1.3
+    model, state = pbd.make_bend(
+        topo, m.vertices, phi0=phi0, free=free, dtype=jnp.float64, stiffness_length=0.8,
+        stiffness_bend=0.6, settings=pbd.SolverSettings(iterations=1, solver=solver,
+                                                        relaxation=relax))
+    noise = rng.normal(size=m.vertices.shape) * 0.1 * topo.mean_edge_length
+    x0 = m.vertices + noise * free[:, None]
+    state = dataclasses.replace(state, x=jnp.asarray(x0))
+    got = np.asarray(jax.jit(pbd.step)(model, state).x)
+
+    w = free.astype(float)
+    rest = np.asarray(model.rest_length)
+    tiny = float(model.eps * model.mean_edge_length)
+    f = faces.reshape(-1)
+    h = np.arange(H)
+    target = f[h - h % 3 + (h % 3 + 1) % 3]
+    length_on = ((twin < 0) | (h < twin)) & (free[f] | free[target])
+    bend_on = (twin >= 0) & free[f[h - h % 3 + (h % 3 + 2) % 3]]
+    args = (faces, twin, w, rest, phi0, 0.8, 0.6, tiny)
+    x = x0.copy()
+    if solver == "jacobi":
+        dx, count = np.zeros_like(x), np.zeros(len(x))
+        for kind, on in (("length", length_on), ("bend", bend_on)):
+            for i in np.flatnonzero(on):
+                vs, d = _reference_corrections(x0, kind, i, *args)
+                np.add.at(dx, vs, d)
+                np.add.at(count, vs, 1)
+        x = x0 + relax * dx / np.maximum(count, 1)[:, None]
+    else:
+        for kind, colours, on in (("length", model.length_colours, length_on),
+                                  ("bend", model.bend_colours, bend_on)):
+            for colour in np.asarray(colours):
+                ids = [i for i in colour if i < H and on[i]]
+                updates = [_reference_corrections(x, kind, i, *args) for i in ids]
+                for vs, d in updates:
+                    x[vs] += d
+    x[~free] = m.vertices[~free]
+    assert np.abs(x - x0).max() > 1e-3 * topo.mean_edge_length  # the iteration does something
+    np.testing.assert_allclose(got, x, rtol=0, atol=1e-10)
+
+
+def test_float32_atan2_matches_arctan2():
+    """The float32 arctan2 of the kernels (a polynomial: XLA's is slow on CPU) is accurate to a
+    few ulps over all quadrants and scales, with arctan2's signs at zeros."""
+    rng = np.random.default_rng(0)
+    n = 200_000
+    y = (rng.normal(size=n) * 10.0 ** rng.uniform(-6, 3, n)).astype(np.float32)
+    x = (rng.normal(size=n) * 10.0 ** rng.uniform(-6, 3, n)).astype(np.float32)
+    y[:8], x[:8] = [0, 0, 1, -1, 0, 1, 3, -3], [1, -1, 0, 0, 0, -1, -3, 3]
+    got = np.asarray(pbd._atan2(jnp.asarray(y), jnp.asarray(x)), np.float64)
+    want = np.arctan2(y.astype(np.float64), x.astype(np.float64))
+    np.testing.assert_allclose(got, want, rtol=0, atol=4e-7)
+
+
+def test_float32_agrees_with_float64_jacobi():
+    out = {}
+    for dtype in (jnp.float32, jnp.float64):
+        model, state = _strip_model(0.75 * PI, "jacobi", 10, dtype=dtype)
+        out[dtype] = np.asarray(jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 200,
+                                                                           0)[0].x)
+    np.testing.assert_allclose(out[jnp.float32], out[jnp.float64], atol=2e-5)
