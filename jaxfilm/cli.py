@@ -40,6 +40,10 @@ def _mesh_command(args: argparse.Namespace) -> int:
     return 0
 
 
+_RUN_DEFAULTS = {"steps": 1000, "seed": 0, "save_every": 50, "solver": "jacobi",
+                 "iterations": 10}
+
+
 def _run_command(args: argparse.Namespace) -> int:
     import json
 
@@ -50,20 +54,53 @@ def _run_command(args: argparse.Namespace) -> int:
     from .pbd import SolverSettings
     from .simulate import simulate
 
-    params = Params.from_toml(args.params) if args.params else Params()
-    if args.mesh and args.scene:
-        raise JaxfilmError("give either --mesh FILE or --scene, not both")
-    film = meshmod.load(args.mesh) if args.mesh else meshmod.scene(args.scene or "plate",
-                                                                    seed=args.seed)
-    if args.remesh:
-        film = meshmod.remesh(film, args.remesh)
-    settings = SolverSettings(iterations=args.iterations, solver=args.solver)
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed {args.seed}, "
-          f"PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}")
-    result = simulate(film, params, steps=args.steps, seed=args.seed, save_every=args.save_every,
-                      settings=settings, with_pbd=not args.no_pbd, progress=not args.quiet)
+    if args.resume:
+        given = [f"--{k.replace('_', '-')}" for k in ("scene", "mesh", "remesh", "params", "faces",
+                                                      "seed", "save_every", "solver",
+                                                      "iterations", "trajectory")
+                 if getattr(args, k) is not None]
+        given += [f for f, on in (("--no-pbd", args.no_pbd), ("--stains", args.stains),
+                                  ("--no-trajectory", args.no_trajectory)) if on]
+        if given:
+            raise JaxfilmError(f"--resume takes the mesh, parameters and settings from "
+                               f"{args.resume}; drop {', '.join(given)}")
+        out = pathlib.Path(args.out) if args.out else pathlib.Path(args.resume).parent
+        print(f"jaxfilm run: resuming {args.resume}")
+        result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet)
+        film, params, seed = result.mesh, result.params, result.seed
+    else:
+        for k, v in _RUN_DEFAULTS.items():
+            if getattr(args, k) is None:
+                setattr(args, k, v)
+        params = Params.from_toml(args.params) if args.params else Params()
+        if args.mesh and args.scene:
+            raise JaxfilmError("give either --mesh FILE or --scene, not both")
+        if args.mesh and args.faces:
+            raise JaxfilmError("--faces sets the size of a built-in scene; use --remesh with "
+                               "--mesh")
+        scene_kw = {"seed": args.seed} | ({"n_faces": args.faces} if args.faces else {})
+        film = (meshmod.load(args.mesh) if args.mesh
+                else meshmod.scene(args.scene or "plate", **scene_kw))
+        if args.remesh:
+            film = meshmod.remesh(film, args.remesh)
+        settings = SolverSettings(iterations=args.iterations, solver=args.solver)
+        out = pathlib.Path(args.out or ".")
+        out.mkdir(parents=True, exist_ok=True)
+        if args.no_trajectory and args.trajectory:
+            raise JaxfilmError("give either --trajectory FILE or --no-trajectory, not both")
+        traj = None if args.no_trajectory else (args.trajectory or out / "jaxfilm_run.h5")
+        stains = None
+        if args.stains:
+            from .stains import make_params
+
+            stains = make_params()
+        seed = args.seed
+        print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed "
+              f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}")
+        result = simulate(film, params, steps=args.steps, seed=seed,
+                          save_every=args.save_every, settings=settings,
+                          with_pbd=not args.no_pbd, stains=stains, progress=not args.quiet,
+                          trajectory=traj, overwrite=args.overwrite)
     summary = result.summary()
     summary.update({k: round(v, 3) for k, v in result.timings.items()})
     width = max(map(len, summary))
@@ -72,12 +109,49 @@ def _run_command(args: argparse.Namespace) -> int:
     obs = result.observables
     stem = out / "jaxfilm_run"
     with open(f"{stem}.json", "w") as fh:
-        json.dump({"mesh": film.name, "seed": args.seed, "params": params.to_dict(),
-                   "summary": summary,
+        json.dump({"mesh": film.name, "seed": seed, "params": params.to_dict(),
+                   "summary": summary, "trajectory": result.trajectory,
                    "observables": {k: np.asarray(v).tolist() for k, v in obs.items()}}, fh)
     _write_plot(obs, f"{stem}.png")
     _write_final_mesh(result, f"{stem}_final.ply")
-    print(f"wrote {stem}.json, {stem}.png, {stem}_final.ply")
+    wrote = [f"{stem}.json", f"{stem}.png", f"{stem}_final.ply"]
+    if result.trajectory:
+        wrote.append(result.trajectory)
+    print(f"wrote {', '.join(map(str, wrote))}")
+    return 0
+
+
+def _analyze_command(args: argparse.Namespace) -> int:
+    from . import analysis
+    from .trajectory import open_trajectory
+
+    with open_trajectory(args.file) as t:
+        rows = analysis.analyze(t, every=args.every, reach=args.reach)
+        print(f"{t.path}: {t.geometry.name}, {t.geometry.faces.shape[0]} faces, {len(t)} "
+              f"frames, steps {int(t.steps[0])} .. {t.last_step} of {t.run['steps']}"
+              f"{'' if t.complete else ' (incomplete: resume with jaxfilm run --resume)'}")
+        print(analysis.format_table(rows))
+        out = pathlib.Path(args.out) if args.out else t.path.with_name(t.path.stem +
+                                                                         "_analysis.png")
+        analysis.plot(t, rows, out)
+    print(f"wrote {out}")
+    return 0
+
+
+def _export_command(args: argparse.Namespace) -> int:
+    from . import analysis
+    from .trajectory import open_trajectory
+
+    out = pathlib.Path(args.output)
+    if out.suffix.lower() == ".xdmf":
+        analysis.write_xdmf(args.file, out)
+        print(f"wrote {out} (open it in ParaView; it reads {args.file})")
+        return 0
+    with open_trajectory(args.file) as t:
+        frame = t.frame(args.frame)
+    analysis.export_frame(frame, out)
+    print(f"wrote {out}: frame {frame.index} (step {frame.step}), "
+          f"{int((~frame.removed).sum())} faces")
     return 0
 
 
@@ -140,20 +214,55 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser(
         "run", help="weather a film: the default plate for 1,000 steps unless told otherwise",
         description="Run the simulation (separation, tearing, flaking, bending) and write a "
-        "summary (JSON), a plot of the observables (PNG) and the final film (PLY).")
+        "summary (JSON), a plot of the observables (PNG), the final film (PLY) and an HDF5 "
+        "trajectory (H5MD layout, one frame per chunk, crash-safe; --resume continues it).")
     r.add_argument("--scene", help="built-in scene (default: plate)")
+    r.add_argument("--faces", type=int, help="face count of the built-in scene")
     r.add_argument("--mesh", help="mesh file to weather instead of a scene")
     r.add_argument("--remesh", type=int, metavar="N", help="remesh the input to about N faces")
-    r.add_argument("--steps", type=int, default=1000)
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--steps", type=int, help="steps to run (default 1000; with --resume: the "
+                   "file's target)")
+    r.add_argument("--seed", type=int, help="random seed (default 0)")
     r.add_argument("--params", help="TOML file of parameters (see `jaxfilm params`)")
-    r.add_argument("--save-every", type=int, default=50, help="steps per compiled chunk")
-    r.add_argument("--solver", default="jacobi", choices=["jacobi", "gauss_seidel"])
-    r.add_argument("--iterations", type=int, default=10, help="PBD iterations per step")
+    r.add_argument("--save-every", type=int, help="steps per compiled chunk and saved frame "
+                   "(default 50)")
+    r.add_argument("--solver", choices=["jacobi", "gauss_seidel"], help="default jacobi")
+    r.add_argument("--iterations", type=int, help="PBD iterations per step (default 10)")
     r.add_argument("--no-pbd", action="store_true", help="fracture only, no bend simulation")
-    r.add_argument("--out", default=".", help="output folder (default: here)")
+    r.add_argument("--stains", action="store_true", help="grow rust and dust")
+    r.add_argument("--out", help="output folder (default: here; with --resume: the file's)")
+    r.add_argument("--trajectory", help="HDF5 trajectory to write (default: "
+                   "OUT/jaxfilm_run.h5)")
+    r.add_argument("--no-trajectory", action="store_true", help="write no trajectory")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing trajectory")
+    r.add_argument("--resume", metavar="FILE", help="continue the run a trajectory holds (e.g. "
+                   "after a crash) to its target, or to --steps")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_run_command)
+
+    a = sub.add_parser(
+        "analyze", help="per-frame metrics of a trajectory as a table, and plots",
+        description="Print crack density, area fractions, ISO 4628-5 flaking grade, "
+        "fragments, T/Y/X crack junctions and peel height for every saved frame of FILE, and "
+        "write a PNG of the observables over time.")
+    a.add_argument("file", help="trajectory (.h5) written by jaxfilm run")
+    a.add_argument("--every", type=int, default=1, help="analyse every N-th frame (and the "
+                   "last)")
+    a.add_argument("--reach", type=int, default=2, help="crack edges followed to measure "
+                   "junction angles")
+    a.add_argument("--out", help="PNG to write (default: FILE_analysis.png)")
+    a.set_defaults(func=_analyze_command)
+
+    e = sub.add_parser(
+        "export", help="write one frame as PLY/OBJ/GLB, or the series as XDMF for ParaView",
+        description="Write frame N of FILE as a mesh with vertex colours (format by OUT's "
+        "extension: .ply, .obj, .glb), or, with OUT ending in .xdmf, a sidecar that lets "
+        "ParaView open the whole trajectory as a time series.")
+    e.add_argument("file", help="trajectory (.h5) written by jaxfilm run")
+    e.add_argument("output", metavar="OUT", help="output file (.ply, .obj, .glb or .xdmf)")
+    e.add_argument("--frame", type=int, default=-1, help="frame index (default: the last; "
+                   "negative counts from the end)")
+    e.set_defaults(func=_export_command)
 
     q = sub.add_parser("params", help="list every parameter with its default, range and unit")
     q.set_defaults(func=lambda a: print(__import__("jaxfilm.params").params.Params.describe())

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fracture, pbd
+from . import trajectory as trajmod
 from . import mesh as meshmod
 from .errors import JaxfilmError
 from .params import Params
@@ -33,7 +34,9 @@ class Result:
     observables: per recorded step, arrays ``step``, ``crack_density`` (per world unit),
         ``crack_density_per_edge`` (per mean edge length), ``separated_fraction``,
         ``flaked_fraction`` (all after every step) and ``fragments`` (at saved steps, else -1).
-    timings: seconds spent compiling and running, and the number of capacity regrowths.
+    timings: seconds spent compiling, running and writing, and the number of capacity
+        regrowths.
+    trajectory: path of the HDF5 trajectory written, if any.
     """
 
     mesh: meshmod.Mesh
@@ -43,6 +46,7 @@ class Result:
     state: Any
     observables: dict
     timings: dict
+    trajectory: str | None = None
 
     def summary(self) -> dict:
         o = self.observables
@@ -77,43 +81,137 @@ def _as_mesh(scene) -> meshmod.Mesh:
     raise JaxfilmError(f"scene must be a scene name, a Mesh or (vertices, faces), got {scene!r}")
 
 
-def simulate(scene="plate", params: Params = Params(), steps: int = 1000, seed: int = 0, *,
-             save_every: int = 10, settings: pbd.SolverSettings = pbd.SolverSettings(),
+def _check_resume_args(resume, **given):
+    """With ``resume`` the run's definition comes from the file: refuse conflicting arguments."""
+    defaults = {"scene": "plate", "params": Params(), "seed": 0, "save_every": 10,
+                "settings": pbd.SolverSettings(), "with_pbd": True, "split_budget": None,
+                "dtype": jnp.float32, "trajectory": None, "stains": None}
+    bad = [k for k, v in given.items() if not (v is defaults[k] or v == defaults[k])]
+    if given["trajectory"] is not None and str(given["trajectory"]) == str(resume):
+        bad.remove("trajectory")
+    if bad:
+        raise JaxfilmError(f"resume={str(resume)!r} takes the mesh, parameters, seed and "
+                           f"settings from the file; do not also pass {', '.join(bad)}")
+
+
+def _resume_run(path, steps):
+    """Mesh, parameters, settings, state and recorded observables of a trajectory's run."""
+    with trajmod.open_trajectory(path) as t:
+        run = dict(t.run)
+        run["settings"] = pbd.SolverSettings(**run.pop("solver_settings"))
+        g = t.geometry
+        mesh = meshmod.Mesh(g.vertices, g.faces, name=g.name)
+        state = t.state()
+        per_step = t.per_step
+        frames = t.observables
+        target = int(run["steps"]) if steps is None else steps
+        if target < t.last_step:
+            raise JaxfilmError(f"{path}: the run already holds {t.last_step} steps; resume "
+                               f"needs steps >= {t.last_step}, got {target}")
+        fragments = np.full(t.last_step, -1, np.int64)
+        later = frames["step"] > 0
+        fragments[frames["step"][later] - 1] = frames["fragments"][later]
+        history = {k: [per_step[k]] for k in _OBSERVABLES}
+        history["fragments"] = [fragments]
+        return mesh, t.params, t.seed, run, target, state, history, t.stain_params()
+
+
+_OBSERVABLES = ("crack_density", "crack_density_per_edge", "separated_fraction",
+                "flaked_fraction")
+
+
+def simulate(scene="plate", params: Params = Params(), steps: int | None = None, seed: int = 0,
+             *, save_every: int = 10, settings: pbd.SolverSettings = pbd.SolverSettings(),
              with_pbd: bool = True, split_budget: int | None = None, dtype=jnp.float32,
-             progress: bool = False, on_chunk=None) -> Result:
+             stains=None, progress: bool = False, on_chunk=None, trajectory=None,
+             overwrite: bool = False, resume=None) -> Result:
     """Run the whole simulation: separation, tearing, flaking, splits and bending.
 
     scene: a built-in scene name, a :class:`jaxfilm.mesh.Mesh`, or ``(vertices, faces)``.
-    steps: number of steps; observables are recorded after each, fragments every
+    steps: number of steps (default 1000); observables are recorded after each, fragments every
     ``save_every`` steps. ``with_pbd=False`` runs fracture only. ``split_budget`` is the
     initial number of spare vertex slots (default: the vertex count); it grows as needed.
     ``on_chunk(step, state)`` is called after every completed chunk (e.g. to write a frame).
+    stains: :func:`jaxfilm.stains.make_params` to grow rust and dust (default: none).
+    trajectory: path of an HDF5 trajectory to write as the run goes, one frame per chunk
+    (:mod:`jaxfilm.trajectory`); an existing file is refused unless ``overwrite``.
+    resume: path of a trajectory (complete, or cut short by a crash) to continue, in place, up
+    to ``steps`` (default: the file's target): mesh, parameters, seed and settings come from the
+    file, and the Result equals the one an uninterrupted run would have given.
     """
+    if resume is not None:
+        _check_resume_args(resume, scene=scene, params=params, seed=seed, save_every=save_every,
+                           settings=settings, with_pbd=with_pbd, split_budget=split_budget,
+                           dtype=dtype, trajectory=trajectory, stains=stains)
+        m, params, seed, run, steps, start_state, history, stains = _resume_run(resume, steps)
+        save_every, settings, with_pbd = run["save_every"], run["settings"], run["with_pbd"]
+        split_budget, dtype = run["split_budget"], jnp.dtype(run["dtype"])
+    else:
+        steps = 1000 if steps is None else steps
+        start_state = None
+        history = {k: [] for k in _OBSERVABLES + ("fragments",)}
     if not isinstance(params, Params):
         raise JaxfilmError("params must be a jaxfilm.Params")
     if not (isinstance(steps, int) and steps >= 0):
         raise JaxfilmError(f"steps must be a non-negative integer, got {steps!r}")
     if not (isinstance(save_every, int) and save_every >= 1):
         raise JaxfilmError(f"save_every must be a positive integer, got {save_every!r}")
-    m = _as_mesh(scene)
+    m = _as_mesh(scene) if resume is None else m
+    if resume is None and trajectory is not None:
+        trajmod.check_new(trajectory, overwrite)
     t0 = time.perf_counter()
     topo, model, state = fracture.build(m.vertices, m.faces, params, seed,
                                         split_budget=split_budget, settings=settings,
-                                        with_pbd=with_pbd, dtype=dtype)
+                                        with_pbd=with_pbd, stains=stains, dtype=dtype)
+    writer = None
+    if resume is not None:
+        state = start_state
+        writer = trajmod.TrajectoryWriter.reopen(resume, steps=steps)
+    elif trajectory is not None:
+        he = np.asarray(topo.edge_he)
+        twin = np.asarray(topo.twin)[he]
+        run = {"steps": steps, "save_every": save_every, "with_pbd": bool(with_pbd),
+               "split_budget": topo.n_vert_slots - topo.n_verts,
+               "dtype": np.dtype(dtype).name, "solver_settings": dataclasses.asdict(settings),
+               "stains": None if stains is None else
+               {"dtype": np.asarray(stains.gravity).dtype.name,
+                **{f.name: np.asarray(getattr(stains, f.name)).tolist()
+                   for f in dataclasses.fields(stains)}}}
+        writer = trajmod.TrajectoryWriter.create(
+            trajectory, mesh=m, params=params, seed=seed, run=run, model=model, state=state,
+            edges=topo.edges, edge_faces=np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)],
+                                                  1), overwrite=overwrite)
     setup_s = time.perf_counter() - t0
-    n_chunks = -(-steps // save_every)
-    obs = {k: [] for k in ("crack_density", "crack_density_per_edge", "separated_fraction",
-                           "flaked_fraction")}
-    fragments = []
+    try:
+        state, timings = _run_chunks(model, state, m, steps, save_every, history, progress,
+                                     on_chunk, writer)
+    finally:
+        if writer is not None:
+            writer.close()
+    timings["setup_s"] = setup_s
+    if writer is not None:
+        timings["write_s"], timings["write_cpu_s"] = writer.write_s, writer.write_cpu_s
+    observables = {k: np.concatenate(v) if v else np.zeros(0) for k, v in history.items()}
+    if not history["fragments"]:
+        observables["fragments"] = np.zeros(0, int)
+    observables["step"] = np.arange(1, steps + 1)
+    return Result(mesh=m, params=params, seed=seed, model=model, state=state,
+                  observables=observables, timings=timings,
+                  trajectory=None if writer is None else str(writer.path))
+
+
+def _run_chunks(model, state, m, steps, save_every, history, progress, on_chunk, writer):
+    """Advance ``state`` to ``steps`` in chunks of ``save_every`` steps (from its own step),
+    appending per-step observables to ``history`` and frames to ``writer``."""
     compile_s = run_s = 0.0
     regrowths = 0
     compiled = {}
     bar = None
+    done = int(state.step)
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=steps, unit="step", desc=m.name, leave=True)
-    done = 0
+        bar = tqdm(total=steps, initial=done, unit="step", desc=m.name, leave=True)
     while done < steps:
         n = min(save_every, steps - done)
         start = state
@@ -137,12 +235,15 @@ def simulate(scene="plate", params: Params = Params(), steps: int = 1000, seed: 
                 raise JaxfilmError("vertex slots exhausted although every corner has its own")
             start = fracture.grow(start, capacity)
         state = new
-        for k in obs:
-            obs[k].append(np.asarray(chunk_obs[k]))
+        chunk_obs = {k: np.asarray(chunk_obs[k]) for k in _OBSERVABLES}
+        for k in _OBSERVABLES:
+            history[k].append(chunk_obs[k])
         frag = np.full(n, -1)
         frag[-1] = fracture.fragment_count(model, state)
-        fragments.append(frag)
+        history["fragments"].append(frag)
         done += n
+        if writer is not None:
+            writer.append(state, chunk_obs, int(frag[-1]))
         if on_chunk is not None:
             on_chunk(done, state)
         if bar is not None:
@@ -151,10 +252,4 @@ def simulate(scene="plate", params: Params = Params(), steps: int = 1000, seed: 
                             flaked=f"{float(chunk_obs['flaked_fraction'][-1]):.3f}")
     if bar is not None:
         bar.close()
-    observables = {k: np.concatenate(v) if v else np.zeros(0) for k, v in obs.items()}
-    observables["fragments"] = np.concatenate(fragments) if fragments else np.zeros(0, int)
-    observables["step"] = np.arange(1, steps + 1)
-    return Result(mesh=m, params=params, seed=seed, model=model, state=state,
-                  observables=observables,
-                  timings={"setup_s": setup_s, "compile_s": compile_s, "run_s": run_s,
-                           "regrowths": regrowths})
+    return state, {"compile_s": compile_s, "run_s": run_s, "regrowths": regrowths}

@@ -1,0 +1,863 @@
+"""HDF5 trajectories of a run (h5py), laid out after H5MD 1.1: the writer ``simulate`` uses, crash
+safety and resume, the reader, and frames as trimesh meshes (export and the XDMF sidecar for
+ParaView are in :mod:`jaxfilm.analysis`).
+
+Layout (N frames, S vertex slots, F faces, E edges, M events). A time-dependent element is an
+H5MD group holding ``step`` (N,), ``time`` (N,) and ``value`` (N, ...)::
+
+    /h5md                        version [1, 1]; author; creator (jaxfilm, its version)
+    /h5md/modules/jaxfilm        version [1, 0]: this layout
+    /parameters                  attrs: params (JSON), seed, library_version, steps (target),
+                                 save_every, with_pbd, split_budget, dtype, solver_settings and
+                                 stains (JSON; null for a run without stains)
+    /parameters/mesh             vertices (V, 3) f8, faces (F, 3) i8, edges (E, 2) i4 (mesh
+                                 vertices, topology edge order), edge_faces (E, 2) i4 (-1: none)
+    /particles/film/box          dimension 3, boundary none
+    /particles/film/position     (N, S, 3) positions of the live slots, NaN beyond them
+    /particles/film/vertex       (N, S) i4 mesh vertex of each slot, -1 unused
+    /particles/film/n_live       (N,) live slots
+    /particles/film/separated    (N, S) u1
+    /particles/film/<stain>      (N, S) optional, one per stain field of the state (rust, dust)
+    /connectivity/film/faces     (N, F, 3) i4 slot of each corner, FACE_FILL (-1) once removed
+    /connectivity/film/torn      (N, E) u1;  /connectivity/film/removed (N, F) u1
+    /observables/<name>          per frame: crack_density, crack_density_per_edge,
+                                 separated_fraction, flaked_fraction, fragments
+    /observables/per_step/<name> the four float observables after every step
+    /events                      element (M,) i4, kind (M,) u1 enum, step (M,) i4
+    /jaxfilm/checkpoint/<field>  (2, ...) every FilmState field, two alternating copies
+    /jaxfilm/commit              (6,) i8: frames, step, checkpoint copy, events, slots,
+                                 xdmf_faces rows
+    /jaxfilm/xdmf_faces          (K, F, 3) faces with removed ones collapsed onto slot 0 (the
+                                 -1 fill is no index for ParaView), a row each time they change
+
+Every per-frame dataset is chunked one frame per chunk; integers and masks are gzip-compressed
+(level 1, shuffled), floats stored plain (they shrink by a third only, at 15x the cost). Stains
+are optional elements: present exactly when the state carries them (``FilmState.rust``/``dust``
+not None), absent otherwise; readers list what is there.
+
+Event kinds: ``separated`` (element: mesh vertex), ``torn`` (edge), ``removed`` (face); the step
+is the 0-based step index it happened in, as ``FilmState.t_*`` (a frame at step n shows the
+events with step < n).
+
+Crash safety: the file is written in SWMR mode (``libver='latest'``), which keeps it consistent
+on disk at every moment. Each chunk appends its frame, flushes, then bumps ``/jaxfilm/commit`` and
+flushes again, so a reader trusts only committed rows and the checkpoint copy the commit names.
+After a SIGKILL plain ``h5py.File(path)`` refuses the file (its "open for writing" flag is still
+set; use ``swmr=True`` or ``h5clear -s``); :func:`open_trajectory` handles that, and resuming
+rewrites the committed part into a fresh file first. Flushes reach the OS, not the disk: a
+killed process loses nothing committed, a power cut may.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import time
+from functools import cached_property
+
+import numpy as np
+
+from .errors import JaxfilmError
+
+__all__ = ["TrajectoryError", "TrajectoryWriter", "Trajectory", "Frame", "FilmGeometry",
+           "open_trajectory", "FACE_FILL", "EVENT_KINDS"]
+
+H5MD_VERSION = (1, 1)
+LAYOUT_VERSION = (1, 0)
+FACE_FILL = -1
+EVENT_KINDS = {"separated": 0, "torn": 1, "removed": 2}
+FLOAT_OBSERVABLES = ("crack_density", "crack_density_per_edge", "separated_fraction",
+                     "flaked_fraction")
+STAINS = ("rust", "dust")
+ATTACHED_RGBA = (70, 110, 160, 255)
+SEPARATED_RGBA = (200, 190, 160, 255)
+_GZ = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
+_SIG = b"\x89HDF\r\n\x1a\n"
+_REQUIRED = ("parameters/mesh/vertices", "parameters/mesh/faces", "parameters/mesh/edges",
+             "parameters/mesh/edge_faces", "particles/film/position/value",
+             "particles/film/vertex/value", "particles/film/n_live/value",
+             "particles/film/separated/value", "connectivity/film/faces/value",
+             "connectivity/film/torn/value", "connectivity/film/removed/value", "events/step",
+             "jaxfilm/commit", "jaxfilm/checkpoint")
+
+
+class TrajectoryError(JaxfilmError, ValueError):
+    """A trajectory file is missing, unreadable, of another layout, or asked for what it lacks."""
+
+
+def _h5py():
+    import h5py
+
+    return h5py
+
+
+# ---------------------------------------------------------------------------------------------
+# writing
+
+
+def _arrays(state) -> dict:
+    """Every field of a FilmState as a NumPy array (fields that are None, e.g. the stains of a
+    run without stains, left out)."""
+    return {f.name: np.asarray(getattr(state, f.name)) for f in dataclasses.fields(state)
+            if getattr(state, f.name) is not None}
+
+
+def _frame_values(a: dict, obs: dict, fragments: int) -> dict:
+    """Per-frame element path -> value row, from the state arrays and the frame's observables."""
+    n = int(a["n_live"])
+    x = a["x"].copy()
+    x[n:] = np.nan
+    gone = a["removed"].astype(bool)[:, None]
+    v = {"particles/film/position": x, "particles/film/vertex": a["vertex"].astype(np.int32),
+         "particles/film/n_live": np.int32(n),
+         "particles/film/separated": a["separated"].astype(np.uint8),
+         "connectivity/film/faces": np.where(gone, FACE_FILL, a["faces"]).astype(np.int32),
+         "connectivity/film/torn": a["torn"].astype(np.uint8),
+         "connectivity/film/removed": a["removed"].astype(np.uint8),
+         "observables/fragments": np.int64(fragments)}
+    v.update({f"observables/{k}": np.asarray(obs[k]) for k in FLOAT_OBSERVABLES})
+    v.update({f"particles/film/{k}": a[k] for k in STAINS if k in a})
+    return v
+
+
+def _observables(model, a: dict) -> dict:
+    """``fracture.observables`` on the host (frame 0), in the model's dtype."""
+    area = np.asarray(model.face_area_world, np.float64)
+    length = np.asarray(model.edge_length_world, np.float64)
+    torn = length[a["torn"] & np.asarray(model.interior)].sum()
+    sep = a["separated"][a["faces"]].all(axis=1) | a["removed"]
+    dt = np.asarray(model.face_area_world).dtype
+    return {"crack_density": dt.type(torn / area.sum()),
+            "crack_density_per_edge": dt.type(torn / area.sum() * length.mean()),
+            "separated_fraction": dt.type(area[sep].sum() / area.sum()),
+            "flaked_fraction": dt.type(area[a["removed"]].sum() / area.sum())}
+
+
+def _slot_fields(state, a):
+    """(name, array, per-slot?) for every state field; per-slot fields grow with the
+    capacity (asked of ``fracture.grow`` only when a shape is ambiguous)."""
+    from . import fracture
+
+    S, F, E = a["x"].shape[0], a["faces"].shape[0], a["torn"].shape[0]
+    if S in (F, E):
+        grown = _arrays(fracture.grow(state, S + 1))
+        return [(k, v, grown[k].shape != v.shape) for k, v in a.items()]
+    return [(k, v, v.ndim > 0 and v.shape[0] == S) for k, v in a.items()]
+
+
+def _element(f, path, row, count, slotted=False, share=None):
+    """An empty H5MD time-dependent element whose rows look like ``row``; its ``step`` and
+    ``time`` are hard links to those of the element ``share`` when given (as H5MD allows)."""
+    g = f.create_group(path)
+    for name, dt in (("step", "i8"), ("time", "f8")):
+        if share is not None:
+            g[name] = share[name]
+            continue
+        d = g.create_dataset(name, (0,), dt, maxshape=(None,), chunks=(1024,))
+        d.attrs["jaxfilm_count"] = count
+    row = np.asarray(row)
+    fill = {"f": np.nan, "i": -1}.get(row.dtype.kind, 0)
+    if row.ndim == 0:
+        d = g.create_dataset("value", (0,), row.dtype, maxshape=(None,), chunks=(1024,),
+                             fillvalue=fill)
+    else:
+        maxshape = (None,) + ((None,) + row.shape[1:] if slotted else row.shape)
+        # integers and masks compress 3-10x; positions only by a third, at 15x the cost of
+        # writing them plain: floats are stored plain (measured in benchmarks/bench_io.py)
+        opts = {} if row.dtype.kind == "f" else _GZ
+        d = g.create_dataset("value", (0,) + row.shape, row.dtype, maxshape=maxshape,
+                             chunks=(1,) + row.shape, fillvalue=fill, **opts)
+    d.attrs["jaxfilm_count"] = count
+    return g
+
+
+def _append(d, n, v):
+    """Write rows ``n, n + 1, ...`` of a dataset, resizing it (through h5py's low-level API:
+    a quarter of the high-level call's overhead, which dominates for small rows)."""
+    if d.dtype.metadata:                       # enums: let h5py map the type
+        d.resize(n + len(v), axis=0)
+        if len(v):
+            d[n:n + len(v)] = v
+        return
+    v = np.ascontiguousarray(v, dtype=d.dtype)          # (k, ...) rows, never 0-d here
+    d.id.set_extent((n + v.shape[0],) + d.id.shape[1:])
+    if v.shape[0]:
+        _write_block(d, (n,) + (0,) * (v.ndim - 1), v)
+
+
+def _write_block(d, start, v):
+    """Write ``v`` into ``d`` at ``start`` (low-level)."""
+    h5py = _h5py()
+    space = d.id.get_space()
+    space.select_hyperslab(start, v.shape)
+    d.id.write(h5py.h5s.create_simple(v.shape), space, v)
+
+
+def _append_elements(ds, n, steps, times, rows):
+    """Append rows to several elements, writing shared step/time datasets once."""
+    seen = set()
+    for (step, time_, value), v in zip(ds, rows):
+        for d, x in ((step, steps), (time_, times)):
+            if d.id not in seen:
+                seen.add(d.id)
+                _append(d, n, x)
+        _append(value, n, v)
+
+
+def check_new(path, overwrite: bool = False) -> pathlib.Path:
+    """Refuse to write a trajectory over an existing file (unless ``overwrite``)."""
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise TrajectoryError(f"{path}: is a directory, not a trajectory file")
+    if path.exists() and not overwrite:
+        raise TrajectoryError(f"{path}: already exists; pass overwrite=True (CLI: "
+                              "--overwrite) to replace it, or resume it (--resume)")
+    return path
+
+
+class TrajectoryWriter:
+    """Appends one frame per completed chunk to a trajectory file, crash-safely.
+
+    Make one with :meth:`create` (new file) or :meth:`reopen` (continue a file); then call
+    :meth:`append` after every chunk and :meth:`close` at the end (writes the XDMF sidecar).
+    ``write_s`` accumulates the seconds spent writing, ``write_cpu_s`` the CPU seconds.
+    """
+
+    def __init__(self, f, path: pathlib.Path):
+        self.f, self.path = f, path
+        c = f["jaxfilm/commit"][:]
+        self.frames, self.step, self.copy, self.events, self.slots = (int(i) for i in c[:5])
+        self.dt = float(json.loads(f["parameters"].attrs["params"])["dt"])
+        ck = f["jaxfilm/checkpoint"]
+        self.slotted = {k for k in ck if ck[k].attrs["slotted"]}
+        self.write_s = self.write_cpu_s = 0.0
+        self._ds = {}
+        self._written = ({}, {})   # what each checkpoint copy holds, to skip unchanged fields
+        self.xdmf_rows = int(c[5])
+        self._xdmf_last = f["jaxfilm/xdmf_faces/value"][self.xdmf_rows - 1] \
+            if self.xdmf_rows else None
+
+    def _get(self, path):
+        if path not in self._ds:
+            self._ds[path] = self.f[path]
+        return self._ds[path]
+
+    def _el(self, path):
+        """(step, time, value) datasets of an element, looked up once."""
+        if path not in self._ds:
+            g = self.f[path]
+            self._ds[path] = (g["step"], g["time"], g["value"])
+        return self._ds[path]
+
+    @classmethod
+    def create(cls, path, *, mesh, params, seed: int, run: dict, model, state, edges,
+               edge_faces, overwrite: bool = False) -> "TrajectoryWriter":
+        """A new trajectory holding the run's definition and ``state`` as frame 0.
+
+        run: steps, save_every, with_pbd, split_budget, dtype, solver_settings (a dict),
+        stains (StainParams fields as lists, or None).
+        edges, edge_faces: (E, 2) of the topology. Refuses an existing file unless ``overwrite``.
+        """
+        from . import __version__, fracture
+
+        h5py = _h5py()
+        path = check_new(path, overwrite)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        try:
+            f = h5py.File(path, "w", libver="latest")
+        except OSError as exc:
+            raise TrajectoryError(f"{path}: cannot create it ({exc})") from None
+        try:
+            h = f.create_group("h5md")
+            h.attrs["version"] = np.array(H5MD_VERSION, np.int32)
+            h.create_group("author").attrs["name"] = os.environ.get("USER", "unknown")
+            c = h.create_group("creator")
+            c.attrs["name"], c.attrs["version"] = "jaxfilm", __version__
+            h.create_group("modules/jaxfilm").attrs["version"] = np.array(LAYOUT_VERSION,
+                                                                          np.int32)
+            p = f.create_group("parameters")
+            p.attrs["params"] = json.dumps(params.to_dict())
+            p.attrs["seed"] = int(seed)
+            p.attrs["library_version"] = __version__
+            for k, v in run.items():
+                p.attrs[k] = json.dumps(v) if isinstance(v, dict) or v is None else v
+            m = p.create_group("mesh")
+            m.attrs["name"] = mesh.name
+            m.create_dataset("vertices", data=np.asarray(mesh.vertices, np.float64), **_GZ)
+            m.create_dataset("faces", data=np.asarray(mesh.faces, np.int64), **_GZ)
+            m.create_dataset("edges", data=np.asarray(edges, np.int32), **_GZ)
+            m.create_dataset("edge_faces", data=np.asarray(edge_faces, np.int32), **_GZ)
+            box = f.create_group("particles/film/box")
+            box.attrs["dimension"] = 3
+            box.attrs["boundary"] = np.array([b"none"] * 3)
+            f.create_group("connectivity/film").attrs["particles_group"] = \
+                f["particles/film"].ref
+            a = _arrays(state)
+            obs = _observables(model, a)
+            row = _frame_values(a, obs, fracture.fragment_count(model, state))
+            first = None
+            for path_, v in row.items():
+                g = _element(f, path_, v, "frames", slotted=path_.startswith("particles/film/")
+                             and np.ndim(v) > 0, share=first)
+                first = first or g
+            _element(f, "jaxfilm/xdmf_faces", row["connectivity/film/faces"], "xdmf")
+            first = None
+            for k in FLOAT_OBSERVABLES:
+                g = _element(f, f"observables/per_step/{k}", obs[k], "steps", share=first)
+                first = first or g
+            ev = f.create_group("events")
+            ev.attrs["kinds"] = json.dumps(EVENT_KINDS)
+            for name, dt in (("element", "i4"), ("step", "i4"),
+                             ("kind", h5py.enum_dtype(EVENT_KINDS, basetype="u1"))):
+                ev.create_dataset(name, (0,), dt, maxshape=(None,), chunks=(4096,)) \
+                    .attrs["jaxfilm_count"] = "events"
+            ck = f.create_group("jaxfilm/checkpoint")
+            for k, v, slotted in _slot_fields(state, a):
+                store = v.astype(np.uint8) if v.dtype == bool else v
+                maxshape = (2,) + ((None,) + v.shape[1:] if slotted else v.shape)
+                d = ck.create_dataset(k, (2,) + v.shape, store.dtype, maxshape=maxshape,
+                                      chunks=(1,) + v.shape if v.ndim else (1,))
+                d[0] = d[1] = store
+                d.attrs["dtype"], d.attrs["slotted"] = v.dtype.str, slotted
+            f.create_dataset("jaxfilm/commit", data=np.zeros(6, np.int64))
+            w = cls(f, path)
+            w._write_frame(a, row)
+            w.xdmf_rows = w._xdmf_row(a, int(a["step"]))
+            w._written = tuple({k: v.copy() for k, v in a.items()} for _ in range(2))
+            f["jaxfilm/commit"][:] = [1, int(a["step"]), 0, 0, a["x"].shape[0], w.xdmf_rows]
+            f.swmr_mode = True
+            f.flush()
+        except BaseException:
+            f.close()
+            raise
+        w.frames, w.step, w.copy, w.events, w.slots = 1, int(a["step"]), 0, 0, a["x"].shape[0]
+        w.write_s, w.write_cpu_s = time.perf_counter() - t0, time.thread_time() - c0
+        return w
+
+    @classmethod
+    def reopen(cls, path, steps: int | None = None) -> "TrajectoryWriter":
+        """Continue a trajectory (complete, or cut short by a crash): its committed part is
+        rewritten into a fresh file that replaces it, then opened for appending. ``steps``
+        updates the stored target step count."""
+        h5py = _h5py()
+        path = pathlib.Path(path)
+        with open_trajectory(path) as t:
+            counts = {"frames": t.n_frames, "steps": t.last_step, "events": t._commit[3],
+                      "xdmf": t._commit[5]}
+        tmp = path.with_name(path.name + ".resume-tmp")
+        try:
+            with h5py.File(path, "r", swmr=True) as src, \
+                    h5py.File(tmp, "w", libver="latest") as dst:
+                _copy_file(src, dst, counts)
+                if steps is not None:
+                    dst["parameters"].attrs["steps"] = int(steps)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise TrajectoryError(f"{path}: cannot rewrite it for resuming ({exc})") from None
+        os.replace(tmp, path)
+        f = h5py.File(path, "r+", libver="latest")
+        f.swmr_mode = True
+        return cls(f, path)
+
+    def _write_frame(self, a, row):
+        n, step = self.frames, int(a["step"])
+        _append_elements([self._el(p) for p in row], n, [step], [step * self.dt],
+                         [v[None] for v in row.values()])
+
+    def append(self, state, chunk_obs: dict, fragments: int) -> None:
+        """Add the frame after a chunk: its state, the chunk's per-step observables (each
+        (n,)) and the fragment count; then update the checkpoint and commit."""
+        t0, c0 = time.perf_counter(), time.thread_time()
+        a = _arrays(state)
+        obs = {k: np.asarray(v) for k, v in chunk_obs.items()}
+        step, S = int(a["step"]), a["x"].shape[0]
+        if S > self.slots:
+            for path in self.f["particles/film"]:
+                d = self.f[f"particles/film/{path}"].get("value")
+                if d is not None and d.ndim > 1 and d.shape[1] < S:
+                    d.resize(S, axis=1)
+        self._write_frame(a, _frame_values(a, {k: v[-1] for k, v in obs.items()}, fragments))
+        steps = np.arange(self.step + 1, step + 1)
+        _append_elements([self._el(f"observables/per_step/{k}") for k in FLOAT_OBSERVABLES],
+                         self.step, steps, steps * self.dt, [obs[k] for k in FLOAT_OBSERVABLES])
+        ev = self._events(a, self.step, step)
+        for name, v in ev.items():
+            _append(self._get(f"events/{name}"), self.events, v)
+        copy = 1 - self.copy
+        held = self._written[copy]
+        for k, v in a.items():
+            if k in held and held[k].shape == v.shape and np.array_equal(held[k], v):
+                continue
+            d = self._get(f"jaxfilm/checkpoint/{k}")
+            if k in self.slotted and d.id.shape[1] < S:
+                d.resize(S, axis=1)
+            block = np.ascontiguousarray(v, dtype=d.dtype).reshape((1,) + v.shape)
+            _write_block(d, (copy,) + (0,) * v.ndim, block)
+            held[k] = v.copy()
+        xdmf = self._xdmf_row(a, step)
+        self.f.flush()
+        self.frames, self.step, self.copy = self.frames + 1, step, copy
+        self.events += len(ev["step"])
+        self.slots = max(self.slots, S)
+        self.xdmf_rows += xdmf
+        self._get("jaxfilm/commit")[:] = [self.frames, step, copy, self.events, S,
+                                          self.xdmf_rows]
+        self.f.flush()
+        self.write_s += time.perf_counter() - t0
+        self.write_cpu_s += time.thread_time() - c0
+
+    def _xdmf_row(self, a, step) -> int:
+        """Append the faces ParaView reads (removed ones collapsed onto slot 0) when they
+        changed since the last row; returns the number of rows added (0 or 1)."""
+        faces = np.where(a["removed"].astype(bool)[:, None], 0, a["faces"]).astype(np.int32)
+        if self._xdmf_last is not None and np.array_equal(faces, self._xdmf_last):
+            return 0
+        st, tm, val = self._el("jaxfilm/xdmf_faces")
+        for d, v in ((st, [step]), (tm, [step * self.dt]), (val, faces[None])):
+            _append(d, self.xdmf_rows, v)
+        self._xdmf_last = faces
+        return 1
+
+    @staticmethod
+    def _events(a, lo, hi) -> dict:
+        """Events with ``lo <= t < hi``, ordered by step, kind, element."""
+        parts = []
+        sep = (a["t_separated"] >= lo) & (a["t_separated"] < hi) & a["live"].astype(bool)
+        vert, first = np.unique(a["vertex"][sep], return_index=True)
+        parts.append((vert, a["t_separated"][sep][first], 0))
+        for name, kind in (("t_torn", 1), ("t_removed", 2)):
+            e = np.flatnonzero((a[name] >= lo) & (a[name] < hi))
+            parts.append((e, a[name][e], kind))
+        el = np.concatenate([p[0] for p in parts]).astype(np.int32)
+        st = np.concatenate([p[1] for p in parts]).astype(np.int32)
+        kd = np.concatenate([np.full(len(p[0]), p[2], np.uint8) for p in parts])
+        order = np.lexsort((el, kd, st))
+        return {"element": el[order], "kind": kd[order], "step": st[order]}
+
+    def close(self) -> None:
+        """Close the file and write the XDMF sidecar beside it."""
+        if self.f is None:
+            return
+        t0, c0 = time.perf_counter(), time.thread_time()
+        self.f.close()
+        self.f = None
+        from .analysis import write_xdmf
+
+        write_xdmf(self.path)
+        self.write_s += time.perf_counter() - t0
+        self.write_cpu_s += time.thread_time() - c0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _copy_file(src, dst, counts):
+    """Copy a whole trajectory file (see :func:`_copy_group`), then its object references."""
+    refs = []
+    _copy_group(src, dst, counts, {}, refs)
+    for obj, key, target in refs:
+        dst[obj].attrs[key] = dst[target].ref
+
+
+def _copy_group(src, dst, counts, seen, refs):
+    """Copy a group recursively, cutting datasets marked ``jaxfilm_count`` to the committed
+    number of rows (only those are read) and keeping hard links shared; attributes holding
+    object references are listed in ``refs`` to be set once their targets exist."""
+    h5py = _h5py()
+
+    def attrs(a, b):
+        for k, v in a.attrs.items():
+            if isinstance(v, h5py.Reference):
+                refs.append((b.name, k, a.file[v].name))
+            else:
+                b.attrs[k] = v
+
+    attrs(src, dst)
+    for name, obj in src.items():
+        if isinstance(obj, h5py.Group):
+            _copy_group(obj, dst.create_group(name), counts, seen, refs)
+            continue
+        if obj.id in seen:
+            dst[name] = dst.file[seen[obj.id]]
+            continue
+        seen[obj.id] = f"{dst.name}/{name}"
+        kind = obj.attrs.get("jaxfilm_count")
+        n = counts[kind] if kind is not None else (obj.shape[0] if obj.ndim else None)
+        shape = obj.shape if n is None else (n,) + obj.shape[1:]
+        opts = {"compression": obj.compression, "compression_opts": obj.compression_opts,
+                "shuffle": obj.shuffle} if obj.compression else {}
+        d = dst.create_dataset(name, shape, obj.dtype, maxshape=obj.maxshape,
+                               chunks=obj.chunks, fillvalue=obj.fillvalue, **opts)
+        if n is None:
+            d[()] = obj[()]
+        else:
+            for i in range(0, n, 64):
+                d[i:i + 64] = obj[i:min(i + 64, n)]
+        attrs(obj, d)
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+
+
+@dataclasses.dataclass
+class FilmGeometry:
+    """The rest mesh and what analysis derives from it once.
+
+    vertices: (V, 3), faces: (F, 3) mesh vertices; edges: (E, 2) mesh vertices of each edge;
+    edge_faces: (E, 2) the faces on either side (-1: none, a boundary edge).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    edges: np.ndarray
+    edge_faces: np.ndarray
+    name: str = "mesh"
+
+    @classmethod
+    def from_mesh(cls, vertices, faces, name: str = "mesh") -> "FilmGeometry":
+        """Edges in the simulation's order, from the half-edge topology."""
+        from .topology import build_topology
+
+        topo = build_topology(vertices, faces, split_budget=0)
+        he = np.asarray(topo.edge_he)
+        twin = np.asarray(topo.twin)[he]
+        ef = np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)], 1)
+        return cls(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
+                   np.asarray(topo.edges, np.int64), ef.astype(np.int64), name)
+
+    @cached_property
+    def edge_length(self) -> np.ndarray:
+        """(E,) rest length (world units)."""
+        v = self.vertices
+        return np.linalg.norm(v[self.edges[:, 1]] - v[self.edges[:, 0]], axis=1)
+
+    @cached_property
+    def face_area(self) -> np.ndarray:
+        """(F,) rest area (world units)."""
+        p = self.vertices[self.faces]
+        return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+    @cached_property
+    def interior(self) -> np.ndarray:
+        """(E,) edge has two faces."""
+        return self.edge_faces[:, 1] >= 0
+
+    @cached_property
+    def vertex_normals(self) -> np.ndarray:
+        """(V, 3) area-weighted unit substrate normals."""
+        p = self.vertices[self.faces]
+        fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        vn = np.zeros_like(self.vertices)
+        for k in range(3):
+            np.add.at(vn, self.faces[:, k], fn)
+        norm = np.linalg.norm(vn, axis=1, keepdims=True)
+        return np.where(norm > 0, vn / np.where(norm > 0, norm, 1.0), 0.0)
+
+
+@dataclasses.dataclass
+class Frame:
+    """One saved frame. L = live slots at this frame.
+
+    positions: (L, 3); vertex: (L,) mesh vertex of each slot; separated: (L,) bool.
+    faces: (F, 3) slot of each corner, FACE_FILL on removed faces; removed: (F,) bool.
+    torn: (E,) bool; stains: name -> (L,) (empty until the model has stains).
+    observables: the stored per-frame observables (empty for a frame built from a state).
+    """
+
+    index: int
+    step: int
+    time: float
+    positions: np.ndarray
+    vertex: np.ndarray
+    faces: np.ndarray
+    separated: np.ndarray
+    torn: np.ndarray
+    removed: np.ndarray
+    geometry: FilmGeometry
+    stains: dict = dataclasses.field(default_factory=dict)
+    observables: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def from_state(cls, geometry: FilmGeometry, state, dt: float = 1.0) -> "Frame":
+        """A frame of an in-memory FilmState (e.g. ``Result.state``)."""
+        a = _arrays(state)
+        n = int(a["n_live"])
+        return cls(-1, int(a["step"]), int(a["step"]) * dt, a["x"][:n].astype(np.float64),
+                   a["vertex"][:n], np.where(a["removed"][:, None], FACE_FILL, a["faces"]),
+                   a["separated"][:n].astype(bool), a["torn"].astype(bool),
+                   a["removed"].astype(bool), geometry,
+                   {k: a[k][:n] for k in STAINS if k in a})
+
+    def colours(self) -> np.ndarray:
+        """(L, 4) uint8 vertex colours: attached film blue, separated film sand, tinted by rust
+        and dust when the run has stains."""
+        rgba = np.where(self.separated[:, None], SEPARATED_RGBA, ATTACHED_RGBA)
+        if "rust" in self.stains and "dust" in self.stains:
+            from .stains import colours
+
+            rgb = [np.asarray(colours(self.stains["rust"], self.stains["dust"],
+                                      paint=np.asarray(c[:3]) / 255.0)[0])
+                   for c in (ATTACHED_RGBA, SEPARATED_RGBA)]
+            rgba = rgba.copy()
+            rgba[:, :3] = np.rint(255 * np.where(self.separated[:, None], rgb[1], rgb[0]))
+        return rgba.astype(np.uint8)
+
+    def to_trimesh(self, compact: bool = False):
+        """The film at this frame as a ``trimesh.Trimesh`` (removed faces left out, vertex
+        colours from :meth:`colours`). ``compact`` drops slots no remaining face uses."""
+        import trimesh
+
+        faces = self.faces[~self.removed]
+        v, c = self.positions, self.colours()
+        if compact:
+            used, faces = np.unique(faces, return_inverse=True)
+            faces = faces.reshape(-1, 3)
+            v, c = v[used], c[used]
+        return trimesh.Trimesh(v, faces, vertex_colors=c, process=False)
+
+
+def _stored_eof(path: pathlib.Path) -> int | None:
+    """End-of-file address a version 2/3 superblock records (None for other versions)."""
+    with open(path, "rb") as fh:
+        head = fh.read(48)
+    if len(head) < 13 or head[8] not in (2, 3):
+        return None
+    o = head[9]
+    at = 12 + 2 * o
+    return int.from_bytes(head[at:at + o], "little") if len(head) >= at + o else None
+
+
+def _open_h5(path: pathlib.Path):
+    """Open read-only; a file whose writer was killed (its "open for writing" flag still set)
+    is opened in SWMR mode, after checking it is not cut short (SWMR would retry forever)."""
+    h5py = _h5py()
+    if not path.exists():
+        raise TrajectoryError(f"{path}: no such file")
+    if path.is_dir():
+        raise TrajectoryError(f"{path}: is a directory, not a trajectory file")
+    with open(path, "rb") as fh:
+        head = fh.read(48)
+    if head[:8] != _SIG:
+        raise TrajectoryError(f"{path}: not an HDF5 file (no HDF5 signature)")
+    if len(head) < 48:
+        raise TrajectoryError(f"{path}: truncated HDF5 file ({len(head)} bytes, shorter than "
+                              "its superblock)")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        msg = str(exc)
+    if "truncated" in msg:
+        raise TrajectoryError(f"{path}: truncated HDF5 file ({msg})")
+    if "open for write" in msg:
+        eof, size = _stored_eof(path), path.stat().st_size
+        if eof is not None and eof > size:
+            raise TrajectoryError(f"{path}: truncated HDF5 file (it records {eof} bytes, "
+                                  f"holds {size})")
+        try:
+            return h5py.File(path, "r", swmr=True)
+        except OSError as exc:
+            msg = str(exc)
+    raise TrajectoryError(f"{path}: damaged HDF5 file, cannot open it ({msg})")
+
+
+class Trajectory:
+    """A trajectory opened for reading: ``len``, indexing and iteration give :class:`Frame`\\ s.
+
+    params, seed, library_version, run (steps target, save_every, with_pbd, split_budget, dtype,
+    solver_settings), geometry (rest mesh), steps/times (N,) of the frames, last_step.
+    Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, path):
+        from .params import Params
+
+        self.path = pathlib.Path(path)
+        self.f = _open_h5(self.path)
+        try:
+            self._check()
+            p = self.f["parameters"]
+            self.params = Params(**json.loads(p.attrs["params"]))
+            self.seed = int(p.attrs["seed"])
+            self.library_version = str(p.attrs["library_version"])
+            self.run = {k: (json.loads(p.attrs[k]) if k == "solver_settings" else
+                            p.attrs[k].item() if hasattr(p.attrs[k], "item") else p.attrs[k])
+                        for k in ("steps", "save_every", "with_pbd", "split_budget", "dtype",
+                                  "solver_settings")}
+            m = self.f["parameters/mesh"]
+            self.geometry = FilmGeometry(m["vertices"][:], m["faces"][:],
+                                         m["edges"][:].astype(np.int64),
+                                         m["edge_faces"][:].astype(np.int64),
+                                         str(m.attrs.get("name", "mesh")))
+            n = self.n_frames
+            self.steps = self.f["particles/film/position/step"][:n]
+            self.times = self.f["particles/film/position/time"][:n]
+        except TrajectoryError:
+            self.f.close()
+            raise
+        except (KeyError, OSError, ValueError, TypeError) as exc:
+            self.f.close()
+            raise TrajectoryError(f"{self.path}: damaged jaxfilm trajectory ({exc})") from None
+
+    def _check(self):
+        f, path = self.f, self.path
+        if "h5md" not in f or "version" not in f["h5md"].attrs:
+            raise TrajectoryError(f"{path}: not an H5MD file (no /h5md group with a version)")
+        v = tuple(int(i) for i in f["h5md"].attrs["version"])
+        if v[0] != H5MD_VERSION[0] or v < H5MD_VERSION:
+            raise TrajectoryError(f"{path}: H5MD version {'.'.join(map(str, v))}; jaxfilm "
+                                  f"reads {'.'.join(map(str, H5MD_VERSION))}")
+        if "modules/jaxfilm" not in f["h5md"]:
+            raise TrajectoryError(f"{path}: an H5MD file, but not a jaxfilm trajectory (no "
+                                  "/h5md/modules/jaxfilm)")
+        lv = tuple(int(i) for i in f["h5md/modules/jaxfilm"].attrs["version"])
+        if lv[0] != LAYOUT_VERSION[0]:
+            raise TrajectoryError(f"{path}: jaxfilm layout version {'.'.join(map(str, lv))}; "
+                                  f"this jaxfilm reads {LAYOUT_VERSION[0]}.x")
+        missing = [k for k in _REQUIRED if k not in f]
+        if missing:
+            raise TrajectoryError(f"{path}: wrong layout, missing {', '.join(missing)}")
+        self._commit = [int(i) for i in f["jaxfilm/commit"][:]]
+        if len(self._commit) != 6:
+            raise TrajectoryError(f"{path}: wrong layout, /jaxfilm/commit holds "
+                                  f"{len(self._commit)} numbers, not 6")
+        if self._commit[0] < 1:
+            raise TrajectoryError(f"{path}: holds no completed frame")
+
+    @property
+    def n_frames(self) -> int:
+        return self._commit[0]
+
+    @property
+    def last_step(self) -> int:
+        return self._commit[1]
+
+    @property
+    def complete(self) -> bool:
+        """The run reached its target step count."""
+        return self.last_step >= int(self.run["steps"])
+
+    def __len__(self):
+        return self.n_frames
+
+    def _read(self, key, sel=()):
+        try:
+            return self.f[key][sel]
+        except (OSError, KeyError, ValueError) as exc:
+            raise TrajectoryError(f"{self.path}: cannot read /{key} ({exc})") from None
+
+    def frame(self, i: int) -> Frame:
+        """Frame ``i`` (negative counts from the end)."""
+        n = self.n_frames
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+            raise TrajectoryError(f"{self.path}: frame index must be an integer, got {i!r}")
+        if not -n <= i < n:
+            raise TrajectoryError(f"{self.path}: frame {i} out of range; the file holds {n} "
+                                  f"frames (0 .. {n - 1}, or -{n} .. -1)")
+        i = int(i) % n
+        r = lambda k: self._read(k + "/value", i)  # noqa: E731
+        live = int(r("particles/film/n_live"))
+        faces = r("connectivity/film/faces").astype(np.int64)
+        stains = {k: r(f"particles/film/{k}")[:live] for k in STAINS if k in
+                  self.f["particles/film"]}
+        obs = {k: r(f"observables/{k}").item() for k in FLOAT_OBSERVABLES + ("fragments",)}
+        return Frame(i, int(self.steps[i]), float(self.times[i]),
+                     r("particles/film/position")[:live].astype(np.float64),
+                     r("particles/film/vertex")[:live].astype(np.int64), faces,
+                     r("particles/film/separated")[:live].astype(bool),
+                     r("connectivity/film/torn").astype(bool),
+                     r("connectivity/film/removed").astype(bool), self.geometry, stains, obs)
+
+    __getitem__ = frame
+
+    def __iter__(self):
+        return (self.frame(i) for i in range(self.n_frames))
+
+    @property
+    def observables(self) -> dict:
+        """Per frame: step, time and every stored observable, each (N,)."""
+        n = self.n_frames
+        out = {"step": self.steps, "time": self.times}
+        for k in FLOAT_OBSERVABLES + ("fragments",):
+            out[k] = self._read(f"observables/{k}/value", slice(0, n))
+        return out
+
+    @property
+    def per_step(self) -> dict:
+        """After every step: step, time and the four float observables, each (last_step,)."""
+        n = self.last_step
+        g = "observables/per_step/"
+        out = {"step": self._read(g + "crack_density/step", slice(0, n)),
+               "time": self._read(g + "crack_density/time", slice(0, n))}
+        for k in FLOAT_OBSERVABLES:
+            out[k] = self._read(g + k + "/value", slice(0, n))
+        return out
+
+    @property
+    def events(self) -> dict:
+        """element (M,), kind (M,) str, step (M,): see the module docstring."""
+        m = self._commit[3]
+        names = {v: k for k, v in EVENT_KINDS.items()}
+        kind = self._read("events/kind", slice(0, m))
+        return {"element": self._read("events/element", slice(0, m)),
+                "kind": np.array([names[int(k)] for k in kind], dtype=object),
+                "step": self._read("events/step", slice(0, m))}
+
+    def checkpoint(self) -> dict:
+        """Every FilmState field at the last committed frame, with its original dtype."""
+        copy, slots = self._commit[2], self._commit[4]
+        out = {}
+        for k, d in self.f["jaxfilm/checkpoint"].items():
+            sel = (copy, slice(0, slots)) if d.attrs["slotted"] else copy
+            out[k] = self._read(f"jaxfilm/checkpoint/{k}", sel).astype(np.dtype(d.attrs["dtype"]))
+        return out
+
+    def state(self):
+        """The :class:`jaxfilm.fracture.FilmState` at the last committed frame."""
+        import jax.numpy as jnp
+
+        from . import fracture
+
+        a = self.checkpoint()
+        fields = dataclasses.fields(fracture.FilmState)
+        missing = [f.name for f in fields if f.name not in a
+                   and f.default is dataclasses.MISSING]
+        if missing:
+            raise TrajectoryError(f"{self.path}: checkpoint lacks {', '.join(missing)}")
+        return fracture.FilmState(**{f.name: jnp.asarray(a[f.name]) for f in fields
+                                     if f.name in a})
+
+    def stain_params(self):
+        """The run's :class:`jaxfilm.stains.StainParams`, or None when it had no stains."""
+        import jax.numpy as jnp
+
+        from .stains import StainParams
+
+        raw = self.f["parameters"].attrs.get("stains", "null")
+        d = json.loads(raw)
+        if d is None:
+            return None
+        dt = jnp.dtype(d.pop("dtype", self.run["dtype"]))
+        return StainParams(**{k: jnp.asarray(np.asarray(v), dt) for k, v in d.items()})
+
+    def close(self):
+        if self.f is not None:
+            self.f.close()
+            self.f = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def open_trajectory(path) -> Trajectory:
+    """Open a trajectory for reading; :class:`TrajectoryError` names the file and the problem
+    (missing, not HDF5, truncated, not a jaxfilm trajectory, other version)."""
+    return Trajectory(path)
