@@ -114,7 +114,8 @@ def _run_command(args: argparse.Namespace) -> int:
                    "observables": {k: np.asarray(v).tolist() for k, v in obs.items()}}, fh)
     _write_plot(obs, f"{stem}.png")
     _write_final_mesh(result, f"{stem}_final.ply")
-    wrote = [f"{stem}.json", f"{stem}.png", f"{stem}_final.ply"]
+    _write_render(result, f"{stem}_final_render.png")
+    wrote = [f"{stem}.json", f"{stem}.png", f"{stem}_final.ply", f"{stem}_final_render.png"]
     if result.trajectory:
         wrote.append(result.trajectory)
     print(f"wrote {', '.join(map(str, wrote))}")
@@ -173,6 +174,18 @@ def _write_plot(obs, path):
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def _write_render(result, path):
+    import numpy as np
+
+    from . import render, stains
+
+    st = result.state
+    colours = None
+    if st.rust is not None:
+        colours = np.asarray(stains.colours(st.rust, st.dust)[0])
+    render.render_state(result.model, st, path, vertex_colours=colours)
 
 
 def _write_final_mesh(result, path):

@@ -242,6 +242,7 @@ def test_cli_default_run_matches_the_library(tmp_path, monkeypatch):
         assert data["summary"][k] == pytest.approx(v, rel=1e-6), k
     assert (tmp_path / "jaxfilm_run.png").stat().st_size > 1000
     assert (tmp_path / "jaxfilm_run_final.ply").exists()
+    assert (tmp_path / "jaxfilm_run_final_render.png").stat().st_size > 1000
 
 
 def test_parameter_errors_are_clear(tmp_path):
