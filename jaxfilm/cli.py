@@ -156,6 +156,18 @@ def _export_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _render_command(args: argparse.Namespace) -> int:
+    from . import render
+    from .trajectory import open_trajectory
+
+    with open_trajectory(args.file) as t:
+        frame = t.frame(args.frame)
+    render.render_frame(frame, args.output, size=tuple(args.size), elev=args.elev,
+                        azim=args.azim)
+    print(f"wrote {args.output}: frame {frame.index} (step {frame.step})")
+    return 0
+
+
 def _write_plot(obs, path):
     import matplotlib
 
@@ -276,6 +288,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--frame", type=int, default=-1, help="frame index (default: the last; "
                    "negative counts from the end)")
     e.set_defaults(func=_export_command)
+
+    g = sub.add_parser("render", help="render frame N of a trajectory to a PNG",
+                       description="Draw frame N of FILE (lit film over the bare metal).")
+    g.add_argument("file", help="trajectory (.h5) written by jaxfilm run")
+    g.add_argument("output", metavar="OUT.png")
+    g.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
+    g.add_argument("--size", type=int, nargs=2, default=(800, 600), metavar=("W", "H"))
+    g.add_argument("--elev", type=float, default=35.0, help="camera elevation, degrees")
+    g.add_argument("--azim", type=float, default=-60.0, help="camera azimuth, degrees")
+    g.set_defaults(func=_render_command)
 
     q = sub.add_parser("params", help="list every parameter with its default, range and unit")
     q.set_defaults(func=lambda a: print(__import__("jaxfilm.params").params.Params.describe())

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["render_state", "render_mesh", "PAINT", "METAL", "UNDERSIDE"]
+__all__ = ["render_state", "render_frame", "render_mesh", "PAINT", "METAL", "UNDERSIDE"]
 
 PAINT = np.array([0.25, 0.42, 0.62])      # blue-grey paint
 UNDERSIDE = np.array([0.86, 0.83, 0.74])  # primer on the back of the film
@@ -108,4 +108,23 @@ def render_state(model, state, path=None, *, vertex_colours=None, inset=0.3, **k
     metal_v = rest - inset * ell * normal
     metal = np.broadcast_to(METAL, (len(faces), 3))
     layers = [(metal_v, faces, metal, metal), (x, film, front, back)]
+    return render_mesh(layers, path, **kw)
+
+
+def render_frame(frame, path=None, *, inset=0.3, **kw):
+    """Render a saved trajectory frame (:class:`jaxfilm.trajectory.Frame`) over the metal."""
+    g = frame.geometry
+    film = frame.faces[~frame.removed]
+    if "rust" in frame.stains and "dust" in frame.stains:
+        from .stains import colours
+
+        rgb = np.asarray(colours(frame.stains["rust"], frame.stains["dust"])[0], np.float64)
+        front = rgb[film].mean(axis=1)
+    else:
+        front = np.broadcast_to(PAINT, (len(film), 3))
+    ell = float(g.edge_length.mean())
+    metal_v = g.vertices - inset * ell * g.vertex_normals
+    metal = np.broadcast_to(METAL, (len(g.faces), 3))
+    layers = [(metal_v, g.faces, metal, metal),
+              (frame.positions, film, front, np.broadcast_to(UNDERSIDE, (len(film), 3)))]
     return render_mesh(layers, path, **kw)

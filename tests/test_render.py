@@ -65,3 +65,23 @@ def test_other_scenes_render(name):
     topo, model, state = fracture.build(m.vertices, m.faces, Params(), seed=0, with_pbd=False)
     img = render.render_state(model, state, size=(200, 150))
     assert img.shape == (150, 200, 3) and img.std() > 10
+
+
+def test_render_a_trajectory_frame_from_the_cli(tmp_path):
+    import subprocess
+    import sys
+
+    from jaxfilm.cli import main
+
+    assert main(["run", "--faces", "300", "--steps", "60", "--save-every", "30", "--quiet",
+                 "--no-pbd", "--stains", "--out", str(tmp_path)]) == 0
+    out = tmp_path / "frame.png"
+    assert main(["render", str(tmp_path / "jaxfilm_run.h5"), str(out), "--frame", "1",
+                 "--size", "240", "180"]) == 0
+    import matplotlib.image
+
+    img = matplotlib.image.imread(out)
+    assert img.shape[:2] == (180, 240) and img.std() > 0.02
+    r = subprocess.run([sys.executable, "-m", "jaxfilm", "render", str(tmp_path / "nope.h5"),
+                        str(out)], capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
