@@ -46,7 +46,7 @@ class StainParams:
 
 
 def make_params(gravity=(0.0, 0.0, -1.0), rust_rate=0.05, rust_flow=0.3, rust_fade=0.0,
-                dust_rate=0.002, dust_height=20.0, dust_crease=1.0, dtype=jnp.float32):
+                dust_rate=0.0005, dust_height=20.0, dust_crease=1.0, dtype=jnp.float32):
     g = np.asarray(gravity, np.float64)
     if g.shape != (3,) or not np.isfinite(g).all() or np.linalg.norm(g) == 0:
         raise ValueError(f"gravity must be a finite non-zero 3-vector, got {gravity!r}")
