@@ -156,6 +156,44 @@ def _export_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit_command(args: argparse.Namespace) -> int:
+    from . import fit
+
+    if args.request:
+        req = fit.load_request(args.request)
+    else:
+        vals = {"crack_density_per_edge": args.crack_density,
+                "separated_fraction": args.separated_fraction,
+                "flaked_fraction": args.flaked_fraction}
+        step = args.step or args.steps
+        req = {"scene": "plate", "steps": args.steps, "seeds": 4, "iterations": 80,
+               "names": ("noise_amplitude", "tension_growth", "bond_decay"),
+               "targets": [fit.Target(step, **vals)]}
+    if args.scene:
+        req["scene"] = args.scene
+    if args.fit:
+        req["names"] = tuple(n.strip() for n in args.fit.split(","))
+    for key in ("seeds", "iterations"):
+        if getattr(args, key) is not None:
+            req[key] = getattr(args, key)
+    result = fit.fit(req["scene"], req["targets"], req["names"], steps=req["steps"],
+                     seeds=range(req["seeds"]), iterations=req["iterations"],
+                     progress=not args.quiet)
+    print(f"fitted in {result.seconds:.1f} s ({result.simulations} relaxed simulations)")
+    for name in req["names"]:
+        print(f"  {name} = {getattr(result.params, name):.6g}")
+    print("hard model on fresh seeds (mean +- std) against the targets:")
+    for (step, q), row in result.check.items():
+        print(f"  step {step:5d} {q:24s} target {row['target']:.4g}  achieved {row['mean']:.4g}"
+              f" +- {row['std']:.2g}  ({100 * row['relative_error']:.1f} % off)")
+    if args.out:
+        lines = [f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}"
+                 for k, v in result.params.to_dict().items()]
+        pathlib.Path(args.out).write_text("\n".join(lines) + "\n")
+        print(f"wrote {args.out} (use it with jaxfilm run --params)")
+    return 0
+
+
 def _render_command(args: argparse.Namespace) -> int:
     from . import render
     from .trajectory import open_trajectory
@@ -288,6 +326,24 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--frame", type=int, default=-1, help="frame index (default: the last; "
                    "negative counts from the end)")
     e.set_defaults(func=_export_command)
+
+    f = sub.add_parser("fit", help="fit parameters to a target look (crack density, ...)",
+                       description="Fit noise and force parameters so the film reaches target "
+                       "observables, then check with the hard model on fresh seeds. Targets "
+                       "come from a TOML/JSON request file or from the options.")
+    f.add_argument("request", nargs="?", help="TOML/JSON request (see fitting/plate_look.toml)")
+    f.add_argument("--crack-density", type=float, help="crack density per mean edge length")
+    f.add_argument("--separated-fraction", type=float)
+    f.add_argument("--flaked-fraction", type=float)
+    f.add_argument("--steps", type=int, default=300, help="run length")
+    f.add_argument("--step", type=int, help="step of the target (default: the last)")
+    f.add_argument("--scene", help="built-in scene (default: plate)")
+    f.add_argument("--fit", help="comma-separated parameter names")
+    f.add_argument("--seeds", type=int)
+    f.add_argument("--iterations", type=int)
+    f.add_argument("--out", help="write the fitted parameters as TOML")
+    f.add_argument("--quiet", action="store_true")
+    f.set_defaults(func=_fit_command)
 
     g = sub.add_parser("render", help="render frame N of a trajectory to a PNG",
                        description="Draw frame N of FILE (lit film over the bare metal).")

@@ -142,3 +142,20 @@ def test_bend_gradient_and_phi0_fit_on_a_fixed_fracture_history():
     phi0, history = fit.fit_phi0(run, target, rollout_steps=10, iterations=60)
     assert history[-1] < 1e-2 * history[0]
     assert phi0 == pytest.approx(0.6 * np.pi, rel=0.02)
+
+
+def test_fit_cli_refuses_infeasible_and_writes_params(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "jaxfilm", "fit", "--flaked-fraction", "0.5",
+                        "--separated-fraction", "0.2", "--steps", "50", "--quiet"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "exceeds separated" in r.stderr and "Traceback" not in r.stderr
+    from jaxfilm.cli import main
+
+    out = tmp_path / "fitted.toml"
+    assert main(["fit", "--crack-density", "0.2", "--steps", "60", "--scene", "plate",
+                 "--seeds", "1", "--iterations", "3", "--quiet", "--out", str(out)]) == 0
+    fitted = jaxfilm.Params.from_toml(out)
+    assert isinstance(fitted.tension_growth, float)
