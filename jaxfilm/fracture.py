@@ -147,9 +147,8 @@ def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarra
     v = np.asarray(vertices, np.float64)
     extent = float(np.ptp(v, axis=0).max()) or 1.0
     offset = np.random.default_rng([seed, 1]).uniform(0.0, 256.0, 3)
-    n = noise.fractal(jnp.asarray(v / (params.noise_size * extent), jnp.float64)
-                      if jax.config.jax_enable_x64 else jnp.asarray(v / (params.noise_size *
-                                                                        extent), jnp.float32),
+    # float64 where JAX allows it (jnp.asarray falls back to float32 otherwise)
+    n = noise.fractal(jnp.asarray(v / (params.noise_size * extent)),
                       octaves=int(params.noise_octaves), persistence=params.noise_persistence,
                       lacunarity=params.noise_lacunarity, offset=tuple(offset))
     return params.adhesion * (1.0 + params.noise_amplitude * np.asarray(n, np.float64))
@@ -162,7 +161,7 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
     """Model and intact initial state for a mesh (its topology built with a split budget).
 
     ``stains`` (from :func:`jaxfilm.stains.make_params`) switches rust and dust on."""
-    H, E, F, S = topo.n_half_edges, topo.n_edges, topo.n_faces, topo.n_vert_slots
+    E, F, S = topo.n_edges, topo.n_faces, topo.n_vert_slots
     V = topo.n_verts
     twin0 = np.asarray(topo.twin)
     interior = ~np.asarray(topo.edge_boundary)
@@ -200,7 +199,6 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         t_removed=jnp.full(F, NEVER, jnp.int32), overflow=jnp.asarray(False),
         rust=None if stains is None else jnp.zeros(S, dtype),
         dust=None if stains is None else jnp.zeros(S, dtype))
-    del H
     return model, state
 
 
