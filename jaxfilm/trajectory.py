@@ -30,8 +30,10 @@ H5MD group holding ``step`` (N,), ``time`` (N,) and ``value`` (N, ...)::
     /jaxfilm/xdmf_faces          (K, F, 3) faces with removed ones collapsed onto slot 0 (the
                                  -1 fill is no index for ParaView), a row each time they change
 
-Every per-frame dataset is chunked one frame per chunk; integers and masks are gzip-compressed
-(level 1, shuffled), floats stored plain (they shrink by a third only, at 15x the cost). Stains
+Every per-frame dataset is chunked one frame per chunk and gzip-compressed (level 1, byte
+shuffle): integers and masks shrink 3-10x, positions by about a third. gzip rather than h5py's
+faster LZF because every HDF5 reader (ParaView through the XDMF sidecar, h5dump, C, Julia) can
+decode it; the cost is measured in ``benchmarks/bench_io.py``. Stains
 are optional elements: present exactly when the state carries them (``FilmState.rust``/``dust``
 not None), absent otherwise; readers list what is there.
 
@@ -164,11 +166,8 @@ def _element(f, path, row, count, slotted=False, share=None):
                              fillvalue=fill)
     else:
         maxshape = (None,) + ((None,) + row.shape[1:] if slotted else row.shape)
-        # integers and masks compress 3-10x; positions only by a third, at 15x the cost of
-        # writing them plain: floats are stored plain (measured in benchmarks/bench_io.py)
-        opts = {} if row.dtype.kind == "f" else _GZ
         d = g.create_dataset("value", (0,) + row.shape, row.dtype, maxshape=maxshape,
-                             chunks=(1,) + row.shape, fillvalue=fill, **opts)
+                             chunks=(1,) + row.shape, fillvalue=fill, **_GZ)
     d.attrs["jaxfilm_count"] = count
     return g
 

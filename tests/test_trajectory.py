@@ -149,9 +149,10 @@ def test_layout_follows_h5md(run):
             assert f[el]["value"].shape[0] == n
             assert f[el]["step"] == f["particles/film/position/step"]   # shared hard link
         for el in ("connectivity/film/faces", "connectivity/film/torn",
-                   "particles/film/vertex", "particles/film/separated"):
-            assert f[el]["value"].compression == "gzip" and f[el]["value"].chunks[0] == 1
-        assert f["particles/film/position/value"].chunks[0] == 1
+                   "particles/film/vertex", "particles/film/separated",
+                   "particles/film/position"):
+            d = f[el]["value"]
+            assert d.compression == "gzip" and d.shuffle and d.chunks[0] == 1, el
 
 
 def test_analysis_agrees_with_the_recorded_observables(run):
