@@ -41,8 +41,9 @@ Event kinds: ``separated`` (element: mesh vertex), ``torn`` (edge), ``removed`` 
 is the 0-based step index it happened in, as ``FilmState.t_*`` (a frame at step n shows the
 events with step < n).
 
-Crash safety: the file is written in SWMR mode (``libver='latest'``), which keeps it consistent
-on disk at every moment. Each chunk appends its frame, flushes, then bumps ``/jaxfilm/commit`` and
+Crash safety: the file is written in SWMR mode, which keeps it consistent on disk at every
+moment. Its format is pinned to HDF5 1.10 (the first with SWMR): files of HDF5 2.0's newer
+format are unreadable to the HDF5 1.14 inside VTK/ParaView. Each chunk appends its frame, flushes, then bumps ``/jaxfilm/commit`` and
 flushes again, so a reader trusts only committed rows and the checkpoint copy the commit names.
 After a SIGKILL plain ``h5py.File(path)`` refuses the file (its "open for writing" flag is still
 set; use ``swmr=True`` or ``h5clear -s``); :func:`open_trajectory` handles that, and resuming
@@ -75,6 +76,7 @@ FLOAT_OBSERVABLES = ("crack_density", "crack_density_per_edge", "separated_fract
 STAINS = ("rust", "dust")
 ATTACHED_RGBA = (70, 110, 160, 255)
 SEPARATED_RGBA = (200, 190, 160, 255)
+_LIBVER = ("v110", "v110")
 _GZ = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
 _SIG = b"\x89HDF\r\n\x1a\n"
 _REQUIRED = ("parameters/mesh/vertices", "parameters/mesh/faces", "parameters/mesh/edges",
@@ -265,7 +267,7 @@ class TrajectoryWriter:
         path = check_new(path, overwrite)
         t0, c0 = time.perf_counter(), time.thread_time()
         try:
-            f = h5py.File(path, "w", libver="latest")
+            f = h5py.File(path, "w", libver=_LIBVER)
         except OSError as exc:
             raise TrajectoryError(f"{path}: cannot create it ({exc})") from None
         try:
@@ -348,7 +350,7 @@ class TrajectoryWriter:
         tmp = path.with_name(path.name + ".resume-tmp")
         try:
             with h5py.File(path, "r", swmr=True) as src, \
-                    h5py.File(tmp, "w", libver="latest") as dst:
+                    h5py.File(tmp, "w", libver=_LIBVER) as dst:
                 _copy_file(src, dst, counts)
                 if steps is not None:
                     dst["parameters"].attrs["steps"] = int(steps)
@@ -356,7 +358,7 @@ class TrajectoryWriter:
             tmp.unlink(missing_ok=True)
             raise TrajectoryError(f"{path}: cannot rewrite it for resuming ({exc})") from None
         os.replace(tmp, path)
-        f = h5py.File(path, "r+", libver="latest")
+        f = h5py.File(path, "r+", libver=_LIBVER)
         f.swmr_mode = True
         return cls(f, path)
 

@@ -389,3 +389,31 @@ def test_cli_analyze_prints_a_row_per_frame_and_plots(run, tmp_path, capsys):
         last = analysis.metrics(t[-1])
     assert int(rows[-1].split()[8]) == last["fragments"]
     assert png.stat().st_size > 10_000
+
+
+def test_xdmf_opens_in_vtk_as_paraview_would(run):
+    """VTK's XDMF reader (the one behind ParaView's "XDMF Reader") through VTK's own HDF5 build
+    sees every frame with the reader API's positions, triangles and masks."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkCommonExecutionModel import vtkStreamingDemandDrivenPipeline
+    from vtkmodules.vtkIOXdmf2 import vtkXdmfReader
+
+    _, path, _ = run
+    reader = vtkXdmfReader()
+    reader.SetFileName(str(path.with_suffix(".xdmf")))
+    reader.UpdateInformation()
+    times = reader.GetOutputInformation(0).Get(vtkStreamingDemandDrivenPipeline.TIME_STEPS())
+    with open_trajectory(path) as t:
+        assert list(times) == [fr.time for fr in t]
+        for time_value, fr in zip(times, t):
+            reader.UpdateTimeStep(time_value)
+            grid = reader.GetOutputDataObject(0)
+            np.testing.assert_array_equal(vtk_to_numpy(grid.GetPoints().GetData()), fr.positions)
+            cells = vtk_to_numpy(grid.GetCells().GetConnectivityArray()).reshape(-1, 3)
+            np.testing.assert_array_equal(cells[~fr.removed], fr.faces[~fr.removed])
+            for name, want in (("separated", fr.separated), *fr.stains.items()):
+                got = vtk_to_numpy(grid.GetPointData().GetArray(name))
+                np.testing.assert_array_equal(got.astype(want.dtype), want, err_msg=name)
+            assert set(fr.stains) == {"rust", "dust"}
+            got = vtk_to_numpy(grid.GetCellData().GetArray("removed")).astype(bool)
+            np.testing.assert_array_equal(got, fr.removed)
