@@ -67,6 +67,9 @@ class SolverSettings:
     relaxation: Jacobi over-relaxation factor applied to the averaged correction.
     inertia: integrate velocities (with ``damping`` and ``gravity``); off: quasi-static.
     substrate: keep separated vertices on the outer side of the substrate.
+    blocks: Jacobi only: the faces that touch a free vertex are compacted to the front and
+        swept in ``blocks`` equal blocks, stopping after the last one holding any, so a step
+        costs about what is active, in steps of 1 / ``blocks`` (1: sweep every face).
     """
 
     iterations: int = 10
@@ -75,6 +78,7 @@ class SolverSettings:
     relaxation: float = 1.0
     inertia: bool = False
     substrate: bool = False
+    blocks: int = 8
 
     def __post_init__(self):
         if self.solver not in _SOLVERS:
@@ -83,6 +87,8 @@ class SolverSettings:
             raise ValueError(f"iterations must be an int in [0, 100000], got {self.iterations!r}")
         if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 10_000):
             raise ValueError(f"substeps must be an int in [1, 10000], got {self.substeps!r}")
+        if not (isinstance(self.blocks, int) and 1 <= self.blocks <= 64):
+            raise ValueError(f"blocks must be an int in [1, 64], got {self.blocks!r}")
         if not (0.0 < float(self.relaxation) < 2.0):
             raise ValueError(f"relaxation must lie in (0, 2), got {self.relaxation!r}")
 
@@ -494,15 +500,24 @@ def _corner_counts(on_len, on_bend):
     return ends + jnp.roll(ends, 1, axis=0) + jnp.roll(on_bend, -1, axis=0)
 
 
+def _face_blocks(F, blocks):
+    """Blocks (fewer on small meshes: at least 64 faces each), block size B (a multiple of 64)
+    and padded face count P = blocks * B > F."""
+    blocks = max(1, min(blocks, (F + 1) // 64))
+    B = -(-(-(-(F + 1) // blocks)) // 64) * 64
+    return blocks, B, blocks * B
+
+
 def _jacobi_plan(model, state, w, on_len, on_bend, opp):
     """Loop-invariant arrays of the Jacobi sweep, stacked over the face corner k (corner k of
     face f is half-edge ``3 f + k``), shape (3, P); flat per-corner arrays are corner-major,
     ``k P + f``.
 
-    The face axis is padded to P, a multiple of 64 above F, with inert faces (weight 0, no
-    active constraint): XLA's CPU loops then split evenly over threads and vectorise (with a
-    remainder they run scalar, about 4x slower), and the vertex table's padding points at an
-    inert corner.
+    With ``settings.blocks`` > 1 the faces touching a free vertex come first (``n_blocks``
+    blocks of ``block`` faces hold them all); else the faces are in order. The face axis is
+    padded to P, a multiple of 64 above the face count, with inert faces (weight 0, no active
+    constraint): XLA's CPU loops then split evenly over threads and vectorise (with a remainder
+    they run scalar, about 4x slower), and the vertex table's padding points at an inert corner.
 
     A half-edge's bending constraint and its twin's are the same constraint (same value, same
     gradient), so each face applies both: its tip gets the pair's multiplicity, its edge ends
@@ -510,24 +525,37 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp):
     active constraints at each vertex, counted once here."""
     H = opp.shape[0]
     F = H // 3
-    P = -(-(F + 1) // 64) * 64
-    h = np.arange(H)
-    corner = jnp.asarray(np.append((h % 3) * P + h // 3, 3 * P - 1), jnp.int32)
+    blocks, B, P = _face_blocks(F, model.settings.blocks)
+    if blocks == 1:
+        sel = jnp.asarray(np.minimum(np.arange(P), F), jnp.int32)
+        pos = jnp.asarray(np.arange(F), jnp.int32)
+        n_blocks = 1
+    else:
+        swept = state.face_alive & jnp.any(w[state.faces] > 0, axis=1)
+        sel = jnp.nonzero(swept, size=P, fill_value=F)[0].astype(jnp.int32)
+        pos = jnp.full((F + 1,), P - 1, jnp.int32).at[sel].set(
+            jnp.arange(P, dtype=jnp.int32))[:F]                  # faces not swept -> inert
+        n_blocks = (jnp.sum(swept) + B - 1) // B
+    k = jnp.asarray(np.arange(H) % 3, jnp.int32)
+    corner = jnp.append(k * P + jnp.repeat(pos, 3), 3 * P - 1)
     tw = jnp.maximum(state.twin, 0)
-    per = lambda a, fill=0: jnp.pad(a.reshape(F, 3).T, ((0, 0), (0, P - F)),  # noqa: E731
-                                    constant_values=fill)
+
+    def per(a, fill=0):
+        a = jnp.concatenate([a.reshape(F, 3), jnp.full((1, 3), fill, a.dtype)])
+        return a.T[:, sel]
+
     on_l = per(on_len)
     on_b = per(on_bend + jnp.where(state.twin >= 0, on_bend[tw], 0.0))
     active = (jnp.sum(on_l) + jnp.sum(on_b)) > 0
     vert_he = corner[state.vert_he]
     n = _gather_vertex_sums(_staged(active, _corner_counts, on_l, on_b).reshape(-1), vert_he)
     faces = state.faces.reshape(-1)
-    return {
+    face_arrays = {
         "vert": per(faces), "far": per(opp[tw]), "w": per(w[faces]), "w_far": per(w[opp[tw]]),
         "rest": per(model.rest_length, 1), "phi0": per(model.phi0, np.pi),
-        "on_len": on_l, "on_bend": on_b, "vert_he": vert_he, "active": active,
-        "scale": model.settings.relaxation / jnp.maximum(n, 1.0),
-    }
+        "on_len": on_l, "on_bend": on_b}
+    return {"faces": face_arrays, "vert_he": vert_he, "active": active, "blocks": blocks,
+            "block": B, "n_blocks": n_blocks, "scale": model.settings.relaxation / jnp.maximum(n, 1.0)}
 
 
 def _jacobi_geometry(tiny, vert, far, x):
@@ -608,15 +636,37 @@ def _jacobi_deltas(plan, p, nf, ih, s, nf2, ih2, s2, mu, sl):
     return jnp.concatenate(out, axis=1)
 
 
+def _jacobi_corners(model, faces, active, x, tiny):
+    """Every constraint's corrections of the faces ``faces`` (arrays (3, N)) summed per face
+    corner, (3, 3 N) corner-major."""
+    geometry = _staged(active, _jacobi_geometry, tiny, faces["vert"], faces["far"], x)
+    p, nf, _, _, ih, s, nf2, ih2, s2 = geometry
+    mu, sl = _staged(active, functools.partial(_jacobi_multipliers, model, faces), geometry)
+    return _staged(active, functools.partial(_jacobi_deltas, faces), p, nf, ih, s, nf2, ih2, s2,
+                   mu, sl)
+
+
 def _jacobi_sweep(model, plan, x, tiny):
     """One averaged Jacobi sweep on ``x`` (3, S): every constraint's corrections summed per
-    face corner, gathered per vertex through the vertex table (no scatter), relaxed average."""
-    active = plan["active"]
-    geometry = _staged(active, _jacobi_geometry, tiny, plan["vert"], plan["far"], x)
-    p, nf, _, _, ih, s, nf2, ih2, s2 = geometry
-    mu, sl = _staged(active, functools.partial(_jacobi_multipliers, model, plan), geometry)
-    corner = _staged(active, functools.partial(_jacobi_deltas, plan), p, nf, ih, s, nf2, ih2, s2,
-                     mu, sl)
+    face corner, block by block over the swept faces, gathered per vertex through the vertex
+    table (no scatter), relaxed average."""
+    faces, active, B = plan["faces"], plan["active"], plan["block"]
+    if plan["blocks"] == 1:
+        corner = _jacobi_corners(model, faces, active, x, tiny)
+    else:
+        P = faces["vert"].shape[1]
+
+        def fill(b, buf):
+            sub = {k: jax.lax.dynamic_slice_in_dim(v, b * B, B, axis=1) for k, v in faces.items()}
+            d = _jacobi_corners(model, sub, active, x, tiny).reshape(3, 3, B)
+            return jax.lax.dynamic_update_slice(buf, d, (0, 0, b * B))
+
+        # a static trip count (reverse-mode differentiable); blocks past the last one holding
+        # a swept face are skipped at run time and keep their zeros
+        block = lambda b, buf: jax.lax.cond(b < plan["n_blocks"], fill,  # noqa: E731
+                                            lambda _, buf: buf, b, buf)
+        buf = jnp.zeros((3, 3, P), x.dtype)
+        corner = jax.lax.fori_loop(0, plan["blocks"], block, buf).reshape(3, 3 * P)
     return x + _gather_vertex_sums(corner, plan["vert_he"]) * plan["scale"]
 
 
@@ -691,21 +741,20 @@ def _project(model: BendModel, state: BendState, x):
     tiny = model.eps * model.mean_edge_length
     rest, normal = model.rest_x.T, model.rest_normal.T
     substrate = model.settings.substrate
+
+    def body(xs):
+        if substrate:
+            depth = _dot(xs - rest, normal)
+            xs = xs - (jnp.minimum(depth, 0.0) * w) * normal
+        return xs
+
     if model.settings.solver == "jacobi":
         plan = _jacobi_plan(model, state, w, on_len, on_bend, opp)
         it = lambda xs: _jacobi_sweep(model, plan, xs, tiny)  # noqa: E731
     else:
         plan = _gs_plan(model, state, w, on_len, on_bend, origin, target, opp)
         it = lambda xs: _gs_iteration(model, plan, xs, tiny)  # noqa: E731
-
-    def body(_, xs):
-        xs = it(xs)
-        if substrate:
-            depth = _dot(xs - rest, normal)
-            xs = xs - (jnp.minimum(depth, 0.0) * w) * normal
-        return xs
-
-    return jax.lax.fori_loop(0, model.settings.iterations, body, x.T).T
+    return jax.lax.fori_loop(0, model.settings.iterations, lambda _, xs: body(it(xs)), x.T).T
 
 
 def step(model: BendModel, state: BendState) -> BendState:

@@ -374,3 +374,34 @@ def test_float32_agrees_with_float64_jacobi():
         out[dtype] = np.asarray(jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 200,
                                                                            0)[0].x)
     np.testing.assert_allclose(out[jnp.float32], out[jnp.float64], atol=2e-5)
+
+
+def test_swept_blocks_give_the_full_sweep_and_its_gradient():
+    """Compacting the faces that touch a free vertex into blocks (and skipping the rest) changes
+    nothing: positions and gradients equal those of sweeping every face."""
+    m = meshmod.scene("plate", n_faces=600)
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    centre = np.linalg.norm(m.vertices[:, :2] - m.vertices[:, :2].mean(0), axis=1)
+    free = centre < np.quantile(centre, 0.2)   # a patch: most blocks hold no swept face
+    weights = jnp.asarray(np.random.default_rng(1).normal(size=m.vertices.shape))
+
+    def run(blocks):
+        model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free,
+                                     dtype=jnp.float64,
+                                     settings=pbd.SolverSettings(iterations=3, blocks=blocks))
+
+        def loss(phi):
+            final, _ = pbd.rollout(dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi)),
+                                   state, 5, 0)
+            return jnp.sum(final.x * weights), final.x
+
+        (_, x), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(0.7 * PI)
+        return np.asarray(x), float(g)
+
+    x1, g1 = run(1)
+    x8, g8 = run(8)
+    assert np.abs(x1 - m.vertices).max() > 1e-2          # the patch did bend
+    np.testing.assert_allclose(x8, x1, rtol=0, atol=1e-12)
+    assert abs(g1) > 1e-3
+    np.testing.assert_allclose(g8, g1, rtol=1e-10)
+    assert pbd._face_blocks(len(m.faces), 8)[0] > 4      # really swept in several blocks
