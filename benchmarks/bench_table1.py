@@ -1,33 +1,48 @@
 """The paper's Table 1 on this machine: 1,000 steps on the flat plate (~3,000 faces), the
 curved plate (~3,000) and the Stanford bunny remeshed to ~10,000 faces.
 
-Reported per mesh: compile time, run time excluding compile (median of ``--repeats`` runs) for
-the whole simulation and for fracture alone (PBD off), their difference (the PBD share), the
-host-side bookkeeping (fragment counting, transfers), and the PBD error level of the final
-state (RMS relative residual of the active length and bending constraints). The paper's times
-(Unity, Core i9-10980) stand beside ours.
+Per mesh and bend solver setting (and with the bend simulation off): compile time, run time
+excluding compile (median of ``--repeats`` runs), the PBD share (run time minus the
+fracture-only run), host-side bookkeeping (fragment counting, transfers), and the PBD error
+level beside it (RMS relative residual of the active length and bending constraints, median
+over the saved frames that still have film to bend). The paper's times (Unity, Core i9-10980)
+stand beside ours.
 
-    python benchmarks/bench_table1.py [--steps 1000] [--repeats 3] [--out ...]
+A second table shows that the bend simulation's cost follows what is active: the time of one
+PBD step on the film at the step its separated fraction first reaches 10 %, against the same
+film with every live vertex separated.
+
+    python benchmarks/bench_table1.py [--steps 1000] [--repeats 3] [--quick] [--out ...]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import pathlib
-import platform
+import sys
 import time
 
 import jax
 import numpy as np
 
-import jaxfilm
-from jaxfilm import fracture, pbd
-from jaxfilm import mesh as meshmod
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+import jaxfilm  # noqa: E402
+from _common import RESULTS, ROOT, write_table  # noqa: E402
+from jaxfilm import fracture, pbd  # noqa: E402
+from jaxfilm import mesh as meshmod  # noqa: E402
+
 BUNNY = ROOT.parent / "shared" / "data" / "stanford-bunny.obj"
 PAPER = {"plate": (3005, 15.4), "curved_plate": (3012, 16.7), "bunny": (10000, 65.8)}
+CONFIGS = [("jacobi", 10), ("jacobi", 2), ("gauss_seidel", 2)]
+
+
+def films(quick: bool):
+    out = [("plate", meshmod.scene("plate")), ("curved_plate", meshmod.scene("curved_plate"))]
+    if BUNNY.exists() and not quick:
+        out.append(("bunny", meshmod.remesh(meshmod.load(BUNNY), 10_000)))
+    return out
 
 
 def pbd_error(m, s):
@@ -35,81 +50,114 @@ def pbd_error(m, s):
     bstate = pbd.BendState(x=s.x, v=s.v, free=s.separated & s.live, faces=s.faces,
                            twin=fracture.twin_now(m, s), vert_he=s.vert_he,
                            face_alive=~s.removed)
-    import dataclasses
-
     bmodel = dataclasses.replace(m.bend, rest_x=s.rest_x, rest_normal=s.rest_normal)
     r = pbd.residuals(bmodel, bstate)
     return float(r["length_rms"]), float(r["bend_rms"])
 
 
 def timed(film, steps, repeats, **kw):
-    runs = []
+    """The last run, the median run time and the median host time over ``repeats`` runs; the
+    PBD error level (median over saved frames with film to bend) of the last run."""
+    runs, saved = [], []
+    for i in range(repeats):
+        hook = (lambda step, s: saved.append(s)) if i == repeats - 1 else None
+        t0 = time.perf_counter()
+        r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=0, save_every=100,
+                             on_chunk=hook, **kw)
+        runs.append((r, time.perf_counter() - t0))
+    r = runs[-1][0]
+    run_s = float(np.median([q.timings["run_s"] for q, _ in runs]))
+    host_s = float(np.median([w - q.timings["run_s"] - q.timings["compile_s"]
+                              - q.timings["setup_s"] for q, w in runs]))
+    errors = [pbd_error(r.model, q) for q in saved] if kw.get("with_pbd", True) else []
+    active = [e for e in errors if e[0] > 0]
+    err = (float(np.median([e[0] for e in active])), float(np.median([e[1] for e in active]))) \
+        if active else (float("nan"), float("nan"))
+    return r, run_s, host_s, err
+
+
+def pbd_step_ms(model, state, repeats=20):
+    """Median ms of one bend-simulation step (compiled beforehand)."""
+    f = jax.jit(fracture._bend).lower(model, state).compile()
+    jax.block_until_ready(f(model, state).x)
+    ts = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=0, save_every=100, **kw)
-        wall = time.perf_counter() - t0
-        runs.append((r, wall))
-    run_s = float(np.median([r.timings["run_s"] for r, _ in runs]))
-    host_s = float(np.median([w - r.timings["run_s"] - r.timings["compile_s"]
-                              - r.timings["setup_s"] for r, w in runs]))
-    return runs[-1][0], run_s, host_s
+        jax.block_until_ready(f(model, state).x)
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(ts))
+
+
+def activity(name, film):
+    """PBD step time with a 10 % patch of the film separated vs all of it separated."""
+    r = jaxfilm.simulate(film, jaxfilm.Params(), steps=1, seed=0, save_every=1)
+    s = r.state
+    live = np.asarray(s.live)
+    d = np.linalg.norm(np.asarray(s.rest_x) - np.asarray(s.rest_x)[live].mean(0), axis=1)
+    d[~live] = np.inf
+    patch = np.zeros_like(live)
+    patch[np.argsort(d)[:int(0.1 * live.sum())]] = True
+    part = dataclasses.replace(s, separated=jax.numpy.asarray(patch))
+    full = dataclasses.replace(s, separated=s.live)
+    rows = []
+    for compact in (pbd.SolverSettings().compact, 0.0):
+        m = dataclasses.replace(r.model, bend=dataclasses.replace(
+            r.model.bend, settings=pbd.SolverSettings(compact=compact)))
+        a, b = pbd_step_ms(m, part), pbd_step_ms(m, full)
+        rows.append([name, film.n_faces, compact, f"{a:.2f}", f"{b:.2f}", f"{a / b:.2f}"])
+    return rows
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "table1.md"))
+    ap.add_argument("--quick", action="store_true", help="plates only, 300 steps, 1 repeat")
+    ap.add_argument("--out", default=str(RESULTS / "table1.md"))
     args = ap.parse_args(argv)
-    films = [("plate", meshmod.scene("plate")), ("curved_plate", meshmod.scene("curved_plate"))]
-    if BUNNY.exists():
-        films.append(("bunny", meshmod.remesh(meshmod.load(BUNNY), 10_000)))
-    rows = []
-    for name, film in films:
-        full, full_s, host_s = timed(film, args.steps, args.repeats)
-        frac, frac_s, _ = timed(film, args.steps, args.repeats, with_pbd=False)
-        # error level: median over the saved frames that still have film to bend
-        errors = []
-        jaxfilm.simulate(film, jaxfilm.Params(), steps=args.steps, seed=0, save_every=100,
-                         on_chunk=lambda step, s: errors.append(pbd_error(full.model, s)))
-        active = [e for e in errors if e[0] > 0]
-        lrms, brms = (np.median([e[0] for e in active]), np.median([e[1] for e in active])) \
-            if active else (0.0, 0.0)
+    if args.quick:
+        args.steps, args.repeats = min(args.steps, 300), 1
+    rows, data, act = [], [], []
+    for name, film in films(args.quick):
         paper_faces, paper_s = PAPER[name]
-        row = {
-            "mesh": name, "faces": film.n_faces, "steps": args.steps,
-            "compile_s": full.timings["compile_s"], "run_s": full_s, "fracture_s": frac_s,
-            "pbd_s": full_s - frac_s, "host_s": host_s, "length_rms": lrms, "bend_rms": brms,
-            "paper_faces": paper_faces, "paper_s": paper_s, "speedup": paper_s / full_s,
-            "flaked": float(full.observables["flaked_fraction"][-1]),
-            "regrowths": full.timings["regrowths"],
-        }
-        rows.append(row)
-        print(json.dumps(row), flush=True)
-    machine = (f"{platform.processor() or platform.machine()}, "
-               f"{len(__import__('os').sched_getaffinity(0))} cores, "
-               f"{jax.default_backend()}, jax {jax.__version__}")
-    lines = [
-        "| mesh | faces | steps | compile s | run s (median) | fracture s | PBD s | host s | "
-        "PBD length rms (median over frames) | PBD bend rms | paper faces | paper s | speed-up |",
-        "|" + "---|" * 13,
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['mesh']} | {r['faces']} | {r['steps']} | {r['compile_s']:.1f} | "
-            f"{r['run_s']:.2f} | {r['fracture_s']:.2f} | {r['pbd_s']:.2f} | {r['host_s']:.2f} | "
-            f"{r['length_rms']:.1e} | {r['bend_rms']:.1e} | {r['paper_faces']} | "
-            f"{r['paper_s']} | {r['speedup']:.1f}x |")
-    text = (f"# Table 1: 1,000 steps, default parameters, Jacobi 10 iterations, float32\n\n"
-            f"Machine: {machine}. Run time excludes compilation; 'fracture' is the same run "
-            f"with PBD off, 'PBD' the difference, 'host' the per-chunk bookkeeping.\n\n"
-            + "\n".join(lines) + "\n")
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    out.with_suffix(".json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
+        frac, frac_s, frac_host, _ = timed(film, args.steps, args.repeats, with_pbd=False)
+        results = [("off", 0, frac, frac_s, frac_host, (float("nan"),) * 2)]
+        for solver, its in CONFIGS:
+            settings = pbd.SolverSettings(solver=solver, iterations=its)
+            results.append((solver, its, *timed(film, args.steps, args.repeats,
+                                                settings=settings)))
+        for solver, its, r, run_s, host_s, (lrms, brms) in results:
+            scale = 1000 / args.steps
+            row = [name, film.n_faces, args.steps, "fracture only" if its == 0
+                   else f"{solver} {its}", f"{r.timings['compile_s']:.1f}", f"{run_s:.2f}",
+                   f"{run_s - frac_s:.2f}" if its else "-", f"{host_s:.2f}",
+                   f"{lrms:.1e}" if its else "-", f"{brms:.1e}" if its else "-",
+                   paper_faces, paper_s, f"{paper_s / (run_s * scale):.1f}x"]
+            rows.append(row)
+            data.append(dict(zip(HEADER, row)))
+            print(" | ".join(map(str, row)), flush=True)
+        act += activity(name, film)
+    notes = (f"{args.steps} steps, default parameters, float32, median of {args.repeats} runs; "
+             "run time excludes compilation; 'PBD s' is the run time minus the fracture-only "
+             "run's; 'host s' is per-chunk bookkeeping (fragment counting, transfers); the PBD "
+             "error is the RMS relative residual of the active constraints, median over the "
+             "frames saved every 100 steps. The paper's times: Unity on a Core i9-10980.")
+    extra = ("## The bend simulation's cost follows what is active\n\n"
+             "One PBD step (Jacobi, 10 iterations, float32, median of 20) on the film after its "
+             "first step with a central patch of 10 % of its vertices separated, and with every "
+             "live vertex separated. 'compact' is the largest share of faces and vertices swept "
+             "in compacted arrays (0: always sweep every face).\n\n"
+             + "\n".join(["| mesh | faces | compact | ms / step, 10 % separated | "
+                          "ms / step, all separated | ratio |", "|" + "---|" * 6]
+                         + ["| " + " | ".join(map(str, r)) + " |" for r in act]))
+    text = write_table(args.out, "Table 1 of the paper on this machine", HEADER, rows, notes,
+                       extra=extra, data={"activity": act})
     print(text)
+    return text
 
+
+HEADER = ["mesh", "faces", "steps", "bend solver", "compile s", "run s", "PBD s", "host s",
+          "PBD length rms", "PBD bend rms", "paper faces", "paper s", "speed-up vs paper"]
 
 if __name__ == "__main__":
     main()

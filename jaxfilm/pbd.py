@@ -67,9 +67,10 @@ class SolverSettings:
     relaxation: Jacobi over-relaxation factor applied to the averaged correction.
     inertia: integrate velocities (with ``damping`` and ``gravity``); off: quasi-static.
     substrate: keep separated vertices on the outer side of the substrate.
-    blocks: Jacobi only: the faces that touch a free vertex are compacted to the front and
-        swept in ``blocks`` equal blocks, stopping after the last one holding any, so a step
-        costs about what is active, in steps of 1 / ``blocks`` (1: sweep every face).
+    compact: Jacobi only: while at most ``compact`` of the faces touch a free vertex (and at
+        most that share of vertex slots is free), sweep only those faces and update only those
+        vertices, compacted into arrays of that size, so a step costs what is active (a second
+        compiled variant of the sweep; 0 or 1: always sweep everything).
     """
 
     iterations: int = 10
@@ -78,7 +79,7 @@ class SolverSettings:
     relaxation: float = 1.0
     inertia: bool = False
     substrate: bool = False
-    blocks: int = 8
+    compact: float = 0.25
 
     def __post_init__(self):
         if self.solver not in _SOLVERS:
@@ -87,8 +88,8 @@ class SolverSettings:
             raise ValueError(f"iterations must be an int in [0, 100000], got {self.iterations!r}")
         if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 10_000):
             raise ValueError(f"substeps must be an int in [1, 10000], got {self.substeps!r}")
-        if not (isinstance(self.blocks, int) and 1 <= self.blocks <= 64):
-            raise ValueError(f"blocks must be an int in [1, 64], got {self.blocks!r}")
+        if not (0.0 <= float(self.compact) <= 1.0):
+            raise ValueError(f"compact must lie in [0, 1], got {self.compact!r}")
         if not (0.0 < float(self.relaxation) < 2.0):
             raise ValueError(f"relaxation must lie in (0, 2), got {self.relaxation!r}")
 
@@ -500,62 +501,65 @@ def _corner_counts(on_len, on_bend):
     return ends + jnp.roll(ends, 1, axis=0) + jnp.roll(on_bend, -1, axis=0)
 
 
-def _face_blocks(F, blocks):
-    """Blocks (fewer on small meshes: at least 64 faces each), block size B (a multiple of 64)
-    and padded face count P = blocks * B > F."""
-    blocks = max(1, min(blocks, (F + 1) // 64))
-    B = -(-(-(-(F + 1) // blocks)) // 64) * 64
-    return blocks, B, blocks * B
+def _padded(n):
+    """The smallest multiple of 64 above ``n`` (at least one inert padding entry)."""
+    return -(-(n + 1) // 64) * 64
 
 
-def _jacobi_plan(model, state, w, on_len, on_bend, opp):
+def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None, vsel=None):
     """Loop-invariant arrays of the Jacobi sweep, stacked over the face corner k (corner k of
     face f is half-edge ``3 f + k``), shape (3, P); flat per-corner arrays are corner-major,
     ``k P + f``.
 
-    With ``settings.blocks`` > 1 the faces touching a free vertex come first (``n_blocks``
-    blocks of ``block`` faces hold them all); else the faces are in order. The face axis is
-    padded to P, a multiple of 64 above the face count, with inert faces (weight 0, no active
-    constraint): XLA's CPU loops then split evenly over threads and vectorise (with a remainder
-    they run scalar, about 4x slower), and the vertex table's padding points at an inert corner.
+    ``sel`` (P,): the faces swept, padded with F (an inert face); default all, in order; the
+    corners of faces not swept point at an inert corner. ``vsel`` (V,): the vertex slots
+    updated, padded with S (default all). The face axis is padded to P, a multiple of 64 above
+    the face count, with inert faces (weight 0, no active constraint): XLA's CPU loops then
+    split evenly over threads and vectorise (with a remainder they run scalar, about 4x
+    slower), and the vertex table's padding points at an inert corner.
 
-    A half-edge's bending constraint and its twin's are the same constraint (same value, same
-    gradient), so each face applies both: its tip gets the pair's multiplicity, its edge ends
-    half of it (the twin's face applies the other half). Averaging divides by the number of
-    active constraints at each vertex, counted once here."""
+    A half-edge's bending constraint and its twin's are one constraint, so each face applies
+    both: its tip gets the pair's multiplicity, its edge ends half of it (the twin's face
+    applies the other half), both toward the pair's phi0 (the mean of its active halves').
+    Averaging divides by the number of active constraints at each vertex, counted once here."""
     H = opp.shape[0]
     F = H // 3
-    blocks, B, P = _face_blocks(F, model.settings.blocks)
-    if blocks == 1:
+    if sel is None:
+        P = _padded(F)
         sel = jnp.asarray(np.minimum(np.arange(P), F), jnp.int32)
         pos = jnp.asarray(np.arange(F), jnp.int32)
-        n_blocks = 1
     else:
-        swept = state.face_alive & jnp.any(w[state.faces] > 0, axis=1)
-        sel = jnp.nonzero(swept, size=P, fill_value=F)[0].astype(jnp.int32)
+        P = sel.shape[0]
         pos = jnp.full((F + 1,), P - 1, jnp.int32).at[sel].set(
             jnp.arange(P, dtype=jnp.int32))[:F]                  # faces not swept -> inert
-        n_blocks = (jnp.sum(swept) + B - 1) // B
     k = jnp.asarray(np.arange(H) % 3, jnp.int32)
     corner = jnp.append(k * P + jnp.repeat(pos, 3), 3 * P - 1)
+    has_twin = state.twin >= 0
     tw = jnp.maximum(state.twin, 0)
 
     def per(a, fill=0):
         a = jnp.concatenate([a.reshape(F, 3), jnp.full((1, 3), fill, a.dtype)])
         return a.T[:, sel]
 
-    on_l = per(on_len)
-    on_b = per(on_bend + jnp.where(state.twin >= 0, on_bend[tw], 0.0))
+    twin_on = jnp.where(has_twin, on_bend[tw], 0.0)
+    pair = on_bend + twin_on
+    phi0 = jnp.where(pair > 0, (on_bend * model.phi0 + twin_on * model.phi0[tw])
+                     / jnp.where(pair > 0, pair, 1.0), model.phi0)
+    on_l, on_b = per(on_len), per(pair)
     active = (jnp.sum(on_l) + jnp.sum(on_b)) > 0
-    vert_he = corner[state.vert_he]
+    if vsel is None:
+        vert_he = corner[state.vert_he]
+    else:
+        pad = jnp.full((1, state.vert_he.shape[1]), H, state.vert_he.dtype)
+        vert_he = corner[jnp.concatenate([state.vert_he, pad])[vsel]]
     n = _gather_vertex_sums(_staged(active, _corner_counts, on_l, on_b).reshape(-1), vert_he)
     faces = state.faces.reshape(-1)
-    face_arrays = {
+    return {
         "vert": per(faces), "far": per(opp[tw]), "w": per(w[faces]), "w_far": per(w[opp[tw]]),
-        "rest": per(model.rest_length, 1), "phi0": per(model.phi0, np.pi),
-        "on_len": on_l, "on_bend": on_b}
-    return {"faces": face_arrays, "vert_he": vert_he, "active": active, "blocks": blocks,
-            "block": B, "n_blocks": n_blocks, "scale": model.settings.relaxation / jnp.maximum(n, 1.0)}
+        "rest": per(model.rest_length, 1), "phi0": per(phi0, np.pi),
+        "on_len": on_l, "on_bend": on_b, "vert_he": vert_he, "active": active, "vsel": vsel,
+        "scale": model.settings.relaxation / jnp.maximum(n, 1.0),
+    }
 
 
 def _jacobi_geometry(tiny, vert, far, x):
@@ -636,38 +640,41 @@ def _jacobi_deltas(plan, p, nf, ih, s, nf2, ih2, s2, mu, sl):
     return jnp.concatenate(out, axis=1)
 
 
-def _jacobi_corners(model, faces, active, x, tiny):
-    """Every constraint's corrections of the faces ``faces`` (arrays (3, N)) summed per face
-    corner, (3, 3 N) corner-major."""
-    geometry = _staged(active, _jacobi_geometry, tiny, faces["vert"], faces["far"], x)
-    p, nf, _, _, ih, s, nf2, ih2, s2 = geometry
-    mu, sl = _staged(active, functools.partial(_jacobi_multipliers, model, faces), geometry)
-    return _staged(active, functools.partial(_jacobi_deltas, faces), p, nf, ih, s, nf2, ih2, s2,
-                   mu, sl)
-
-
 def _jacobi_sweep(model, plan, x, tiny):
     """One averaged Jacobi sweep on ``x`` (3, S): every constraint's corrections summed per
-    face corner, block by block over the swept faces, gathered per vertex through the vertex
-    table (no scatter), relaxed average."""
-    faces, active, B = plan["faces"], plan["active"], plan["block"]
-    if plan["blocks"] == 1:
-        corner = _jacobi_corners(model, faces, active, x, tiny)
-    else:
-        P = faces["vert"].shape[1]
+    face corner, gathered per vertex through the vertex table (no scatter), relaxed average."""
+    active = plan["active"]
+    geometry = _staged(active, _jacobi_geometry, tiny, plan["vert"], plan["far"], x)
+    p, nf, _, _, ih, s, nf2, ih2, s2 = geometry
+    mu, sl = _staged(active, functools.partial(_jacobi_multipliers, model, plan), geometry)
+    corner = _staged(active, functools.partial(_jacobi_deltas, plan), p, nf, ih, s, nf2, ih2, s2,
+                     mu, sl)
+    delta = _gather_vertex_sums(corner, plan["vert_he"]) * plan["scale"]
+    if plan["vsel"] is None:
+        return x + delta
+    return x.at[:, plan["vsel"]].add(delta, mode="drop")  # padding (index S) is dropped
 
-        def fill(b, buf):
-            sub = {k: jax.lax.dynamic_slice_in_dim(v, b * B, B, axis=1) for k, v in faces.items()}
-            d = _jacobi_corners(model, sub, active, x, tiny).reshape(3, 3, B)
-            return jax.lax.dynamic_update_slice(buf, d, (0, 0, b * B))
 
-        # a static trip count (reverse-mode differentiable); blocks past the last one holding
-        # a swept face are skipped at run time and keep their zeros
-        block = lambda b, buf: jax.lax.cond(b < plan["n_blocks"], fill,  # noqa: E731
-                                            lambda _, buf: buf, b, buf)
-        buf = jnp.zeros((3, 3, P), x.dtype)
-        corner = jax.lax.fori_loop(0, plan["blocks"], block, buf).reshape(3, 3 * P)
-    return x + _gather_vertex_sums(corner, plan["vert_he"]) * plan["scale"]
+def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
+    """The Jacobi iterations; while few faces touch a free vertex, on those faces and the free
+    vertices only, compacted (``lax.cond``: both variants compiled, one runs)."""
+    F, S = state.faces.shape[0], w.shape[0]
+    loop = lambda plan, x: jax.lax.fori_loop(  # noqa: E731
+        0, model.settings.iterations, lambda _, xs: body(_jacobi_sweep(model, plan, xs, tiny)), x)
+    full = lambda x: loop(_jacobi_plan(model, state, w, on_len, on_bend, opp), x)  # noqa: E731
+    fb, vb = _padded(int(F * model.settings.compact)), int(S * model.settings.compact)
+    if model.settings.compact in (0, 1) or fb >= _padded(F) or vb < 1:
+        return full(x)
+    free = w > 0
+    swept = state.face_alive & jnp.any(free[state.faces], axis=1)
+
+    def compacted(x):
+        sel = jnp.nonzero(swept, size=fb, fill_value=F)[0].astype(jnp.int32)
+        vsel = jnp.nonzero(free, size=vb, fill_value=S)[0].astype(jnp.int32)
+        return loop(_jacobi_plan(model, state, w, on_len, on_bend, opp, sel, vsel), x)
+
+    few = (jnp.sum(swept) < fb) & (jnp.sum(free) <= vb)
+    return jax.lax.cond(few, compacted, full, x)
 
 
 def _gs_plan(model, state, w, on_len, on_bend, origin, target, opp):
@@ -749,12 +756,10 @@ def _project(model: BendModel, state: BendState, x):
         return xs
 
     if model.settings.solver == "jacobi":
-        plan = _jacobi_plan(model, state, w, on_len, on_bend, opp)
-        it = lambda xs: _jacobi_sweep(model, plan, xs, tiny)  # noqa: E731
-    else:
-        plan = _gs_plan(model, state, w, on_len, on_bend, origin, target, opp)
-        it = lambda xs: _gs_iteration(model, plan, xs, tiny)  # noqa: E731
-    return jax.lax.fori_loop(0, model.settings.iterations, lambda _, xs: body(it(xs)), x.T).T
+        return _jacobi_iterations(model, state, w, on_len, on_bend, opp, x.T, tiny, body).T
+    plan = _gs_plan(model, state, w, on_len, on_bend, origin, target, opp)
+    return jax.lax.fori_loop(0, model.settings.iterations,
+                             lambda _, xs: body(_gs_iteration(model, plan, xs, tiny)), x.T).T
 
 
 def step(model: BendModel, state: BendState) -> BendState:

@@ -376,19 +376,21 @@ def test_float32_agrees_with_float64_jacobi():
     np.testing.assert_allclose(out[jnp.float32], out[jnp.float64], atol=2e-5)
 
 
-def test_swept_blocks_give_the_full_sweep_and_its_gradient():
-    """Compacting the faces that touch a free vertex into blocks (and skipping the rest) changes
+def test_compacted_sweep_gives_the_full_sweep_and_its_gradient():
+    """Sweeping only the faces that touch a free vertex (compacted, while they are few) changes
     nothing: positions and gradients equal those of sweeping every face."""
     m = meshmod.scene("plate", n_faces=600)
     topo = build_topology(m.vertices, m.faces, split_budget=0)
     centre = np.linalg.norm(m.vertices[:, :2] - m.vertices[:, :2].mean(0), axis=1)
-    free = centre < np.quantile(centre, 0.2)   # a patch: most blocks hold no swept face
+    free = centre < np.quantile(centre, 0.1)             # a patch: few faces to sweep
+    swept = free[m.faces].any(axis=1).mean()
+    assert swept < 0.2                                  # the compacted variant runs
     weights = jnp.asarray(np.random.default_rng(1).normal(size=m.vertices.shape))
 
-    def run(blocks):
+    def run(compact):
         model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free,
                                      dtype=jnp.float64,
-                                     settings=pbd.SolverSettings(iterations=3, blocks=blocks))
+                                     settings=pbd.SolverSettings(iterations=3, compact=compact))
 
         def loss(phi):
             final, _ = pbd.rollout(dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi)),
@@ -398,10 +400,28 @@ def test_swept_blocks_give_the_full_sweep_and_its_gradient():
         (_, x), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(0.7 * PI)
         return np.asarray(x), float(g)
 
-    x1, g1 = run(1)
-    x8, g8 = run(8)
-    assert np.abs(x1 - m.vertices).max() > 1e-2          # the patch did bend
-    np.testing.assert_allclose(x8, x1, rtol=0, atol=1e-12)
-    assert abs(g1) > 1e-3
-    np.testing.assert_allclose(g8, g1, rtol=1e-10)
-    assert pbd._face_blocks(len(m.faces), 8)[0] > 4      # really swept in several blocks
+    x_all, g_all = run(0.0)
+    x_few, g_few = run(0.25)
+    assert np.abs(x_all - m.vertices).max() > 1e-2       # the patch did bend
+    np.testing.assert_allclose(x_few, x_all, rtol=0, atol=1e-12)
+    assert abs(g_all) > 1e-3
+    np.testing.assert_allclose(g_few, g_all, rtol=1e-10)
+
+
+def test_a_bending_pair_aims_at_its_active_halfs_target():
+    """Where only one half-edge of a bending pair is active (the other tip is attached), the
+    pair's target is that half's phi0, whatever the inactive twin holds (Jacobi and GS)."""
+    for solver in ("jacobi", "gauss_seidel"):
+        model, state = _hinge_model(0.6 * PI, solver)
+        # the shared edge's ends are free too, so the attached tip's face moves them
+        state = dataclasses.replace(state, free=jnp.array([True, True, False, True]))
+        # the hinge's shared edge: the twin half-edge (tip attached) gets another target
+        twin = np.asarray(state.twin)
+        phi0 = np.asarray(model.phi0).copy()
+        on = np.asarray(pbd._activity(model, state)[1]) > 0
+        phi0[twin[on]] = 1.4 * PI
+        m = dataclasses.replace(model, phi0=jnp.asarray(phi0))
+        s, _ = jax.jit(pbd.rollout, static_argnums=(2, 3))(m, state, 200, 0)
+        r = pbd.residuals(m, s)
+        phi = 2 * float(np.asarray(r["phi"])[on][0])
+        assert phi == pytest.approx(0.6 * PI, abs=1e-8), solver
