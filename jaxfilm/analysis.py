@@ -233,17 +233,16 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join("  ".join(c.rjust(w[i]) for i, c in enumerate(row)) for row in cells)
 
 
-def plot(trajectory, rows: list[dict], path) -> None:
-    """PNG of the observables over time: per-step crack density and area fractions, and the
-    per-frame fragments, junctions and peel height of ``rows``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot(trajectory, rows: list[dict], path=None):
+    """The observables over time: per-step crack density and area fractions, and the
+    per-frame fragments, junctions and peel height of ``rows``; a matplotlib Figure, written as
+    PNG to ``path`` when given."""
+    from .render import _figure
 
     ps = trajectory.per_step
     t = {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
-    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    fig = _figure(figsize=(10, 7))
+    ax = fig.subplots(2, 2)
     ax[0, 0].plot(ps["step"], ps["crack_density_per_edge"], color="C3")
     ax[0, 0].set_ylabel("crack density (per mean edge)")
     ax[0, 1].plot(ps["step"], ps["separated_fraction"], label="separated")
@@ -264,8 +263,9 @@ def plot(trajectory, rows: list[dict], path) -> None:
         a.set_xlabel("step")
     fig.suptitle(trajectory.path.name)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=100)
+    return fig
 
 
 def build_frame(vertices, faces, *, torn=(), removed=(), separated=None, positions=None,

@@ -207,12 +207,10 @@ def _render_command(args: argparse.Namespace) -> int:
 
 
 def _write_plot(obs, path):
-    import matplotlib
+    from .render import _figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig = _figure(figsize=(10, 3.6))
+    ax = fig.subplots(1, 2)
     ax[0].plot(obs["step"], obs["separated_fraction"], label="separated")
     ax[0].plot(obs["step"], obs["flaked_fraction"], label="flaked")
     ax[0].set_xlabel("step")
@@ -223,7 +221,6 @@ def _write_plot(obs, path):
     ax[1].set_ylabel("crack density (per mean edge length)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def _write_render(result, path):

@@ -36,14 +36,10 @@ def render_mesh(layers, path=None, *, size=(800, 600), elev=35.0, azim=-60.0,
     layers: list of ``(vertices (V, 3), faces (F, 3), front (F, 3) colours, back (F, 3)
     colours)``; faces seen from behind use their back colour. Shading is two-sided Lambert.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     w, h = size
-    fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
+    fig = _figure(figsize=(w / 100, h / 100), dpi=100)
     fig.patch.set_facecolor(background)
     ax = fig.add_axes([0, 0, 1, 1], projection="3d")
     ax.set_facecolor(background)
@@ -82,8 +78,18 @@ def render_mesh(layers, path=None, *, size=(800, 600), elev=35.0, azim=-60.0,
     img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     if path is not None:
         fig.savefig(path, dpi=100, facecolor=background)
-    plt.close(fig)
     return img
+
+
+def _figure(**kw):
+    """A matplotlib figure on its own Agg canvas: no pyplot, so no global backend switch (a
+    notebook's inline plots keep working) and nothing to close."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(**kw)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def render_state(model, state, path=None, *, vertex_colours=None, inset=0.3, **kw):

@@ -85,3 +85,17 @@ def test_render_a_trajectory_frame_from_the_cli(tmp_path):
     r = subprocess.run([sys.executable, "-m", "jaxfilm", "render", str(tmp_path / "nope.h5"),
                         str(out)], capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_rendering_leaves_the_callers_matplotlib_backend_alone():
+    """A notebook's inline backend survives a render (no global ``matplotlib.use``)."""
+    import matplotlib
+
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")
+    try:
+        model, state = _plate_state(False)
+        render.render_state(model, state, size=(80, 60))
+        assert matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use(before)
