@@ -130,6 +130,42 @@ def table(rows) -> str:
     return "\n".join(out)
 
 
+def pareto(rows, path) -> None:
+    """Time per step against distance to the reference, one line per solver and dtype (points
+    along it: iterations), one panel per mesh; the configurations no other beats on both axes
+    are ringed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    meshes = list(dict.fromkeys(r["mesh"] for r in rows))
+    fig, axes = plt.subplots(1, len(meshes), figsize=(5.5 * len(meshes), 4.2), squeeze=False)
+    for ax, mesh in zip(axes[0], meshes):
+        rs = [r for r in rows if r["mesh"] == mesh]
+        for key in dict.fromkeys((r["solver"], r["dtype"]) for r in rs):
+            line = [r for r in rs if (r["solver"], r["dtype"]) == key]
+            ax.plot([r["ms_per_step"] for r in line], [r["dist_to_ref"] for r in line], "o-",
+                    label=f"{key[0]} {key[1]}", ms=4)
+            for r in line:
+                ax.annotate(str(r["iterations"]), (r["ms_per_step"], r["dist_to_ref"]),
+                            fontsize=6, xytext=(2, 2), textcoords="offset points")
+        front = [r for r in rs if not any(
+            q["ms_per_step"] <= r["ms_per_step"] and q["dist_to_ref"] <= r["dist_to_ref"]
+            and (q["ms_per_step"], q["dist_to_ref"]) != (r["ms_per_step"], r["dist_to_ref"])
+            for q in rs)]
+        ax.scatter([r["ms_per_step"] for r in front], [r["dist_to_ref"] for r in front], s=90,
+                   facecolors="none", edgecolors="k", label="Pareto front")
+        ax.set(xscale="log", yscale="log", xlabel="ms per step (median)",
+               ylabel="distance to reference (mean edge lengths)",
+               title=f"{mesh} ({rs[0]['faces']} faces); labels: iterations")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="iterations 1 and 10 only")
@@ -146,7 +182,8 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     out.with_suffix(".json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
-    print(f"\nwrote {out}")
+    pareto(rows, out.with_name(out.stem + "_pareto.png"))
+    print(f"\nwrote {out} and {out.stem}_pareto.png")
 
 
 if __name__ == "__main__":
