@@ -120,9 +120,12 @@ def junctions(frame: Frame, reach: int = 2, t_angle: float = 150.0) -> Junctions
     between branches is at least ``t_angle`` degrees (two branches nearly in line), else a Y.
     Each branch's direction points from the junction to the vertex ``reach`` crack edges along
     it (stopping early at another junction or a tip), projected onto the substrate's tangent
-    plane; ``reach > 1`` smooths the zig-zag of cracks that follow mesh edges."""
+    plane; ``reach > 1`` smooths the zig-zag of cracks that follow mesh edges. Only torn edges
+    beside remaining film count: once both faces of an edge have flaked off it is no crack."""
     g = frame.geometry
-    e = g.edges[frame.torn & g.interior]
+    ef = np.maximum(g.edge_faces, 0)
+    beside_film = ~(frame.removed[ef[:, 0]] & frame.removed[ef[:, 1]])
+    e = g.edges[frame.torn & g.interior & beside_film]
     V = g.vertices.shape[0]
     deg = np.bincount(e.ravel(), minlength=V)
     nbrs = [[] for _ in range(V)]

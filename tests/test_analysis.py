@@ -66,6 +66,11 @@ def test_junction_types_by_angle():
     assert (x.T, x.Y, x.X, x.ends) == (0, 0, 1, 4)
     line = analysis.junctions(analysis.build_frame(v, f, torn=spokes(0, 180)))
     assert (line.T, line.Y, line.X, line.ends) == (0, 0, 0, 2)
+    # a spoke between two flaked-off faces is no crack: the X is a T again
+    gone = [i for i, face in enumerate(f) if 0 in face and 10 in face]  # beside the 270 spoke
+    flaked = analysis.junctions(analysis.build_frame(v, f, torn=spokes(0, 90, 180, 270),
+                                                     removed=gone))
+    assert len(gone) == 2 and (flaked.T, flaked.X) == (1, 0)
     # the threshold: largest angle 150 degrees is a T at t_angle 150, a Y at 160
     fr = analysis.build_frame(v, f, torn=spokes(0, 150, 210))
     assert analysis.junctions(fr, t_angle=150).T == 1
