@@ -667,13 +667,15 @@ def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
         return full(x)
     free = w > 0
     swept = state.face_alive & jnp.any(free[state.faces], axis=1)
+    # free vertices of swept faces: the others (e.g. left behind by flaked faces) never move
+    moved = free & jnp.zeros(S, bool).at[state.faces].max(swept[:, None])
 
     def compacted(x):
         sel = jnp.nonzero(swept, size=fb, fill_value=F)[0].astype(jnp.int32)
-        vsel = jnp.nonzero(free, size=vb, fill_value=S)[0].astype(jnp.int32)
+        vsel = jnp.nonzero(moved, size=vb, fill_value=S)[0].astype(jnp.int32)
         return loop(_jacobi_plan(model, state, w, on_len, on_bend, opp, sel, vsel), x)
 
-    few = (jnp.sum(swept) < fb) & (jnp.sum(free) <= vb)
+    few = (jnp.sum(swept) < fb) & (jnp.sum(moved) <= vb)
     return jax.lax.cond(few, compacted, full, x)
 
 
