@@ -345,7 +345,8 @@ def bend_problem(result, rollout_steps=30):
     state = pbd.BendState(x=s.rest_x, v=jnp.zeros_like(s.x), free=s.separated & s.live,
                           faces=s.faces, twin=fracture.twin_now(m, s), vert_he=s.vert_he,
                           face_alive=~s.removed)
-    model = dataclasses.replace(m.bend, rest_x=s.rest_x, rest_normal=s.rest_normal)
+    model = pbd.settle_compaction(
+        dataclasses.replace(m.bend, rest_x=s.rest_x, rest_normal=s.rest_normal), state)
 
     def peel(phi0, stiffness_bend):
         mm = dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi0),

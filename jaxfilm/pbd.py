@@ -655,6 +655,30 @@ def _jacobi_sweep(model, plan, x, tiny):
     return x.at[:, plan["vsel"]].add(delta, mode="drop")  # padding (index S) is dropped
 
 
+def _compaction(settings, state, w):
+    """(compacted sizes of faces and vertex slots or None when never compacted, faces swept,
+    vertices moved)."""
+    F, S = state.faces.shape[0], w.shape[0]
+    fb, vb = _padded(int(F * settings.compact)), int(S * settings.compact)
+    free = w > 0
+    swept = state.face_alive & jnp.any(free[state.faces], axis=1)
+    # free vertices of swept faces: the others (e.g. left behind by flaked faces) never move
+    moved = free & jnp.zeros(S, bool).at[state.faces].max(swept[:, None])
+    sizes = None if settings.compact in (0, 1) or fb >= _padded(F) or vb < 1 else (fb, vb)
+    return sizes, swept, moved
+
+
+def settle_compaction(model: BendModel, state: BendState) -> BendModel:
+    """The model with the Jacobi sweep variant chosen once, on the host, for this state's
+    activity: for rollouts whose separated film does not change (e.g. fitting phi0 on a fixed
+    fracture history), so that only the full sweep is compiled and differentiated when the
+    compacted one would not run."""
+    sizes, swept, moved = _compaction(model.settings, state, state.free)
+    if sizes is None or (int(swept.sum()) < sizes[0] and int(moved.sum()) <= sizes[1]):
+        return model
+    return dataclasses.replace(model, settings=dataclasses.replace(model.settings, compact=0.0))
+
+
 def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
     """The Jacobi iterations; while few faces touch a free vertex, on those faces and the free
     vertices only, compacted (``lax.cond``: both variants compiled, one runs)."""
@@ -662,13 +686,10 @@ def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
     loop = lambda plan, x: jax.lax.fori_loop(  # noqa: E731
         0, model.settings.iterations, lambda _, xs: body(_jacobi_sweep(model, plan, xs, tiny)), x)
     full = lambda x: loop(_jacobi_plan(model, state, w, on_len, on_bend, opp), x)  # noqa: E731
-    fb, vb = _padded(int(F * model.settings.compact)), int(S * model.settings.compact)
-    if model.settings.compact in (0, 1) or fb >= _padded(F) or vb < 1:
+    sizes, swept, moved = _compaction(model.settings, state, w)
+    if sizes is None:
         return full(x)
-    free = w > 0
-    swept = state.face_alive & jnp.any(free[state.faces], axis=1)
-    # free vertices of swept faces: the others (e.g. left behind by flaked faces) never move
-    moved = free & jnp.zeros(S, bool).at[state.faces].max(swept[:, None])
+    fb, vb = sizes
 
     def compacted(x):
         sel = jnp.nonzero(swept, size=fb, fill_value=F)[0].astype(jnp.int32)

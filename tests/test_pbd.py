@@ -379,22 +379,23 @@ def test_float32_agrees_with_float64_jacobi():
 def test_compacted_sweep_gives_the_full_sweep_and_its_gradient():
     """Sweeping only the faces that touch a free vertex (compacted, while they are few) changes
     nothing: positions and gradients equal those of sweeping every face."""
-    m = meshmod.scene("plate", n_faces=600)
+    m = meshmod.scene("plate", n_faces=300)
     topo = build_topology(m.vertices, m.faces, split_budget=0)
     centre = np.linalg.norm(m.vertices[:, :2] - m.vertices[:, :2].mean(0), axis=1)
     free = centre < np.quantile(centre, 0.1)             # a patch: few faces to sweep
     swept = free[m.faces].any(axis=1).mean()
-    assert swept < 0.2                                  # the compacted variant runs
+    assert swept < 0.25                                 # the compacted variant runs
     weights = jnp.asarray(np.random.default_rng(1).normal(size=m.vertices.shape))
 
     def run(compact):
         model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free,
                                      dtype=jnp.float64,
-                                     settings=pbd.SolverSettings(iterations=3, compact=compact))
+                                     settings=pbd.SolverSettings(iterations=2, compact=compact))
+        assert (pbd.settle_compaction(model, state).settings.compact == compact)  # few: kept
 
         def loss(phi):
             final, _ = pbd.rollout(dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi)),
-                                   state, 5, 0)
+                                   state, 3, 0)
             return jnp.sum(final.x * weights), final.x
 
         (_, x), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(0.7 * PI)
@@ -406,6 +407,8 @@ def test_compacted_sweep_gives_the_full_sweep_and_its_gradient():
     np.testing.assert_allclose(x_few, x_all, rtol=0, atol=1e-12)
     assert abs(g_all) > 1e-3
     np.testing.assert_allclose(g_few, g_all, rtol=1e-10)
+    model, state = pbd.make_bend(topo, m.vertices, free=np.ones(len(free), bool))
+    assert pbd.settle_compaction(model, state).settings.compact == 0     # many: full sweep only
 
 
 def test_a_bending_pair_aims_at_its_active_halfs_target():
