@@ -1,0 +1,64 @@
+"""Small helpers shared by benchmark scripts: the machine header line and writing a result
+table as markdown (``path``) plus JSON (``path`` with suffix ``.json``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import platform
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def machine_line() -> str:
+    """Processor, usable cores, JAX backend and version, and the current 1-minute load average
+    (others may share the machine; wall times move with it)."""
+    import jax
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count()
+    try:
+        load = f", load average {os.getloadavg()[0]:.1f}"
+    except OSError:
+        load = ""
+    return (f"{platform.processor() or platform.machine()} ({platform.system()}), {cores} cores, "
+            f"{jax.default_backend()}, jax {jax.__version__}, Python "
+            f"{platform.python_version()}{load}")
+
+
+def markdown_table(header, rows) -> str:
+    lines = ["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_table(path, title, header, rows, notes="", *, extra="", data=None,
+                machine=None) -> str:
+    """Write ``# title``, the machine line, ``notes``, the table and ``extra`` (more markdown)
+    to ``path``, and ``{"machine", "title", "header", "rows", "notes", **data}`` to the same
+    path with suffix ``.json``. Returns the markdown text."""
+    machine = machine_line() if machine is None else machine
+    text = f"# {title}\n\nMachine: {machine}.\n\n"
+    if notes:
+        text += notes.strip() + "\n\n"
+    text += markdown_table(header, rows) + "\n"
+    if extra:
+        text += "\n" + extra.strip() + "\n"
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    payload = {"machine": machine, "title": title, "header": list(header),
+               "rows": [list(r) for r in rows], "notes": notes, **(data or {})}
+    path.with_suffix(".json").write_text(json.dumps(payload, indent=1, default=_plain))
+    return text
+
+
+def _plain(o):
+    """JSON for numpy scalars and arrays."""
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
