@@ -1,0 +1,106 @@
+"""Every benchmark, one command: runs each script in a fresh process (they set their own JAX
+options, and peak memory must not carry over), writes its table under the results folder, and
+rewrites the README's result blocks from those files, so every number in the README comes
+from this run.
+
+    python benchmarks/run_all.py                  # everything, full sizes (about an hour)
+    python benchmarks/run_all.py --only table1 dt # some of them
+    python benchmarks/run_all.py --quick          # small sizes into /tmp, README untouched
+
+The README blocks are delimited by ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import re
+import subprocess
+import sys
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from _common import RESULTS, ROOT, machine_line, markdown_table  # noqa: E402
+
+# name: (script, result file, arguments of a full run, arguments of a quick run)
+BENCHMARKS = {
+    "stages": ("bench_stages.py", "stages.md", [], ["--steps", "400"]),
+    "table1": ("bench_table1.py", "table1.md", [], ["--quick"]),
+    "pbd": ("bench_pbd.py", "pbd.md", [], ["--quick"]),
+    "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),
+    "dt": ("bench_dt.py", "dt.md", [], ["--quick"]),
+    "scaling": ("bench_scaling.py", "scaling.md", [], ["--quick"]),
+    "io": ("bench_io.py", "io.md", [], ["--steps", "200", "--repeats", "2"]),
+    "fit": ("bench_fit.py", "fit.md", [], ["--samples", "64"]),
+    "topology": ("bench_topology.py", "topology.md", [], []),
+}
+
+
+def readme_block(name: str, text: str) -> str:
+    """What the README shows of a result file: its body under a smaller heading; for the long
+    bend table only the bunny float32 rows (the whole table and the Pareto plot are linked)."""
+    lines = text.strip().splitlines()
+    title = lines[0].lstrip("# ").strip() if lines and lines[0].startswith("#") else name
+    body = [re.sub(r"^#+ ", "#### ", line) for line in lines[1:]]
+    if name == "pbd":
+        body = [line for line in body if not line.startswith("|")
+                or line.startswith(("| mesh", "|---")) or ("| bunny |" in line
+                                                          and "| float32 |" in line)]
+        body.append("\nAll rows: `benchmarks/results/pbd.md`; Pareto plot: "
+                    "![](benchmarks/results/pbd_pareto.png)")
+    return f"### {title}\n" + "\n".join(body).rstrip() + "\n"
+
+
+def update_readme(readme: pathlib.Path, results: pathlib.Path, names) -> list[str]:
+    """Replace the README blocks of ``names`` by their result files; returns the names done."""
+    text = readme.read_text()
+    done = []
+    for name in names:
+        path = results / BENCHMARKS[name][1]
+        pattern = re.compile(rf"(<!-- results:{name} -->\n).*?(<!-- /results:{name} -->)",
+                             re.S)
+        if path.exists() and pattern.search(text):
+            block = readme_block(name, path.read_text())
+            text = pattern.sub(lambda m: m.group(1) + block + m.group(2), text)
+            done.append(name)
+    readme.write_text(text)
+    return done
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="+", choices=list(BENCHMARKS), help="run only these")
+    ap.add_argument("--quick", action="store_true",
+                    help="small sizes, results into --results (default /tmp/jaxfilm-bench)")
+    ap.add_argument("--results", help="folder for the result files (default "
+                    "benchmarks/results, or /tmp/jaxfilm-bench with --quick)")
+    ap.add_argument("--no-readme", action="store_true", help="leave README.md as it is")
+    args = ap.parse_args(argv)
+    results = pathlib.Path(args.results or ("/tmp/jaxfilm-bench" if args.quick else RESULTS))
+    results.mkdir(parents=True, exist_ok=True)
+    names = args.only or list(BENCHMARKS)
+    rows = []
+    for name in names:
+        script, out, full, quick = BENCHMARKS[name]
+        cmd = [sys.executable, str(HERE / script), *(quick if args.quick else full),
+               "--out", str(results / out)]
+        print(f"== {name}: {' '.join(cmd[1:])}", flush=True)
+        t0 = time.perf_counter()
+        rc = subprocess.call(cmd, cwd=ROOT)
+        rows.append([name, script, f"{time.perf_counter() - t0:.0f}",
+                     "ok" if rc == 0 else f"failed ({rc})", str(results / out)])
+    text = (f"# Benchmark run\n\nMachine: {machine_line()}.\n\n"
+            + markdown_table(["benchmark", "script", "wall s", "status", "results"], rows) + "\n")
+    (results / "summary.md").write_text(text)
+    if not (args.quick or args.no_readme):
+        ok = [r[0] for r in rows if r[3] == "ok"]
+        print("README blocks updated:", ", ".join(update_readme(ROOT / "README.md", results, ok))
+              or "none")
+    print(text)
+    return 0 if all(r[3] == "ok" for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
