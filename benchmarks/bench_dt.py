@@ -180,7 +180,7 @@ def main(argv=None):
     header = ["T", "dt", "steps"]
     for _, name in OBS:
         header += [name, "abs err", "rel err", "order"]
-    header += ["fragments", "run s / time unit"]
+    header += ["fragments", "run time per time unit"]
     rows = []
     for T in times:
         for i, r in enumerate(runs):
