@@ -66,6 +66,8 @@ def timed(film, steps, repeats, **kw):
                              on_chunk=hook, **kw)
         runs.append((r, time.perf_counter() - t0))
     r = runs[-1][0]
+    # later runs of the same shapes reuse JAX's in-memory compilation cache: the first compiles
+    r.timings["compile_s"] = runs[0][0].timings["compile_s"]
     run_s = float(np.median([q.timings["run_s"] for q, _ in runs]))
     host_s = float(np.median([w - q.timings["run_s"] - q.timings["compile_s"]
                               - q.timings["setup_s"] for q, w in runs]))
@@ -141,7 +143,8 @@ def main(argv=None):
              "run time excludes compilation; 'PBD s' is the run time minus the fracture-only "
              "run's; 'host s' is per-chunk bookkeeping (fragment counting, transfers); the PBD "
              "error is the RMS relative residual of the active constraints, median over the "
-             "frames saved every 100 steps. The paper's times: Unity on a Core i9-10980.")
+             "frames saved every 100 steps; compile 0.0 where the shapes equal an earlier row's (JAX "
+             "reuses the executable). The paper's times: Unity on a Core i9-10980.")
     extra = ("## The bend simulation's cost follows what is active\n\n"
              "One PBD step (Jacobi, 10 iterations, float32, median of 20) on the film after its "
              "first step with a central patch of 10 % of its vertices separated, and with every "
