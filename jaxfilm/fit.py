@@ -222,7 +222,7 @@ def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"
     start = time.perf_counter()
     bar = None
     if progress:
-        from tqdm import tqdm
+        from tqdm.auto import tqdm  # a widget in notebooks, text in a terminal
 
         bar = tqdm(total=iterations, desc="fit", unit="it")
     best = (np.inf, u)

@@ -209,7 +209,7 @@ def _run_chunks(model, state, m, steps, save_every, history, progress, on_chunk,
     bar = None
     done = int(state.step)
     if progress:
-        from tqdm import tqdm
+        from tqdm.auto import tqdm  # a widget in notebooks, text in a terminal
 
         bar = tqdm(total=steps, initial=done, unit="step", desc=m.name, leave=True)
     while done < steps:
