@@ -70,7 +70,8 @@ class SolverSettings:
     compact: Jacobi only: while at most ``compact`` of the faces touch a free vertex (and at
         most that share of vertex slots is free), sweep only those faces and update only those
         vertices, compacted into arrays of that size, so a step costs what is active (a second
-        compiled variant of the sweep; 0 or 1: always sweep everything).
+        compiled variant of the sweep, on meshes of 2,048 faces or more; 0 or 1: always sweep
+        everything).
     """
 
     iterations: int = 10
@@ -655,6 +656,9 @@ def _jacobi_sweep(model, plan, x, tiny):
     return x.at[:, plan["vsel"]].add(delta, mode="drop")  # padding (index S) is dropped
 
 
+_COMPACT_MIN_FACES = 2048  # below this the per-step fixed costs dominate: one variant only
+
+
 def _compaction(settings, state, w):
     """(compacted sizes of faces and vertex slots or None when never compacted, faces swept,
     vertices moved)."""
@@ -664,7 +668,8 @@ def _compaction(settings, state, w):
     swept = state.face_alive & jnp.any(free[state.faces], axis=1)
     # free vertices of swept faces: the others (e.g. left behind by flaked faces) never move
     moved = free & jnp.zeros(S, bool).at[state.faces].max(swept[:, None])
-    sizes = None if settings.compact in (0, 1) or fb >= _padded(F) or vb < 1 else (fb, vb)
+    sizes = None if (settings.compact in (0, 1) or F < _COMPACT_MIN_FACES or fb >= _padded(F)
+                     or vb < 1) else (fb, vb)
     return sizes, swept, moved
 
 

@@ -376,9 +376,10 @@ def test_float32_agrees_with_float64_jacobi():
     np.testing.assert_allclose(out[jnp.float32], out[jnp.float64], atol=2e-5)
 
 
-def test_compacted_sweep_gives_the_full_sweep_and_its_gradient():
+def test_compacted_sweep_gives_the_full_sweep_and_its_gradient(monkeypatch):
     """Sweeping only the faces that touch a free vertex (compacted, while they are few) changes
     nothing: positions and gradients equal those of sweeping every face."""
+    monkeypatch.setattr(pbd, "_COMPACT_MIN_FACES", 0)   # a small mesh, compacted all the same
     m = meshmod.scene("plate", n_faces=300)
     topo = build_topology(m.vertices, m.faces, split_budget=0)
     centre = np.linalg.norm(m.vertices[:, :2] - m.vertices[:, :2].mean(0), axis=1)
