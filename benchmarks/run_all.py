@@ -3,7 +3,7 @@ options, and peak memory must not carry over), writes its table under the result
 rewrites the README's result blocks from those files, so every number in the README comes
 from this run.
 
-    python benchmarks/run_all.py                  # everything, full sizes (about an hour)
+    python benchmarks/run_all.py                  # everything, full sizes (about 35 minutes)
     python benchmarks/run_all.py --only table1 dt # some of them
     python benchmarks/run_all.py --quick          # small sizes into /tmp, README untouched
 
