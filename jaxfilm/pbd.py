@@ -68,7 +68,7 @@ class SolverSettings:
     inertia: integrate velocities (with ``damping`` and ``gravity``); off: quasi-static.
     substrate: keep separated vertices on the outer side of the substrate.
     compact: Jacobi only: while at most ``compact`` of the faces touch a free vertex (and at
-        most that share of vertex slots is free), sweep only those faces and update only those
+        most that share of vertex slots is free with film around it), sweep only those faces and update only those
         vertices, compacted into arrays of that size, so a step costs what is active (a second
         compiled variant of the sweep, on meshes of 2,048 faces or more; 0 or 1: always sweep
         everything).
@@ -660,8 +660,8 @@ _COMPACT_MIN_FACES = 2048  # below this the per-step fixed costs dominate: one v
 
 
 def _compaction(settings, state, w):
-    """(compacted sizes of faces and vertex slots or None when never compacted, faces swept,
-    vertices moved)."""
+    """(compacted sizes of faces and vertex slots, or None on a mesh never compacted; faces
+    swept; vertices moved; whether they fit the compacted sizes now)."""
     F, S = state.faces.shape[0], w.shape[0]
     fb, vb = _padded(int(F * settings.compact)), int(S * settings.compact)
     free = w > 0
@@ -670,7 +670,8 @@ def _compaction(settings, state, w):
     moved = free & jnp.zeros(S, bool).at[state.faces].max(swept[:, None])
     sizes = None if (settings.compact in (0, 1) or F < _COMPACT_MIN_FACES or fb >= _padded(F)
                      or vb < 1) else (fb, vb)
-    return sizes, swept, moved
+    few = (jnp.sum(swept) < fb) & (jnp.sum(moved) <= vb)
+    return sizes, swept, moved, few
 
 
 def settle_compaction(model: BendModel, state: BendState) -> BendModel:
@@ -678,8 +679,8 @@ def settle_compaction(model: BendModel, state: BendState) -> BendModel:
     activity: for rollouts whose separated film does not change (e.g. fitting phi0 on a fixed
     fracture history), so that only the full sweep is compiled and differentiated when the
     compacted one would not run."""
-    sizes, swept, moved = _compaction(model.settings, state, state.free)
-    if sizes is None or (int(swept.sum()) < sizes[0] and int(moved.sum()) <= sizes[1]):
+    sizes, _, _, few = _compaction(model.settings, state, state.free)
+    if sizes is None or bool(few):
         return model
     return dataclasses.replace(model, settings=dataclasses.replace(model.settings, compact=0.0))
 
@@ -691,7 +692,7 @@ def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
     loop = lambda plan, x: jax.lax.fori_loop(  # noqa: E731
         0, model.settings.iterations, lambda _, xs: body(_jacobi_sweep(model, plan, xs, tiny)), x)
     full = lambda x: loop(_jacobi_plan(model, state, w, on_len, on_bend, opp), x)  # noqa: E731
-    sizes, swept, moved = _compaction(model.settings, state, w)
+    sizes, swept, moved, few = _compaction(model.settings, state, w)
     if sizes is None:
         return full(x)
     fb, vb = sizes
@@ -701,7 +702,6 @@ def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
         vsel = jnp.nonzero(moved, size=vb, fill_value=S)[0].astype(jnp.int32)
         return loop(_jacobi_plan(model, state, w, on_len, on_bend, opp, sel, vsel), x)
 
-    few = (jnp.sum(swept) < fb) & (jnp.sum(moved) <= vb)
     return jax.lax.cond(few, compacted, full, x)
 
 

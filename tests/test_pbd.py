@@ -162,10 +162,11 @@ def test_rollout_frames_and_dtype():
         np.testing.assert_allclose(np.asarray(again.x), np.asarray(final.x), atol=1e-5)
 
 
-def test_float32_agrees_with_float64():
+@pytest.mark.parametrize("solver", ["gauss_seidel", "jacobi"])
+def test_float32_agrees_with_float64(solver):
     out = {}
     for dtype in (jnp.float32, jnp.float64):
-        model, state = _strip_model(0.75 * PI, "gauss_seidel", 10, dtype=dtype)
+        model, state = _strip_model(0.75 * PI, solver, 10, dtype=dtype)
         out[dtype] = np.asarray(jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 200,
                                                                            0)[0].x)
     np.testing.assert_allclose(out[jnp.float32], out[jnp.float64], atol=2e-5)
@@ -365,15 +366,6 @@ def test_float32_atan2_matches_arctan2():
     got = np.asarray(pbd._atan2(jnp.asarray(y), jnp.asarray(x)), np.float64)
     want = np.arctan2(y.astype(np.float64), x.astype(np.float64))
     np.testing.assert_allclose(got, want, rtol=0, atol=4e-7)
-
-
-def test_float32_agrees_with_float64_jacobi():
-    out = {}
-    for dtype in (jnp.float32, jnp.float64):
-        model, state = _strip_model(0.75 * PI, "jacobi", 10, dtype=dtype)
-        out[dtype] = np.asarray(jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 200,
-                                                                           0)[0].x)
-    np.testing.assert_allclose(out[jnp.float32], out[jnp.float64], atol=2e-5)
 
 
 def test_compacted_sweep_gives_the_full_sweep_and_its_gradient(monkeypatch):
