@@ -18,7 +18,8 @@ Projection follows Müller et al. 2007 (``dx_i = -k w_i s grad_i C``, ``s = C / 
 gathers them per vertex through the padded vertex table (no scatter), then averages by the number
 of constraints touching the vertex, times a relaxation factor. Gauss–Seidel walks constraint
 colours (computed once on the host, see :func:`colour_constraints`) so that constraints of one
-colour share no vertex. Degenerate constraints (zero-length edge, zero-height face, fully folded
+colour share no vertex; a bending pair (a half-edge and its twin) is one constraint to both solvers,
+since with the bisecting axis its two halves measure the same angle. Degenerate constraints (zero-length edge, zero-height face, fully folded
 pair with ``n1 + n2 = 0``) are skipped for that iteration, never turned into NaN.
 
 Both solvers are shaped for XLA's CPU backend: work shared by many outputs runs as a stage of
@@ -113,7 +114,8 @@ class BendModel:
     gravity: (3,) acceleration (used with inertia).
     length_colours: (C_l, M_l) int32 half-edges of each length colour, padded with H (colours of
         canonical half-edges first, then those of the others, active only once torn).
-    bend_colours: (C_b, M_b) int32 half-edges of each bend colour, padded with H.
+    bend_colours: (C_b, M_b) int32 bending pairs of each bend colour, padded with H: a pair is
+        a half-edge and its twin (the same four vertices), named by the lower of the two.
     eps: () degeneracy tolerance relative to the mean edge length.
     mean_edge_length: () length unit.
     settings: static :class:`SolverSettings`.
@@ -259,7 +261,9 @@ def make_bend(
     length_colours = np.concatenate([np.pad(c, ((0, 0), (0, m - c.shape[1])), constant_values=H)
                                      for c in length_colours])
     far = opp[np.maximum(twin, 0)]
-    bend_colours = colour_constraints(np.stack([origin, target, opp, far], 1), twin >= 0)
+    # a bending pair (a half-edge and its twin: the same four vertices) is one item
+    bend_colours = colour_constraints(np.stack([origin, target, opp, far], 1),
+                                      (twin >= 0) & canonical)
     fr = np.ones(S, bool) if free is None else np.pad(np.asarray(free, bool), (0, S - len(free)))
     fr[topo.n_verts:] = False
     eps = float(np.sqrt(np.finfo(np.dtype(dtype)).eps))
@@ -507,6 +511,18 @@ def _padded(n):
     return -(-(n + 1) // 64) * 64
 
 
+def _pairs(model, state, on_bend):
+    """Per half-edge (H,): the activity of its bending pair (its own plus its twin's, 0 to 2)
+    and the pair's target, the mean of its active halves' phi0 (its own where none is)."""
+    has_twin = state.twin >= 0
+    tw = jnp.maximum(state.twin, 0)
+    twin_on = jnp.where(has_twin, on_bend[tw], 0.0)
+    pair = on_bend + twin_on
+    phi0 = jnp.where(pair > 0, (on_bend * model.phi0 + twin_on * model.phi0[tw])
+                     / jnp.where(pair > 0, pair, 1.0), model.phi0)
+    return pair, phi0
+
+
 def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None, vsel=None):
     """Loop-invariant arrays of the Jacobi sweep, stacked over the face corner k (corner k of
     face f is half-edge ``3 f + k``), shape (3, P); flat per-corner arrays are corner-major,
@@ -535,17 +551,13 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None, vsel=None):
             jnp.arange(P, dtype=jnp.int32))[:F]                  # faces not swept -> inert
     k = jnp.asarray(np.arange(H) % 3, jnp.int32)
     corner = jnp.append(k * P + jnp.repeat(pos, 3), 3 * P - 1)
-    has_twin = state.twin >= 0
     tw = jnp.maximum(state.twin, 0)
 
     def per(a, fill=0):
         a = jnp.concatenate([a.reshape(F, 3), jnp.full((1, 3), fill, a.dtype)])
         return a.T[:, sel]
 
-    twin_on = jnp.where(has_twin, on_bend[tw], 0.0)
-    pair = on_bend + twin_on
-    phi0 = jnp.where(pair > 0, (on_bend * model.phi0 + twin_on * model.phi0[tw])
-                     / jnp.where(pair > 0, pair, 1.0), model.phi0)
+    pair, phi0 = _pairs(model, state, on_bend)
     on_l, on_b = per(on_len), per(pair)
     active = (jnp.sum(on_l) + jnp.sum(on_b)) > 0
     if vsel is None:
@@ -706,64 +718,73 @@ def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
 
 
 def _gs_plan(model, state, w, on_len, on_bend, origin, target, opp):
-    """Per constraint colour (loop-invariant): the vertices of each constraint by role, (C, R,
-    M), their weights, the activity and the rest length or phi0, and whether any is active;
-    padding entries point at the extra vertex slot S, with weight 0 and inactive. M is padded
-    to a multiple of 64: XLA's CPU loops then split evenly over threads and vectorise."""
+    """Per constraint colour (loop-invariant): the vertices of each constraint, role-major
+    (C, R M), their weights, the activity (a bending pair's: 0 to 2) and the rest length or the
+    pair's phi0, and whether any is active; padding entries point at the extra vertex slot S,
+    with weight 0 and inactive. M is padded to a multiple of 64: XLA's CPU loops then split
+    evenly over threads and vectorise."""
     S = w.shape[0]
     pad = lambda a, v: jnp.concatenate([a, jnp.full((1,), v, a.dtype)])  # noqa: E731
     wp = pad(w, 0)
 
     def colours(ids, roles, on, param, fill):
-        M = ids.shape[1]
+        C, M = ids.shape
         ids = jnp.pad(ids, ((0, 0), (0, -M % 64)), constant_values=on.shape[0])
-        v = jnp.stack([pad(r, S)[ids] for r in roles], axis=1)
+        v = jnp.concatenate([pad(r, S)[ids] for r in roles], axis=1)   # (C, R M)
         on = pad(on, 0)[ids]
         return v, wp[v], on, pad(param, fill)[ids], jnp.any(on > 0, axis=1)
 
     far = opp[jnp.maximum(state.twin, 0)]
+    pair, phi0 = _pairs(model, state, on_bend)
     return (colours(model.length_colours, (origin, target), on_len, model.rest_length, 1),
-            colours(model.bend_colours, (origin, target, opp, far), on_bend, model.phi0, np.pi))
+            colours(model.bend_colours, (origin, target, opp, far), pair, phi0, np.pi))
 
 
-def _gs_bend_weights(k, tiny, p, w, phi0, on):
-    """Bending corrections of one colour, positions ``p`` (3, 4, M) and weights ``w`` (4, M) by
-    role (o, t, q, r), as weights of the two face normals: ``do = co nf + bo nf2``, ``dt = ct
-    nf + bt nf2``, ``dq = cq nf``, ``dr = br nf2`` (see _bend_lambda)."""
-    w = [w[i] for i in range(4)]
-    nf, nf2, a, b, at, bt, ih, ih2, lam = _bend_lambda(*[_vec(p[:, i]) for i in range(4)], *w,
-                                                       phi0, k, tiny)
-    wo, wt, wq, wr = [on * lam * c for c in w]
-    return nf, nf2, (-wo * a, -wo * b, -wt * at, -wt * bt, wq * ih, wr * ih2)
+def _gs_length_deltas(k, tiny, p, w, rest, on):
+    """Length corrections of one colour, positions ``p`` (3, 2 M) and weights ``w`` (2 M,)
+    role-major (origin, target): the corrections (3, 2 M)."""
+    M = on.shape[0]
+    do, dt, _ = _length_correction(p[:, :M], p[:, M:], w[:M], w[M:], rest, k, tiny)
+    return jnp.concatenate([do * on, dt * on], axis=1)
+
+
+def _gs_bend_deltas(k, tiny, p, w, phi0, pair):
+    """Corrections of one colour of bending pairs, positions ``p`` (3, 4 M) and weights ``w``
+    (4 M,) role-major (o, t, q, r): the corrections (3, 4 M) (see _bend_lambda).
+
+    A pair is projected once with the stiffness of projecting it as often as it has active
+    halves, to first order: ``k`` for one, ``1 - (1 - k)^2`` for two."""
+    M = pair.shape[0]
+    p = [_vec(p[:, i * M:(i + 1) * M]) for i in range(4)]
+    w = [w[i * M:(i + 1) * M] for i in range(4)]
+    nf, nf2, a, b, at, bt, ih, ih2, lam = _bend_lambda(*p, *w, phi0, 1.0, tiny)
+    lam = lam * (k * (pair - jnp.maximum(pair - 1.0, 0.0) * k))
+    wo, wt, wq, wr = [lam * c for c in w]
+    nf, nf2 = jnp.stack(nf), jnp.stack(nf2)
+    return jnp.concatenate([-(wo * a) * nf - (wo * b) * nf2, -(wt * at) * nf - (wt * bt) * nf2,
+                            (wq * ih) * nf, (wr * ih2) * nf2], axis=1)
 
 
 def _gs_iteration(model, plan, x, tiny):
     """One graph-coloured Gauss–Seidel sweep: length colours, then bend colours (the vertices
-    of one colour are distinct)."""
+    of one colour are distinct, so one gather and one scatter serve all of its roles)."""
     S = x.shape[1]
     xw = jnp.concatenate([x, jnp.zeros((3, 1), x.dtype)], axis=1)
-    k_len, k_bend = model.stiffness_length, model.stiffness_bend
 
-    def length_update(xw, v, w, on, rest):
-        do, dt, _ = _length_correction(xw[:, v[0]], xw[:, v[1]], w[0], w[1], rest, k_len, tiny)
-        return xw.at[:, v[0]].add(do * on).at[:, v[1]].add(dt * on)
+    def colour(kernel):
+        def update(xw, v, w, on, param):
+            p = jnp.stack([c[v] for c in xw])  # 1-D gathers: faster on CPU than one 2-D
+            return xw.at[:, v].add(kernel(p, w, param, on))
 
-    def length_colour(xw, c):
-        v, w, on, rest, active = c
-        return _when(active, length_update, xw, v, w, on, rest), None
+        def body(xw, c):
+            v, w, on, param, active = c
+            return _when(active, update, xw, v, w, on, param), None
+        return body
 
-    def bend_colour(xw, c):
-        v, w, on, phi0, active = c
-        p = jnp.stack([xw[:, r] for r in v], axis=1)
-        nf, nf2, (co, bo, ct, bt, cq, br) = _staged(
-            active, functools.partial(_gs_bend_weights, k_bend, tiny), p, w, phi0, on)
-        nf, nf2 = jnp.stack(nf), jnp.stack(nf2)
-        for r, d in zip(v, (co * nf + bo * nf2, ct * nf + bt * nf2, cq * nf, br * nf2)):
-            xw = xw.at[:, r].add(d)
-        return xw, None
-
-    xw, _ = jax.lax.scan(length_colour, xw, plan[0])
-    xw, _ = jax.lax.scan(bend_colour, xw, plan[1])
+    xw, _ = jax.lax.scan(colour(functools.partial(_gs_length_deltas, model.stiffness_length,
+                                                  tiny)), xw, plan[0])
+    xw, _ = jax.lax.scan(colour(functools.partial(_gs_bend_deltas, model.stiffness_bend,
+                                                  tiny)), xw, plan[1])
     return xw[:, :S]
 
 

@@ -224,8 +224,8 @@ def test_colouring_is_valid():
     far = opp[np.maximum(np.asarray(topo.twin), 0)]
     for colours, verts, n_expected in (
         (model.length_colours, np.stack([origin, target], 1), H),
-        (model.bend_colours, np.stack([origin, target, opp, far], 1),
-         int((np.asarray(topo.twin) >= 0).sum())),
+        (model.bend_colours, np.stack([origin, target, opp, far], 1),   # one per pair
+         int((np.asarray(topo.twin) >= 0).sum()) // 2),
     ):
         c = np.asarray(colours)
         ids = c[c < H]
@@ -343,12 +343,19 @@ def test_one_iteration_matches_a_textbook_reference(solver):
                 np.add.at(count, vs, 1)
         x = x0 + relax * dx / np.maximum(count, 1)[:, None]
     else:
-        for kind, colours, on in (("length", model.length_colours, length_on),
-                                  ("bend", model.bend_colours, bend_on)):
-            for colour in np.asarray(colours):
-                ids = [i for i in colour if i < H and on[i]]
-                updates = [_reference_corrections(x, kind, i, *args) for i in ids]
-                for vs, d in updates:
+        for colour in np.asarray(model.length_colours):
+            for i in colour:
+                if i < H and length_on[i]:
+                    vs, d = _reference_corrections(x, "length", i, *args)
+                    x[vs] += d
+        # a bending pair is one item: projected once, with the stiffness of projecting it once
+        # per active half to first order (k, or 1 - (1 - k)^2 for both halves)
+        for colour in np.asarray(model.bend_colours):
+            for i in colour:
+                halves = int(bend_on[i]) + int(bend_on[twin[i]]) if i < H else 0
+                if halves:
+                    k = 1 - (1 - 0.6) ** halves
+                    vs, d = _reference_corrections(x, "bend", i, *args[:-2], k, tiny)
                     x[vs] += d
     x[~free] = m.vertices[~free]
     assert np.abs(x - x0).max() > 1e-3 * topo.mean_edge_length  # the iteration does something
