@@ -40,6 +40,27 @@ def _mesh_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _threads(spec: str, n_faces: int) -> int:
+    """Apply ``--threads`` (a count or ``auto``) before JAX starts; the count in use."""
+    from . import threads
+
+    if spec == "auto":
+        n = threads.auto_threads(n_faces)
+        if threads._runtime_started():  # called in-process after JAX started: keep its pool
+            return threads.available_cores()
+    else:
+        try:
+            n = int(spec)
+        except ValueError:
+            raise JaxfilmError(f"--threads takes a count or 'auto', got {spec!r}") from None
+        if n < 1:
+            raise JaxfilmError(f"--threads must be at least 1, got {n}")
+    try:
+        return threads.cpu_threads(n)
+    except RuntimeError as exc:
+        raise JaxfilmError(str(exc)) from None
+
+
 _RUN_DEFAULTS = {"steps": 1000, "seed": 0, "save_every": 50, "solver": "jacobi",
                  "iterations": 10}
 
@@ -65,7 +86,12 @@ def _run_command(args: argparse.Namespace) -> int:
             raise JaxfilmError(f"--resume takes the mesh, parameters and settings from "
                                f"{args.resume}; drop {', '.join(given)}")
         out = pathlib.Path(args.out) if args.out else pathlib.Path(args.resume).parent
-        print(f"jaxfilm run: resuming {args.resume}")
+        from .trajectory import open_trajectory
+
+        with open_trajectory(args.resume) as t:
+            n_threads = _threads(args.threads, t.geometry.faces.shape[0])
+        print(f"jaxfilm run: resuming {args.resume} ({n_threads} CPU "
+              f"thread{'s' if n_threads > 1 else ''})")
         result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet)
         film, params, seed = result.mesh, result.params, result.seed
     else:
@@ -95,8 +121,10 @@ def _run_command(args: argparse.Namespace) -> int:
 
             stains = make_params()
         seed = args.seed
+        n_threads = _threads(args.threads, film.n_faces)
         print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed "
-              f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}")
+              f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}, "
+              f"{n_threads} CPU thread{'s' if n_threads > 1 else ''}")
         result = simulate(film, params, steps=args.steps, seed=seed,
                           save_every=args.save_every, settings=settings,
                           with_pbd=not args.no_pbd, stains=stains, progress=not args.quiet,
@@ -298,6 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", metavar="FILE", help="continue the run a trajectory holds (e.g. "
                    "after a crash) to its target, or to --steps")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--threads", default="auto", help="CPU threads for XLA: a count, or auto "
+                   "(default: one below 20,000 faces, where one thread ran fastest; every core "
+                   "above)")
     r.set_defaults(func=_run_command)
 
     a = sub.add_parser(

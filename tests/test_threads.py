@@ -1,0 +1,68 @@
+"""CPU thread control: before JAX starts it sizes XLA's pool; after, it refuses to pretend."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+import jaxfilm
+from jaxfilm import threads
+
+CORES = threads.available_cores()
+
+_PROBE = """
+import os, sys
+os.sched_setaffinity(0, range(os.cpu_count()))  # undo a test runner's pinning
+before = len(os.sched_getaffinity(0))
+import jaxfilm
+n = jaxfilm.cpu_threads(int(sys.argv[1]))
+import jax.numpy as jnp
+jnp.arange(4.0).sum().block_until_ready()  # the runtime starts here, on the chosen cores
+print(before, n, len(os.sched_getaffinity(0)))
+"""
+
+
+def _probe(n):
+    out = subprocess.run([sys.executable, "-c", _PROBE, str(n)], capture_output=True, text=True,
+                         check=True).stdout.split()
+    return [int(v) for v in out]
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2,
+                    reason="needs CPU affinity and at least two cores to restrict")
+def test_cpu_threads_before_the_runtime_restricts_the_process():
+    before, n, after = _probe(1)
+    assert before >= 2 and n == after == 1
+    # asking for more cores than there are gives what there is
+    assert _probe(before + 5) == [before, before, before]
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs CPU affinity")
+def test_cpu_threads_after_the_runtime_started_refuses_a_change():
+    import jax.numpy as jnp
+
+    jnp.zeros(1).block_until_ready()
+    assert threads._runtime_started()
+    have = len(os.sched_getaffinity(0))
+    assert jaxfilm.cpu_threads(have) == have          # nothing to change: fine
+    if have > 1:
+        with pytest.raises(RuntimeError, match="before the first JAX computation"):
+            jaxfilm.cpu_threads(1)
+        assert len(os.sched_getaffinity(0)) == have   # and nothing was changed
+
+
+def test_bad_counts_and_the_automatic_choice():
+    for bad in (0, -1, 1.5, "2"):
+        with pytest.raises(ValueError, match="int >= 1"):
+            jaxfilm.cpu_threads(bad)
+    assert threads.auto_threads(3_000) == 1
+    assert threads.auto_threads(threads.FEW_FACES) == CORES
+
+
+def test_cli_threads_option_errors_are_one_line(tmp_path):
+    for value, expected in (("0", "at least 1"), ("many", "a count or 'auto'")):
+        r = subprocess.run([sys.executable, "-m", "jaxfilm", "run", "--faces", "300", "--steps",
+                            "1", "--threads", value, "--no-trajectory", "--quiet"],
+                           capture_output=True, text=True, cwd=tmp_path)
+        assert r.returncode == 2 and expected in r.stderr and "Traceback" not in r.stderr
