@@ -10,6 +10,28 @@ import platform
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
+# the cores the benchmark was started with (a restriction by --threads narrows the process)
+ALL_CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+
+
+def add_threads_option(ap, default="1"):
+    """``--threads``: XLA CPU threads for jaxfilm in this benchmark process."""
+    ap.add_argument("--threads", default=default,
+                    help="CPU threads for jaxfilm (XLA): a count or 'all' (default %(default)s: "
+                         "what `jaxfilm run --threads auto` takes below 20,000 faces)")
+
+
+def apply_threads(spec) -> int:
+    """Restrict this process to ``spec`` cores before JAX starts; the count in use."""
+    import jaxfilm
+
+    return jaxfilm.cpu_threads(len(ALL_CORES or [1]) if spec == "all" else int(spec))
+
+
+def every_core():
+    """``preexec_fn`` for a peer's subprocess: the cores the benchmark started with."""
+    if ALL_CORES:
+        os.sched_setaffinity(0, ALL_CORES)
 
 
 def machine_line() -> str:
@@ -25,6 +47,8 @@ def machine_line() -> str:
         load = f", load average {os.getloadavg()[0]:.1f}"
     except OSError:
         load = ""
+    if ALL_CORES and cores < len(ALL_CORES):
+        cores = f"{cores} of {len(ALL_CORES)}"
     return (f"{platform.processor() or platform.machine()} ({platform.system()}), {cores} cores, "
             f"{jax.default_backend()}, jax {jax.__version__}, Python "
             f"{platform.python_version()}{load}")

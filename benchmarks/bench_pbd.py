@@ -27,6 +27,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+import _common  # noqa: E402
 from jaxfilm import mesh as meshmod  # noqa: E402
 from jaxfilm import pbd  # noqa: E402
 from jaxfilm.topology import build_topology  # noqa: E402
@@ -170,11 +171,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="iterations 1 and 10 only")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "pbd.md"))
+    _common.add_threads_option(ap)
     args = ap.parse_args(argv)
+    threads = _common.apply_threads(args.threads)
     rows = run(args.quick)
     machine = (f"{platform.processor() or platform.machine()}, {jax.local_device_count()} "
-               f"{jax.default_backend()} device(s), {len(__import__('os').sched_getaffinity(0))} "
-               f"cores, jax {jax.__version__}, python {sys.version.split()[0]}")
+               f"{jax.default_backend()} device(s), {len(_common.ALL_CORES or [1])} "
+               f"cores, jaxfilm on {threads} thread(s), jax {jax.__version__}, python {sys.version.split()[0]}")
     text = (f"# Bend simulation: speed against error\n\nMachine: {machine}. Median of repeated "
             f"single steps (compile excluded); the start is the rest shape plus 5 % noise, the "
             f"reference is float64 Gauss-Seidel at 4,000 iterations.\n\n{table(rows)}\n")

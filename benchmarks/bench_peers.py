@@ -38,6 +38,7 @@ from importlib import metadata
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE), str(HERE / "peers")]
 
+import _common  # noqa: E402
 import bench_pbd  # noqa: E402  (enables float64 in jax)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -117,7 +118,8 @@ def run_pypbd(python, m, pinned, start, iterations, repeats, threads):
         cfg = json.dumps({"iterations": iterations, "repeats": repeats})
         p = subprocess.run([python, "-c", _PYPBD_CHILD, str(HERE / "peers"), data, cfg, res],
                            capture_output=True, text=True,
-                           env={**os.environ, "OMP_NUM_THREADS": str(threads)})
+                           env={**os.environ, "OMP_NUM_THREADS": str(threads)},
+                           preexec_fn=_common.every_core)
         if p.returncode:
             print(f"note: pypbd failed ({p.stderr.strip().splitlines()[-1:]}), skipped")
             return None
@@ -188,7 +190,7 @@ def run(quick: bool, faces: int, pypbd_python: str):
             [pypbd_python, "-c", "from importlib.metadata import version; print(version('pypbd'))"],
             capture_output=True, text=True).stdout.strip()
         # one thread (per-core comparison with NumPy and Warp) and every core
-        for threads in sorted({1, len(os.sched_getaffinity(0))}):
+        for threads in sorted({1, len(_common.ALL_CORES or [1])}):
             for r in run_pypbd(pypbd_python, m, pinned, start, iterations, repeats, threads) or []:
                 add(f"pypbd-{threads}t", "gauss_seidel", "float64", r["iterations"], r["first_s"],
                     r["ms"], r["x"])
@@ -240,11 +242,13 @@ def main(argv=None):
     ap.add_argument("--pypbd-python", default="/tmp/venv_pbd/bin/python",
                     help="interpreter of a venv with pypbd (skipped if missing)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "peers.md"))
+    _common.add_threads_option(ap)
     args = ap.parse_args(argv)
+    threads = _common.apply_threads(args.threads)
     load = os.getloadavg()[0]
     rows, versions, agree = run(args.quick, args.faces, args.pypbd_python)
     machine = (f"{platform.platform()}, {platform.processor() or platform.machine()}, "
-               f"{len(os.sched_getaffinity(0))} cores (load average {load:.1f} at start), "
+               f"{len(_common.ALL_CORES or [1])} cores (load average {load:.1f} at start), "
                f"python {sys.version.split()[0]}, "
                + ", ".join(f"{k} {v}" for k, v in versions.items()))
     agreement = ", ".join(f"{k.replace('_', ' ')} {v:.1e}" for k, v in agree.items())
@@ -252,8 +256,10 @@ def main(argv=None):
         "# Bend simulation against its peers", "", f"Machine: {machine}.", "",
         "- One quasi-static step from the rest shape plus 5 % noise (bench_pbd.py's bunny "
         "scenario; phi0 the rest dihedral on every interior half-edge).",
-        "- Threads: jaxfilm (XLA) every core; NumPy and Warp CPU one; pypbd (OpenMP) one (1t) "
-        "or every core. OpenMP's barriers suffer most when the cores are shared.",
+        f"- Threads: jaxfilm (XLA) {threads} (`--threads`; what `jaxfilm run` takes for this "
+        "mesh, see benchmarks/results/threads.md for every core); NumPy and Warp CPU one; "
+        "pypbd (OpenMP) one (1t) or every core. OpenMP's barriers suffer most when the cores "
+        "are shared.",
         "- Scored with jaxfilm's metric. pypbd's dihedral constraint is not the split bending "
         "constraint (its bend rms is only indicative), but both return to the rest shape, so "
         "length rms and distance to rest (mean edge lengths) compare.",

@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import jaxfilm  # noqa: E402
-from _common import RESULTS, ROOT, write_table  # noqa: E402
+from _common import RESULTS, ROOT, add_threads_option, apply_threads, write_table  # noqa: E402
 from jaxfilm import fracture, pbd  # noqa: E402
 from jaxfilm import mesh as meshmod  # noqa: E402
 
@@ -116,7 +116,9 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="plates only, 300 steps, 1 repeat")
     ap.add_argument("--out", default=str(RESULTS / "table1.md"))
+    add_threads_option(ap)
     args = ap.parse_args(argv)
+    apply_threads(args.threads)
     if args.quick:
         args.steps, args.repeats = min(args.steps, 300), 1
     rows, data, act = [], [], []

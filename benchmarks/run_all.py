@@ -30,6 +30,7 @@ BENCHMARKS = {
     "table1": ("bench_table1.py", "table1.md", [], ["--quick"]),
     "pbd": ("bench_pbd.py", "pbd.md", [], ["--quick"]),
     "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),
+    "threads": ("bench_threads.py", "threads.md", [], ["--quick"]),
     "dt": ("bench_dt.py", "dt.md", [], ["--quick"]),
     "scaling": ("bench_scaling.py", "scaling.md", [], ["--quick"]),
     "io": ("bench_io.py", "io.md", [], ["--steps", "200", "--repeats", "2"]),

@@ -1,0 +1,146 @@
+"""One CPU thread against every core: the bend step and whole runs, each in a fresh process
+restricted with ``jaxfilm.cpu_threads`` before JAX starts (XLA sizes its pool then).
+
+Cases: one PBD step (bench_pbd.py's scenario: rest targets, 5 % noise, a pinned patch) on the
+bunny remeshed to about 10,000 faces, Jacobi and Gauss-Seidel at 10 iterations in float32;
+whole ``jaxfilm.simulate`` runs with PBD (Jacobi 10) on the default plate (3,000 faces), the
+bunny and a 30,000-face plate. Median over repeats, compile apart; the results of one thread
+and of every core are compared (max |dx| in mean edge lengths), so speed is never reported
+without what it computes.
+
+    python benchmarks/bench_threads.py [--quick] [--out benchmarks/results/threads.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import _common  # noqa: E402
+
+CASES = [("pbd", "bunny", "jacobi", 0), ("pbd", "bunny", "gauss_seidel", 0),
+         ("simulate", "plate", "jacobi", 1000), ("simulate", "bunny", "jacobi", 1000),
+         ("simulate", "plate30k", "jacobi", 200)]
+QUICK = [("pbd", "plate", "jacobi", 0), ("pbd", "plate", "gauss_seidel", 0),
+         ("simulate", "plate", "jacobi", 100)]
+
+
+def _mesh(name):
+    from jaxfilm import mesh as meshmod
+
+    if name == "bunny":
+        return meshmod.remesh(meshmod.load(_common.ROOT.parent / "shared" / "data"
+                                           / "stanford-bunny.obj"), 10_000)
+    return meshmod.scene("plate", **({"n_faces": 30_000} if name == "plate30k" else {}))
+
+
+def worker(kind, mesh, solver, steps, threads, repeats, out):
+    import jaxfilm
+
+    used = jaxfilm.cpu_threads(threads)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    m = _mesh(mesh)
+    times = []
+    if kind == "pbd":
+        import bench_pbd
+        from jaxfilm import pbd
+
+        pinned = m.vertices[:, 1] < np.quantile(m.vertices[:, 1], 0.05)
+        topo, free, phi0, start = bench_pbd.scenario(m, pinned)
+        model, state = bench_pbd.make(topo, m, free, phi0, start, solver, 10, jnp.float32)
+        t0 = time.perf_counter()
+        f = jax.jit(pbd.step).lower(model, state).compile()
+        compile_s = time.perf_counter() - t0
+        x = f(model, state)
+        jax.block_until_ready(x)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            x = f(model, state)
+            jax.block_until_ready(x)
+            times.append(time.perf_counter() - t0)
+        x = np.asarray(x.x)
+        ell = float(topo.mean_edge_length)
+    else:
+        from jaxfilm.pbd import SolverSettings
+
+        settings = SolverSettings(solver=solver, iterations=10)
+        compile_s = None
+        for _ in range(repeats):
+            r = jaxfilm.simulate(m, steps=steps, seed=0, save_every=50, settings=settings)
+            compile_s = r.timings["compile_s"] if compile_s is None else compile_s
+            times.append(r.timings["run_s"])
+        x = np.asarray(r.state.x)
+        from jaxfilm.topology import build_topology
+
+        ell = float(build_topology(m.vertices, m.faces).mean_edge_length)
+        times = times[1:]  # the first run also compiles; its run time is apart but warms caches
+    np.save(out, x / ell)
+    return {"threads": used, "faces": m.n_faces, "compile_s": compile_s,
+            "median_s": float(np.median(times)), "runs_s": times}
+
+
+def run(cases, repeats):
+    rows = []
+    for kind, mesh, solver, steps in cases:
+        res = {}
+        for threads in (1, len(os.sched_getaffinity(0))):
+            out = pathlib.Path(f"/tmp/jaxfilm_threads_{kind}_{mesh}_{solver}_{threads}.npy")
+            cmd = [sys.executable, __file__, "--worker", json.dumps(
+                [kind, mesh, solver, steps, threads, repeats, str(out)])]
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            if p.returncode:
+                raise SystemExit(p.stderr)
+            res[threads] = json.loads(p.stdout.strip().splitlines()[-1])
+            res[threads]["x"] = out
+        import numpy as np
+
+        one, every = res[1], res[max(res)]
+        a, b = np.load(one["x"]), np.load(every["x"])
+        dx = f"{float(np.abs(a - b).max()):.1e}" if a.shape == b.shape else "slots differ"
+        unit = "ms / step" if kind == "pbd" else f"s / {steps} steps"
+        scale = 1e3 if kind == "pbd" else 1.0
+        rows.append([kind, mesh, one["faces"], f"{solver} 10", unit,
+                     f"{scale * one['median_s']:.2f}", f"{scale * every['median_s']:.2f}",
+                     every["threads"], f"{every['median_s'] / one['median_s']:.2f}",
+                     dx])
+        print(" | ".join(map(str, rows[-1])), flush=True)
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int)
+    ap.add_argument("--out", default=str(_common.RESULTS / "threads.md"))
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(worker(*json.loads(args.worker))))
+        return
+    repeats = args.repeats or (3 if args.quick else 5)
+    rows = run(QUICK if args.quick else CASES, repeats)
+    header = ["what", "mesh", "faces", "solver", "unit", "1 thread", "every core", "cores",
+              "every core / 1 thread", "max |dx| between them (mean edge lengths)"]
+    notes = (f"Each cell is the median of {repeats} runs in a fresh process restricted with "
+             "`jaxfilm.cpu_threads` before JAX starts (for simulate: of the runs after the first;"
+             " compile excluded). Above 1 in the ratio column, one thread is faster. "
+             "`jaxfilm run --threads auto` (the default) takes one thread below "
+             "20,000 faces. The results agree to float32 rounding (reductions may sum in "
+             "another order).")
+    text = _common.write_table(args.out, "One CPU thread against every core", header, rows,
+                               notes)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
