@@ -35,7 +35,7 @@ from jaxfilm import mesh as meshmod  # noqa: E402
 
 BUNNY = ROOT.parent / "shared" / "data" / "stanford-bunny.obj"
 PAPER = {"plate": (3005, 15.4), "curved_plate": (3012, 16.7), "bunny": (10000, 65.8)}
-CONFIGS = [("jacobi", 10), ("jacobi", 2), ("gauss_seidel", 2)]
+CONFIGS = [("jacobi", 10), ("jacobi", 2), ("gauss_seidel", 2), ("gauss_seidel", 1)]
 
 
 def films(quick: bool):

@@ -63,7 +63,7 @@ def worker(kind, mesh, solver, steps, threads, repeats, out):
         compile_s = time.perf_counter() - t0
         x = f(model, state)
         jax.block_until_ready(x)
-        for _ in range(repeats):
+        for _ in range(4 * repeats):  # a step is short: more repeats for a steady median
             t0 = time.perf_counter()
             x = f(model, state)
             jax.block_until_ready(x)
@@ -131,12 +131,12 @@ def main(argv=None):
     rows = run(QUICK if args.quick else CASES, repeats)
     header = ["what", "mesh", "faces", "solver", "unit", "1 thread", "every core", "cores",
               "every core / 1 thread", "max |dx| between them (mean edge lengths)"]
-    notes = (f"Each cell is the median of {repeats} runs in a fresh process restricted with "
-             "`jaxfilm.cpu_threads` before JAX starts (for simulate: of the runs after the first;"
-             " compile excluded). Above 1 in the ratio column, one thread is faster. "
+    notes = (f"Each cell is the median of {4 * repeats} steps (pbd) or {repeats - 1} runs "
+             "(simulate) in a fresh process restricted with "
+             "`jaxfilm.cpu_threads` before JAX starts (simulate: the runs after the first, which"
+             " compiles; compile excluded). Above 1 in the ratio column, one thread is faster. "
              "`jaxfilm run --threads auto` (the default) takes one thread below "
-             "20,000 faces. The results agree to float32 rounding (reductions may sum in "
-             "another order).")
+             "20,000 faces. The last column compares the final positions of the two.")
     text = _common.write_table(args.out, "One CPU thread against every core", header, rows,
                                notes)
     print(text)
