@@ -17,8 +17,8 @@ ALL_CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") 
 def add_threads_option(ap, default="1"):
     """``--threads``: XLA CPU threads for jaxfilm in this benchmark process."""
     ap.add_argument("--threads", default=default,
-                    help="CPU threads for jaxfilm (XLA): a count or 'all' (default %(default)s: "
-                         "what `jaxfilm run --threads auto` takes below 20,000 faces)")
+                    help="CPU threads for jaxfilm (XLA): a count or 'all' (default %(default)s, "
+                         "as `jaxfilm run`)")
 
 
 def apply_threads(spec) -> int:

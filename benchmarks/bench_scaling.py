@@ -318,8 +318,8 @@ def main(argv=None):
     ap.add_argument("--profile", dest="profile", action="store_true", default=None,
                     help="time the parts of a step (default in a full run)")
     ap.add_argument("--no-profile", dest="profile", action="store_false")
-    ap.add_argument("--cores", type=int, help="pin each size's process to this many cores "
-                    "(default: all; 1 removes the second core's intra-op parallelism)")
+    ap.add_argument("--cores", type=int, default=1, help="pin each size's process to this "
+                    "many cores before JAX starts (default 1, as `jaxfilm run`; 0: every core)")
     ap.add_argument("--timeout", type=float, default=3600, help="seconds per size")
     ap.add_argument("--out", default=str(_common.RESULTS / "scaling.md"))
     ap.add_argument("--from-json", metavar="JSON",

@@ -4,7 +4,7 @@ restricted with ``jaxfilm.cpu_threads`` before JAX starts (XLA sizes its pool th
 Cases: one PBD step (bench_pbd.py's scenario: rest targets, 5 % noise, a pinned patch) on the
 bunny remeshed to about 10,000 faces, Jacobi and Gauss-Seidel at 10 iterations in float32;
 whole ``jaxfilm.simulate`` runs with PBD (Jacobi 10) on the default plate (3,000 faces), the
-bunny and a 30,000-face plate. Median over repeats, compile apart; the results of one thread
+bunny and plates of 30,000 and 100,000 faces. Median over repeats, compile apart; the results of one thread
 and of every core are compared (max |dx| in mean edge lengths), so speed is never reported
 without what it computes.
 
@@ -27,7 +27,7 @@ import _common  # noqa: E402
 
 CASES = [("pbd", "bunny", "jacobi", 0), ("pbd", "bunny", "gauss_seidel", 0),
          ("simulate", "plate", "jacobi", 1000), ("simulate", "bunny", "jacobi", 1000),
-         ("simulate", "plate30k", "jacobi", 200)]
+         ("simulate", "plate30k", "jacobi", 200), ("simulate", "plate100k", "jacobi", 60)]
 QUICK = [("pbd", "plate", "jacobi", 0), ("pbd", "plate", "gauss_seidel", 0),
          ("simulate", "plate", "jacobi", 100)]
 
@@ -38,7 +38,8 @@ def _mesh(name):
     if name == "bunny":
         return meshmod.remesh(meshmod.load(_common.ROOT.parent / "shared" / "data"
                                            / "stanford-bunny.obj"), 10_000)
-    return meshmod.scene("plate", **({"n_faces": 30_000} if name == "plate30k" else {}))
+    sizes = {"plate30k": 30_000, "plate100k": 100_000}
+    return meshmod.scene("plate", **({"n_faces": sizes[name]} if name in sizes else {}))
 
 
 def worker(kind, mesh, solver, steps, threads, repeats, out):
@@ -135,8 +136,8 @@ def main(argv=None):
              "(simulate) in a fresh process restricted with "
              "`jaxfilm.cpu_threads` before JAX starts (simulate: the runs after the first, which"
              " compiles; compile excluded). Above 1 in the ratio column, one thread is faster. "
-             "`jaxfilm run --threads auto` (the default) takes one thread below "
-             "20,000 faces. The last column compares the final positions of the two.")
+             "`jaxfilm run` takes one thread unless told otherwise (`--threads`). The last "
+             "column compares the final positions of the two.")
     text = _common.write_table(args.out, "One CPU thread against every core", header, rows,
                                notes)
     print(text)

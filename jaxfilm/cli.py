@@ -40,21 +40,21 @@ def _mesh_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _threads(spec: str, n_faces: int) -> int:
-    """Apply ``--threads`` (a count or ``auto``) before JAX starts; the count in use."""
+def _threads(spec: str) -> int:
+    """Apply ``--threads`` (a count or ``all``) before JAX starts; the count in use."""
     from . import threads
 
-    if spec == "auto":
-        n = threads.auto_threads(n_faces)
-        if threads._runtime_started():  # called in-process after JAX started: keep its pool
-            return threads.available_cores()
+    if spec == "all":
+        n = threads.available_cores()
     else:
         try:
             n = int(spec)
         except ValueError:
-            raise JaxfilmError(f"--threads takes a count or 'auto', got {spec!r}") from None
+            raise JaxfilmError(f"--threads takes a count or 'all', got {spec!r}") from None
         if n < 1:
             raise JaxfilmError(f"--threads must be at least 1, got {n}")
+    if threads._runtime_started():  # called in-process after JAX started: its pool stays
+        return threads.available_cores()
     try:
         return threads.cpu_threads(n)
     except RuntimeError as exc:
@@ -86,10 +86,7 @@ def _run_command(args: argparse.Namespace) -> int:
             raise JaxfilmError(f"--resume takes the mesh, parameters and settings from "
                                f"{args.resume}; drop {', '.join(given)}")
         out = pathlib.Path(args.out) if args.out else pathlib.Path(args.resume).parent
-        from .trajectory import open_trajectory
-
-        with open_trajectory(args.resume) as t:
-            n_threads = _threads(args.threads, t.geometry.faces.shape[0])
+        n_threads = _threads(args.threads)
         print(f"jaxfilm run: resuming {args.resume} ({n_threads} CPU "
               f"thread{'s' if n_threads > 1 else ''})")
         result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet)
@@ -121,7 +118,7 @@ def _run_command(args: argparse.Namespace) -> int:
 
             stains = make_params()
         seed = args.seed
-        n_threads = _threads(args.threads, film.n_faces)
+        n_threads = _threads(args.threads)
         print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed "
               f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}, "
               f"{n_threads} CPU thread{'s' if n_threads > 1 else ''}")
@@ -326,9 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", metavar="FILE", help="continue the run a trajectory holds (e.g. "
                    "after a crash) to its target, or to --steps")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--threads", default="auto", help="CPU threads for XLA: a count, or auto "
-                   "(default: one below 20,000 faces, where one thread ran fastest; every core "
-                   "above)")
+    r.add_argument("--threads", default="1", help="CPU threads for XLA: a count or 'all' "
+                   "(default 1: one thread ran fastest from 3,000 to 100,000 faces on 2 cores)")
     r.set_defaults(func=_run_command)
 
     a = sub.add_parser(

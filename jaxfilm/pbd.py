@@ -533,7 +533,10 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None, vsel=None):
     updated, padded with S (default all). The face axis is padded to P, a multiple of 64 above
     the face count, with inert faces (weight 0, no active constraint): XLA's CPU loops then
     split evenly over threads and vectorise (with a remainder they run scalar, about 4x
-    slower), and the vertex table's padding points at an inert corner.
+    slower), and the vertex table's padding points at an inert corner. On large meshes the full
+    sweep runs in blocks of faces (:func:`_block_size`): P is then a multiple of the block, the
+    per-face arrays are also kept block-major under ``blocks`` (nb, 3, B) and ``vert_he``
+    points into the block-major corner sums.
 
     A half-edge's bending constraint and its twin's are one constraint, so each face applies
     both: its tip gets the pair's multiplicity, its edge ends half of it (the twin's face
@@ -541,8 +544,9 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None, vsel=None):
     Averaging divides by the number of active constraints at each vertex, counted once here."""
     H = opp.shape[0]
     F = H // 3
+    B = _block_size(F) if sel is None else 0
     if sel is None:
-        P = _padded(F)
+        P = -(-(F + 1) // B) * B if B else _padded(F)
         sel = jnp.asarray(np.minimum(np.arange(P), F), jnp.int32)
         pos = jnp.asarray(np.arange(F), jnp.int32)
     else:
@@ -567,12 +571,36 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None, vsel=None):
         vert_he = corner[jnp.concatenate([state.vert_he, pad])[vsel]]
     n = _gather_vertex_sums(_staged(active, _corner_counts, on_l, on_b).reshape(-1), vert_he)
     faces = state.faces.reshape(-1)
-    return {
+    plan = {
         "vert": per(faces), "far": per(opp[tw]), "w": per(w[faces]), "w_far": per(w[opp[tw]]),
         "rest": per(model.rest_length, 1), "phi0": per(phi0, np.pi),
         "on_len": on_l, "on_bend": on_b, "vert_he": vert_he, "active": active, "vsel": vsel,
         "scale": model.settings.relaxation / jnp.maximum(n, 1.0),
     }
+    if B:
+        # block-major corner layout: the sums of block b, component c, corner k, face l of the
+        # block sit at b 9B + c 3B + k B + l
+        nb = P // B
+        plan["blocks"] = {key: plan[key].reshape(3, nb, B).transpose(1, 0, 2)
+                          for key in _FACE_KEYS}
+        f = jnp.concatenate([jnp.repeat(pos, 3), jnp.full((1,), P - 1, jnp.int32)])
+        kk = jnp.append(k, 2)
+        plan["vert_he"] = ((f // B) * (9 * B) + kk * B + f % B)[state.vert_he]
+        plan["block"] = B
+    return plan
+
+
+_FACE_KEYS = ("vert", "far", "w", "w_far", "rest", "phi0", "on_len", "on_bend")
+_BLOCK = 2048              # faces per block of the full Jacobi sweep on large meshes
+_BLOCK_MIN_FACES = 16_384  # below this a sweep's intermediates stay in cache: one block
+
+
+def _block_size(F):
+    """Faces per block of the full Jacobi sweep, 0 for one block. A sweep's stages pass about 60
+    numbers per face between them; on large meshes they no longer fit the CPU's cache, so the
+    faces are swept block by block, each block through all stages (measured on one thread:
+    100,000 faces 195 -> 86 ms per 10-iteration step)."""
+    return _BLOCK if F >= _BLOCK_MIN_FACES else 0
 
 
 def _jacobi_geometry(tiny, vert, far, x):
@@ -653,15 +681,28 @@ def _jacobi_deltas(plan, p, nf, ih, s, nf2, ih2, s2, mu, sl):
     return jnp.concatenate(out, axis=1)
 
 
+def _face_corrections(model, plan, active, x, tiny):
+    """The corner sums (3, 3 P) of the faces ``plan`` holds (all of them, or one block)."""
+    geometry = _staged(active, _jacobi_geometry, tiny, plan["vert"], plan["far"], x)
+    p, nf, _, _, ih, s, nf2, ih2, s2 = geometry
+    mu, sl = _staged(active, functools.partial(_jacobi_multipliers, model, plan), geometry)
+    return _staged(active, functools.partial(_jacobi_deltas, plan), p, nf, ih, s, nf2, ih2, s2,
+                   mu, sl)
+
+
 def _jacobi_sweep(model, plan, x, tiny):
     """One averaged Jacobi sweep on ``x`` (3, S): every constraint's corrections summed per
     face corner, gathered per vertex through the vertex table (no scatter), relaxed average."""
     active = plan["active"]
-    geometry = _staged(active, _jacobi_geometry, tiny, plan["vert"], plan["far"], x)
-    p, nf, _, _, ih, s, nf2, ih2, s2 = geometry
-    mu, sl = _staged(active, functools.partial(_jacobi_multipliers, model, plan), geometry)
-    corner = _staged(active, functools.partial(_jacobi_deltas, plan), p, nf, ih, s, nf2, ih2, s2,
-                     mu, sl)
+    if "blocks" in plan:
+        _, corners = jax.lax.scan(
+            lambda _, pb: (None, _face_corrections(model, pb, active, x, tiny)), None,
+            plan["blocks"])
+        flat, b3 = corners.reshape(-1), 3 * plan["block"]
+        delta = jnp.stack([_gather_vertex_sums(flat, plan["vert_he"] + c * b3)
+                           for c in range(3)])
+        return x + delta * plan["scale"]
+    corner = _face_corrections(model, plan, active, x, tiny)
     delta = _gather_vertex_sums(corner, plan["vert_he"]) * plan["scale"]
     if plan["vsel"] is None:
         return x + delta

@@ -1,9 +1,10 @@
 """How many CPU cores XLA's CPU runtime may use.
 
-A step is a chain of many small array operations (per constraint colour, per fracture stage),
-and XLA's CPU runtime splits each across its thread pool; on small meshes handing the pieces
-between threads costs more than it saves. On a 2-core machine one thread was 1.15-1.5x faster
-up to about 10,000 faces, and two threads 1.1x faster at 30,000 (``benchmarks/bench_threads.py``).
+A step is a chain of many small array operations (per constraint colour, per fracture stage,
+per block of faces), and XLA's CPU runtime splits each across its thread pool; handing the
+pieces between threads costs more than it saves. On the 2-core machine measured
+(``benchmarks/bench_threads.py``) one thread ran whole simulations 1.1-1.5x faster than two from
+3,000 to 100,000 faces, so ``jaxfilm run`` uses one unless told otherwise.
 
 XLA sizes its pool from the process's CPU affinity when it starts (at the first JAX
 computation), so the choice has to be made before that: :func:`cpu_threads`.
@@ -13,9 +14,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["cpu_threads", "auto_threads", "available_cores", "FEW_FACES"]
-
-FEW_FACES = 20_000  # below this one thread wins (measured on 2 cores, see the module docstring)
+__all__ = ["cpu_threads", "available_cores"]
 
 
 def available_cores() -> int:
@@ -55,9 +54,3 @@ def cpu_threads(n: int) -> int:
                            "computation: XLA sized its CPU thread pool when it started")
     os.sched_setaffinity(0, use)
     return len(use)
-
-
-def auto_threads(n_faces: int) -> int:
-    """The thread count that ran fastest for a mesh of ``n_faces`` on the machine measured: one
-    below :data:`FEW_FACES`, every available core above."""
-    return 1 if n_faces < FEW_FACES else available_cores()

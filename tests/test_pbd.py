@@ -428,3 +428,37 @@ def test_a_bending_pair_aims_at_its_active_halfs_target():
         r = pbd.residuals(m, s)
         phi = 2 * float(np.asarray(r["phi"])[on][0])
         assert phi == pytest.approx(0.6 * PI, abs=1e-8), solver
+
+
+def test_blocked_sweep_gives_the_one_block_sweep_and_its_gradient(monkeypatch):
+    """Sweeping the faces block by block (large meshes, to stay in cache) changes nothing:
+    positions and gradients equal those of one sweep over every face."""
+    m = meshmod.scene("plate", n_faces=500)
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    free = m.vertices[:, 0] > np.quantile(m.vertices[:, 0], 0.1)
+    weights = jnp.asarray(np.random.default_rng(2).normal(size=m.vertices.shape))
+    model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free, dtype=jnp.float64,
+                                 settings=pbd.SolverSettings(iterations=3, compact=0.0))
+
+    def run(block):
+        monkeypatch.setattr(pbd, "_BLOCK", block)
+        monkeypatch.setattr(pbd, "_BLOCK_MIN_FACES", 0 if block else 10**9)
+        plan_keys = jax.eval_shape(lambda s: pbd._jacobi_plan(
+            model, s, s.free.astype(s.x.dtype), *pbd._activity(model, s)[:2],
+            pbd._activity(model, s)[4]), state).keys()
+        assert ("blocks" in plan_keys) == bool(block)
+
+        def loss(phi):
+            final, _ = pbd.rollout(dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi)),
+                                   state, 3, 0)
+            return jnp.sum(final.x * weights), final.x
+
+        (_, x), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(0.7 * PI)
+        return np.asarray(x), float(g)
+
+    x_one, g_one = run(0)
+    x_blk, g_blk = run(128)                               # 500 faces: 4 blocks and padding
+    assert np.abs(x_one - m.vertices).max() > 1e-2
+    np.testing.assert_allclose(x_blk, x_one, rtol=0, atol=1e-12)
+    assert abs(g_one) > 1e-3
+    np.testing.assert_allclose(g_blk, g_one, rtol=1e-10)

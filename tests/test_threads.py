@@ -7,9 +7,6 @@ import sys
 import pytest
 
 import jaxfilm
-from jaxfilm import threads
-
-CORES = threads.available_cores()
 
 _PROBE = """
 import os, sys
@@ -38,30 +35,38 @@ def test_cpu_threads_before_the_runtime_restricts_the_process():
     assert _probe(before + 5) == [before, before, before]
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs CPU affinity")
+_LATE = """
+import os
+os.sched_setaffinity(0, range(os.cpu_count()))  # undo a test runner's pinning
+import jax.numpy as jnp
+import jaxfilm
+jnp.zeros(1).block_until_ready()                 # the runtime has started
+have = len(os.sched_getaffinity(0))
+assert jaxfilm.cpu_threads(have) == have         # nothing to change: fine
+try:
+    jaxfilm.cpu_threads(1)
+    print("changed")
+except RuntimeError as exc:
+    print(len(os.sched_getaffinity(0)) == have, exc)
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2,
+                    reason="needs CPU affinity and at least two cores to restrict")
 def test_cpu_threads_after_the_runtime_started_refuses_a_change():
-    import jax.numpy as jnp
-
-    jnp.zeros(1).block_until_ready()
-    assert threads._runtime_started()
-    have = len(os.sched_getaffinity(0))
-    assert jaxfilm.cpu_threads(have) == have          # nothing to change: fine
-    if have > 1:
-        with pytest.raises(RuntimeError, match="before the first JAX computation"):
-            jaxfilm.cpu_threads(1)
-        assert len(os.sched_getaffinity(0)) == have   # and nothing was changed
+    out = subprocess.run([sys.executable, "-c", _LATE], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.startswith("True ") and "before the first JAX computation" in out
 
 
-def test_bad_counts_and_the_automatic_choice():
+def test_bad_counts_are_refused():
     for bad in (0, -1, 1.5, "2"):
         with pytest.raises(ValueError, match="int >= 1"):
             jaxfilm.cpu_threads(bad)
-    assert threads.auto_threads(3_000) == 1
-    assert threads.auto_threads(threads.FEW_FACES) == CORES
 
 
 def test_cli_threads_option_errors_are_one_line(tmp_path):
-    for value, expected in (("0", "at least 1"), ("many", "a count or 'auto'")):
+    for value, expected in (("0", "at least 1"), ("many", "a count or 'all'")):
         r = subprocess.run([sys.executable, "-m", "jaxfilm", "run", "--faces", "300", "--steps",
                             "1", "--threads", value, "--no-trajectory", "--quiet"],
                            capture_output=True, text=True, cwd=tmp_path)
