@@ -352,7 +352,11 @@ def _corner_groups(model, state):
 
 
 def _split(model, state):
-    """Give every extra corner group around a slot its own new slot (DESIGN: topology updates)."""
+    """Give every extra corner group around a slot its own new slot (DESIGN: topology updates).
+
+    A step makes few new slots, so while they fit :func:`_few_splits`' capacity only the rows
+    of the slots involved are rebuilt (``lax.cond``); the whole-mesh rebuild gives the same
+    state and serves the rest."""
     H = model.twin0.shape[0]
     S = state.n_slots
     h = jnp.arange(H, dtype=jnp.int32)
@@ -366,19 +370,65 @@ def _split(model, state):
     new_id = jnp.where(leader, state.n_live + rank, S)        # S: dropped by scatters
     overflow = state.overflow | (state.n_live + n_new > S)
     new_slot = jnp.where(keeps, slot, new_id[jnp.minimum(label, H - 1)])
-    src = jnp.where(leader, slot, 0)
-    copy = lambda a: a.at[new_id].set(a[src], mode="drop")  # noqa: E731
-    live = state.live.at[new_id].set(True, mode="drop")
     faces = new_slot.reshape(-1, 3)
+    C = _few_splits(H)
+
+    def everywhere(state):
+        src = jnp.where(leader, slot, 0)
+        return _copy_slots(state, new_id, src), _vertex_table(state.vert_he, faces, S)
+
+    def few(state):
+        first = jnp.nonzero(leader, size=C, fill_value=H)[0].astype(jnp.int32)  # rank order
+        ok = first < H
+        src = jnp.where(ok, slot[jnp.minimum(first, H - 1)], 0)
+        dst = jnp.where(ok, state.n_live + jnp.arange(C, dtype=jnp.int32), S)
+        return _copy_slots(state, dst, src), _rebuild_rows(state.vert_he, new_slot, src, dst,
+                                                           ok, S)
+
+    state, vert_he = jax.lax.cond(n_new <= C, few, everywhere, state)
+    return dataclasses.replace(state, n_live=jnp.minimum(state.n_live + n_new, S), faces=faces,
+                               vert_he=vert_he, overflow=overflow)
+
+
+def _few_splits(n_half_edges):
+    """Capacity of the local split rebuild: new slots one step may make before the whole-mesh
+    rebuild takes over."""
+    return max(64, -(-n_half_edges // 64 // 64) * 64)
+
+
+def _copy_slots(state, dst, src):
+    """Per-vertex data of slots ``src`` copied to slots ``dst`` (entries >= S dropped)."""
+    copy = lambda a: a.at[dst].set(a[src], mode="drop")  # noqa: E731
     return dataclasses.replace(
         state, x=copy(state.x), v=copy(state.v), rest_x=copy(state.rest_x),
         rest_normal=copy(state.rest_normal), adhesion0=copy(state.adhesion0),
         vertex=copy(state.vertex), separated=copy(state.separated),
-        t_separated=copy(state.t_separated), live=live,
+        t_separated=copy(state.t_separated), live=state.live.at[dst].set(True, mode="drop"),
         rust=None if state.rust is None else copy(state.rust),
-        dust=None if state.dust is None else copy(state.dust),
-        n_live=jnp.minimum(state.n_live + n_new, S), faces=faces,
-        vert_he=_vertex_table(state.vert_he, faces, S), overflow=overflow)
+        dust=None if state.dust is None else copy(state.dust))
+
+
+def _rebuild_rows(vert_he, new_slot, src, dst, ok, n_slots):
+    """The corner table after a few splits: only the rows of the split slots ``src`` and of
+    their copies ``dst`` change. Each row keeps, in order, the old row's entries bound for it
+    (as :func:`_vertex_table` does for every row)."""
+    H = new_slot.shape[0]
+    K = vert_he.shape[1]
+    rows = vert_he[src]                                           # (C, K) old rows
+    dest = jnp.concatenate([new_slot, jnp.full((1,), n_slots, new_slot.dtype)])[
+        jnp.minimum(rows, H)]
+    dest = jnp.where(rows < H, dest, n_slots)
+
+    def row_for(target):
+        mine = dest == target[:, None]
+        pos = jnp.where(mine, jnp.cumsum(mine, axis=1) - 1, K)   # K: dropped
+        out = jnp.full(rows.shape, H, rows.dtype)
+        r = jnp.broadcast_to(jnp.arange(rows.shape[0])[:, None], rows.shape)
+        return out.at[r, pos].set(rows, mode="drop")
+
+    kept, moved = row_for(src), row_for(dst)
+    src_or_drop = jnp.where(ok, src, n_slots)
+    return vert_he.at[src_or_drop].set(kept, mode="drop").at[dst].set(moved, mode="drop")
 
 
 def _vertex_table(vert_he, faces, n_slots):

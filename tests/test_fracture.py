@@ -282,3 +282,32 @@ def test_region_flaking_removes_loose_fragments():
         members = (label == lab) & ~removed
         cracked = np.asarray(s.torn)[np.asarray(m.he_edge)].reshape(-1, 3)[members].any()
         assert not (face_sep[members].all() and cracked)
+
+
+def test_local_split_rebuild_equals_the_whole_mesh_rebuild(monkeypatch):
+    """Steps that make few vertex copies rebuild only the rows of the slots involved; that
+    gives bit for bit the state of rebuilding every row (stains carried too)."""
+    from jaxfilm import stains as stainmod
+
+    m = meshmod.scene("plate", n_faces=600, seed=2)
+    _, model, state0 = fracture.build(m.vertices, m.faces, FAST, 3, split_budget=4 * len(m.faces),
+                                      with_pbd=False, stains=stainmod.make_params())
+
+    def run(capacity):
+        monkeypatch.setattr(fracture, "_few_splits", lambda n_half_edges: capacity)
+        jax.clear_caches()                     # lax.cond keeps traced branches of _split
+
+        def body(s, _):
+            s = fracture.step(model, s)
+            return s, s.n_live
+
+        s, n_live = jax.jit(lambda s: jax.lax.scan(body, s, None, length=120))(state0)
+        return s, np.diff(np.concatenate([[int(state0.n_live)], np.asarray(n_live)]))
+
+    local, made = run(64)
+    whole, _ = run(0)                          # every step with a split rebuilds every row
+    assert made.max() > 0 and (made > 0).sum() >= 10      # many steps split...
+    assert made.max() <= 64                               # ...each within the local capacity
+    for a, b in zip(jax.tree_util.tree_leaves(local), jax.tree_util.tree_leaves(whole)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert not bool(local.overflow)
