@@ -344,11 +344,16 @@ def _corner_groups(model, state):
     alive = ~state.removed[h // 3]
     label = jnp.where(alive, h, big)
 
-    def body(_, label):
+    def body(c):
+        i, label, _ = c
         lp = jnp.concatenate([label, jnp.full((1,), big, jnp.int32)])
-        return jnp.where(alive, jnp.minimum(label, jnp.minimum(lp[back], lp[fwd])), big)
+        new = jnp.where(alive, jnp.minimum(label, jnp.minimum(lp[back], lp[fwd])), big)
+        return i + 1, new, jnp.any(new != label)
 
-    return jax.lax.fori_loop(0, state.vert_he.shape[1], body, label), alive
+    # stops once no label changes (usually after a few rounds), at most the valence
+    _, label, _ = jax.lax.while_loop(lambda c: (c[0] < state.vert_he.shape[1]) & c[2], body,
+                                     (jnp.int32(0), label, jnp.asarray(True)))
+    return label, alive
 
 
 def _split(model, state):
