@@ -279,16 +279,19 @@ def _reading(ok, exps, args):
     fa, fb = (r["phases"]["early_pbd"]["split_steps"] / args.steps for r in (a, b))
     out.append(
         f"\n- Splits in the early window: {fa:.0%} of its steps at {a['faces']:,} faces, "
-        f"{fb:.0%} at {b['faces']:,}. Any one tear anywhere runs the vertex split of the whole "
-        f"mesh that step (`lax.cond(any(torn changed), _split, ...)` in `fracture.step`), and "
-        f"the chance that some edge tears in a given step grows with the mesh, so while tears "
-        f"are sparse the cost per step grows faster than the mesh, until every step splits.")
+        f"{fb:.0%} at {b['faces']:,}. Any one tear anywhere runs the split that step "
+        f"(`lax.cond(any(torn changed), _split, ...)` in `fracture.step`); its corner grouping "
+        f"passes over every half-edge, while the copies and the corner-table rebuild are local "
+        f"to the slots involved unless a step makes many copies (`fracture._few_splits`). The "
+        f"chance that some edge tears in a given step grows with the mesh, so while tears are "
+        f"sparse the cost per step grows faster than the mesh, until every step splits.")
     ka, kb = a["max_valence"], b["max_valence"]
     if kb != ka:
         out.append(
             f"- The maximum valence K, the width of the padded corner table (S, K), grows from "
-            f"{ka} to {kb}: `fracture._vertex_table` ranks the entries of each row pairwise, "
-            f"O(S K^2) (x{(kb / ka) ** 2:.2f} from K alone), and `_corner_sum`, "
+            f"{ka} to {kb}: `fracture._vertex_table` (the whole-mesh rebuild, for steps with many "
+            f"copies) ranks the entries of each row pairwise, O(S K^2) (x{(kb / ka) ** 2:.2f} "
+            f"from K alone), and `_corner_sum`, "
             f"`_corner_groups` and the PBD's per-vertex gathers are O(S K) (x{kb / ka:.2f}).")
     arr = next(e for e in exps if e["quantity"].startswith("model + late state"))
     line = (f"- The arrays grow linearly (model + late state: p = "
@@ -442,7 +445,7 @@ def report(rows, args, machine=None):
         f"resident set (ru_maxrss), XLA compilation included, beside the bytes of the "
         f"model and late state arrays themselves; 'above runtime' subtracts the "
         f"peak after importing jax and starting its CPU runtime. 'Steps with splits': steps "
-        f"in which some edge tore, the only ones that run the whole-mesh vertex split "
+        f"in which some edge tore, the only ones that run the vertex split "
         f"(`lax.cond` in `fracture.step`). On a shared machine "
         f"wall times move with the load (CPU-time and min-of-repeats exponents are given as a "
         f"check).")
