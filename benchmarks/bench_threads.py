@@ -131,7 +131,7 @@ def main(argv=None):
     repeats = args.repeats or (3 if args.quick else 5)
     rows = run(QUICK if args.quick else CASES, repeats)
     header = ["what", "mesh", "faces", "solver", "unit", "1 thread", "every core", "cores",
-              "every core / 1 thread", "max |dx| between them (mean edge lengths)"]
+              "every core / 1 thread", "max abs dx between them (mean edge lengths)"]
     notes = (f"Each cell is the median of {4 * repeats} steps (pbd) or {repeats - 1} runs "
              "(simulate) in a fresh process restricted with "
              "`jaxfilm.cpu_threads` before JAX starts (simulate: the runs after the first, which"
