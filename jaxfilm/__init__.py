@@ -7,5 +7,5 @@ from .params import ParameterError, Params  # noqa: E402
 from .simulate import Result, simulate  # noqa: E402
 from .threads import cpu_threads  # noqa: E402
 
-__all__ = ["simulate", "Result", "Params", "cpu_threads", "JaxfilmError", "MeshError", "SceneError",
-           "ParameterError", "__version__"]
+__all__ = ["simulate", "Result", "Params", "cpu_threads", "JaxfilmError", "MeshError",
+           "SceneError", "ParameterError", "__version__"]

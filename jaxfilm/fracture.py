@@ -420,9 +420,7 @@ def _rebuild_rows(vert_he, new_slot, src, dst, ok, n_slots):
     H = new_slot.shape[0]
     K = vert_he.shape[1]
     rows = vert_he[src]                                           # (C, K) old rows
-    dest = jnp.concatenate([new_slot, jnp.full((1,), n_slots, new_slot.dtype)])[
-        jnp.minimum(rows, H)]
-    dest = jnp.where(rows < H, dest, n_slots)
+    dest = jnp.concatenate([new_slot, jnp.full((1,), n_slots, new_slot.dtype)])[rows]  # H: pad
 
     def row_for(target):
         mine = dest == target[:, None]

@@ -18,9 +18,10 @@ Projection follows Müller et al. 2007 (``dx_i = -k w_i s grad_i C``, ``s = C / 
 gathers them per vertex through the padded vertex table (no scatter), then averages by the number
 of constraints touching the vertex, times a relaxation factor. Gauss–Seidel walks constraint
 colours (computed once on the host, see :func:`colour_constraints`) so that constraints of one
-colour share no vertex; a bending pair (a half-edge and its twin) is one constraint to both solvers,
-since with the bisecting axis its two halves measure the same angle. Degenerate constraints (zero-length edge, zero-height face, fully folded
-pair with ``n1 + n2 = 0``) are skipped for that iteration, never turned into NaN.
+colour share no vertex; a bending pair (a half-edge and its twin) is one constraint to both
+solvers, since with the bisecting axis its two halves measure the same angle. Degenerate
+constraints (zero-length edge, zero-height face, fully folded pair with ``n1 + n2 = 0``) are
+skipped for that iteration, never turned into NaN.
 
 Both solvers are shaped for XLA's CPU backend: work shared by many outputs runs as a stage of
 its own (see :func:`_staged`), face and colour axes are padded to multiples of 64 so that loops
@@ -69,10 +70,10 @@ class SolverSettings:
     inertia: integrate velocities (with ``damping`` and ``gravity``); off: quasi-static.
     substrate: keep separated vertices on the outer side of the substrate.
     compact: Jacobi only: while at most ``compact`` of the faces touch a free vertex (and at
-        most that share of vertex slots is free with film around it), sweep only those faces and update only those
-        vertices, compacted into arrays of that size, so a step costs what is active (a second
-        compiled variant of the sweep, on meshes of 2,048 faces or more; 0 or 1: always sweep
-        everything).
+        most that share of vertex slots is free with film around it), sweep only those faces and
+        update only those vertices, compacted into arrays of that size, so a step costs what is
+        active (a second compiled variant of the sweep, on meshes of 2,048 faces or more; 0 or
+        1: always sweep everything).
     """
 
     iterations: int = 10
@@ -769,7 +770,7 @@ def _gs_plan(model, state, w, on_len, on_bend, origin, target, opp):
     wp = pad(w, 0)
 
     def colours(ids, roles, on, param, fill):
-        C, M = ids.shape
+        M = ids.shape[1]
         ids = jnp.pad(ids, ((0, 0), (0, -M % 64)), constant_values=on.shape[0])
         v = jnp.concatenate([pad(r, S)[ids] for r in roles], axis=1)   # (C, R M)
         on = pad(on, 0)[ids]

@@ -375,6 +375,18 @@ def test_float32_atan2_matches_arctan2():
     np.testing.assert_allclose(got, want, rtol=0, atol=4e-7)
 
 
+def _positions_and_phi0_gradient(model, state, weights, phi=0.7 * PI, steps=3):
+    """Final positions of a ``steps``-step rollout with phi0 = ``phi`` everywhere, and the
+    gradient of ``sum(x * weights)`` with respect to that phi0 (float64 checks of variants)."""
+    def loss(phi):
+        final, _ = pbd.rollout(dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi)),
+                               state, steps, 0)
+        return jnp.sum(final.x * weights), final.x
+
+    (_, x), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(phi)
+    return np.asarray(x), float(g)
+
+
 def test_compacted_sweep_gives_the_full_sweep_and_its_gradient(monkeypatch):
     """Sweeping only the faces that touch a free vertex (compacted, while they are few) changes
     nothing: positions and gradients equal those of sweeping every face."""
@@ -393,13 +405,7 @@ def test_compacted_sweep_gives_the_full_sweep_and_its_gradient(monkeypatch):
                                      settings=pbd.SolverSettings(iterations=2, compact=compact))
         assert (pbd.settle_compaction(model, state).settings.compact == compact)  # few: kept
 
-        def loss(phi):
-            final, _ = pbd.rollout(dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi)),
-                                   state, 3, 0)
-            return jnp.sum(final.x * weights), final.x
-
-        (_, x), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(0.7 * PI)
-        return np.asarray(x), float(g)
+        return _positions_and_phi0_gradient(model, state, weights)
 
     x_all, g_all = run(0.0)
     x_few, g_few = run(0.25)
@@ -448,13 +454,7 @@ def test_blocked_sweep_gives_the_one_block_sweep_and_its_gradient(monkeypatch):
             pbd._activity(model, s)[4]), state).keys()
         assert ("blocks" in plan_keys) == bool(block)
 
-        def loss(phi):
-            final, _ = pbd.rollout(dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi)),
-                                   state, 3, 0)
-            return jnp.sum(final.x * weights), final.x
-
-        (_, x), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(0.7 * PI)
-        return np.asarray(x), float(g)
+        return _positions_and_phi0_gradient(model, state, weights)
 
     x_one, g_one = run(0)
     x_blk, g_blk = run(128)                               # 500 faces: 4 blocks and padding
