@@ -524,38 +524,31 @@ def _pairs(model, state, on_bend):
     return pair, phi0
 
 
-def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None, vsel=None):
+def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None):
     """Loop-invariant arrays of the Jacobi sweep, stacked over the face corner k (corner k of
     face f is half-edge ``3 f + k``), shape (3, P); flat per-corner arrays are corner-major,
     ``k P + f``.
 
-    ``sel`` (P,): the faces swept, padded with F (an inert face); default all, in order; the
-    corners of faces not swept point at an inert corner. ``vsel`` (V,): the vertex slots
-    updated, padded with S (default all). The face axis is padded to P, a multiple of 64 above
-    the face count, with inert faces (weight 0, no active constraint): XLA's CPU loops then
+    ``sel`` (P,): the faces swept, padded with F (an inert face); default all, in order. The
+    face axis is padded to P, a multiple of 64 above the face count, with inert faces (weight
+    0, no active constraint, their corners bound for the dropped slot S): XLA's CPU loops then
     split evenly over threads and vectorise (with a remainder they run scalar, about 4x
-    slower), and the vertex table's padding points at an inert corner. On large meshes the full
-    sweep runs in blocks of faces (:func:`_block_size`): P is then a multiple of the block, the
-    per-face arrays are also kept block-major under ``blocks`` (nb, 3, B) and ``vert_he``
-    points into the block-major corner sums.
+    slower). On large meshes the sweep runs in blocks of faces (:func:`_block_size`): P is then
+    a multiple of the block and the per-face arrays are kept block-major under ``blocks`` (nb,
+    3, B).
 
     A half-edge's bending constraint and its twin's are one constraint, so each face applies
     both: its tip gets the pair's multiplicity, its edge ends half of it (the twin's face
     applies the other half), both toward the pair's phi0 (the mean of its active halves').
-    Averaging divides by the number of active constraints at each vertex, counted once here."""
+    Averaging divides by the number of active constraints at each vertex, counted once here and
+    folded into ``scale``, per corner, so that a sweep adds each corner's sum to its vertex
+    (``dest``) in one scatter."""
     H = opp.shape[0]
-    F = H // 3
+    F, S = H // 3, w.shape[0]
     B = _block_size(F) if sel is None else 0
     if sel is None:
         P = -(-(F + 1) // B) * B if B else _padded(F)
         sel = jnp.asarray(np.minimum(np.arange(P), F), jnp.int32)
-        pos = jnp.asarray(np.arange(F), jnp.int32)
-    else:
-        P = sel.shape[0]
-        pos = jnp.full((F + 1,), P - 1, jnp.int32).at[sel].set(
-            jnp.arange(P, dtype=jnp.int32))[:F]                  # faces not swept -> inert
-    k = jnp.asarray(np.arange(H) % 3, jnp.int32)
-    corner = jnp.append(k * P + jnp.repeat(pos, 3), 3 * P - 1)
     tw = jnp.maximum(state.twin, 0)
 
     def per(a, fill=0):
@@ -565,33 +558,24 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None, vsel=None):
     pair, phi0 = _pairs(model, state, on_bend)
     on_l, on_b = per(on_len), per(pair)
     active = (jnp.sum(on_l) + jnp.sum(on_b)) > 0
-    if vsel is None:
-        vert_he = corner[state.vert_he]
-    else:
-        pad = jnp.full((1, state.vert_he.shape[1]), H, state.vert_he.dtype)
-        vert_he = corner[jnp.concatenate([state.vert_he, pad])[vsel]]
-    n = _gather_vertex_sums(_staged(active, _corner_counts, on_l, on_b).reshape(-1), vert_he)
     faces = state.faces.reshape(-1)
+    dest = per(faces, S)
+    counts = _staged(active, _corner_counts, on_l, on_b)
+    n = jnp.zeros(S, counts.dtype).at[dest.reshape(-1)].add(counts.reshape(-1), mode="drop")
+    scale = jnp.append(model.settings.relaxation / jnp.maximum(n, 1.0), 0.0)[dest]
     plan = {
         "vert": per(faces), "far": per(opp[tw]), "w": per(w[faces]), "w_far": per(w[opp[tw]]),
         "rest": per(model.rest_length, 1), "phi0": per(phi0, np.pi),
-        "on_len": on_l, "on_bend": on_b, "vert_he": vert_he, "active": active, "vsel": vsel,
-        "scale": model.settings.relaxation / jnp.maximum(n, 1.0),
+        "on_len": on_l, "on_bend": on_b, "dest": dest, "scale": scale, "active": active,
     }
     if B:
-        # block-major corner layout: the sums of block b, component c, corner k, face l of the
-        # block sit at b 9B + c 3B + k B + l
         nb = P // B
-        plan["blocks"] = {key: plan[key].reshape(3, nb, B).transpose(1, 0, 2)
+        plan["blocks"] = {key: plan.pop(key).reshape(3, nb, B).transpose(1, 0, 2)
                           for key in _FACE_KEYS}
-        f = jnp.concatenate([jnp.repeat(pos, 3), jnp.full((1,), P - 1, jnp.int32)])
-        kk = jnp.append(k, 2)
-        plan["vert_he"] = ((f // B) * (9 * B) + kk * B + f % B)[state.vert_he]
-        plan["block"] = B
     return plan
 
 
-_FACE_KEYS = ("vert", "far", "w", "w_far", "rest", "phi0", "on_len", "on_bend")
+_FACE_KEYS = ("vert", "far", "w", "w_far", "rest", "phi0", "on_len", "on_bend", "dest", "scale")
 _BLOCK = 2048              # faces per block of the full Jacobi sweep on large meshes
 _BLOCK_MIN_FACES = 16_384  # below this a sweep's intermediates stay in cache: one block
 
@@ -693,39 +677,31 @@ def _face_corrections(model, plan, active, x, tiny):
 
 def _jacobi_sweep(model, plan, x, tiny):
     """One averaged Jacobi sweep on ``x`` (3, S): every constraint's corrections summed per
-    face corner, gathered per vertex through the vertex table (no scatter), relaxed average."""
+    face corner, scaled, and added to the corners' vertices in one scatter (per block)."""
     active = plan["active"]
+
+    def add(xn, faces):
+        corner = _face_corrections(model, faces, active, x, tiny)
+        return xn.at[:, faces["dest"].reshape(-1)].add(corner * faces["scale"].reshape(-1),
+                                                       mode="drop")  # inert corners: S
+
     if "blocks" in plan:
-        _, corners = jax.lax.scan(
-            lambda _, pb: (None, _face_corrections(model, pb, active, x, tiny)), None,
-            plan["blocks"])
-        flat, b3 = corners.reshape(-1), 3 * plan["block"]
-        delta = jnp.stack([_gather_vertex_sums(flat, plan["vert_he"] + c * b3)
-                           for c in range(3)])
-        return x + delta * plan["scale"]
-    corner = _face_corrections(model, plan, active, x, tiny)
-    delta = _gather_vertex_sums(corner, plan["vert_he"]) * plan["scale"]
-    if plan["vsel"] is None:
-        return x + delta
-    return x.at[:, plan["vsel"]].add(delta, mode="drop")  # padding (index S) is dropped
+        return jax.lax.scan(lambda xn, faces: (add(xn, faces), None), x, plan["blocks"])[0]
+    return add(x, plan)
 
 
 _COMPACT_MIN_FACES = 2048  # below this the per-step fixed costs dominate: one variant only
 
 
 def _compaction(settings, state, w):
-    """(compacted sizes of faces and vertex slots, or None on a mesh never compacted; faces
-    swept; vertices moved; whether they fit the compacted sizes now)."""
-    F, S = state.faces.shape[0], w.shape[0]
-    fb, vb = _padded(int(F * settings.compact)), int(S * settings.compact)
-    free = w > 0
-    swept = state.face_alive & jnp.any(free[state.faces], axis=1)
-    # free vertices of swept faces: the others (e.g. left behind by flaked faces) never move
-    moved = free & jnp.zeros(S, bool).at[state.faces].max(swept[:, None])
-    sizes = None if (settings.compact in (0, 1) or F < _COMPACT_MIN_FACES or fb >= _padded(F)
-                     or vb < 1) else (fb, vb)
-    few = (jnp.sum(swept) < fb) & (jnp.sum(moved) <= vb)
-    return sizes, swept, moved, few
+    """(compacted number of faces, or None on a mesh never compacted; faces swept; whether
+    they fit the compacted size now)."""
+    F = state.faces.shape[0]
+    fb = _padded(int(F * settings.compact))
+    swept = state.face_alive & jnp.any((w > 0)[state.faces], axis=1)
+    size = None if (settings.compact in (0, 1) or F < _COMPACT_MIN_FACES
+                    or fb >= _padded(F)) else fb
+    return size, swept, jnp.sum(swept) < fb
 
 
 def settle_compaction(model: BendModel, state: BendState) -> BendModel:
@@ -733,8 +709,8 @@ def settle_compaction(model: BendModel, state: BendState) -> BendModel:
     activity: for rollouts whose separated film does not change (e.g. fitting phi0 on a fixed
     fracture history), so that only the full sweep is compiled and differentiated when the
     compacted one would not run."""
-    sizes, _, _, few = _compaction(model.settings, state, state.free)
-    if sizes is None or bool(few):
+    size, _, few = _compaction(model.settings, state, state.free)
+    if size is None or bool(few):
         return model
     return dataclasses.replace(model, settings=dataclasses.replace(model.settings, compact=0.0))
 
@@ -742,19 +718,17 @@ def settle_compaction(model: BendModel, state: BendState) -> BendModel:
 def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
     """The Jacobi iterations; while few faces touch a free vertex, on those faces and the free
     vertices only, compacted (``lax.cond``: both variants compiled, one runs)."""
-    F, S = state.faces.shape[0], w.shape[0]
+    F = state.faces.shape[0]
     loop = lambda plan, x: jax.lax.fori_loop(  # noqa: E731
         0, model.settings.iterations, lambda _, xs: body(_jacobi_sweep(model, plan, xs, tiny)), x)
     full = lambda x: loop(_jacobi_plan(model, state, w, on_len, on_bend, opp), x)  # noqa: E731
-    sizes, swept, moved, few = _compaction(model.settings, state, w)
-    if sizes is None:
+    fb, swept, few = _compaction(model.settings, state, w)
+    if fb is None:
         return full(x)
-    fb, vb = sizes
 
     def compacted(x):
         sel = jnp.nonzero(swept, size=fb, fill_value=F)[0].astype(jnp.int32)
-        vsel = jnp.nonzero(moved, size=vb, fill_value=S)[0].astype(jnp.int32)
-        return loop(_jacobi_plan(model, state, w, on_len, on_bend, opp, sel, vsel), x)
+        return loop(_jacobi_plan(model, state, w, on_len, on_bend, opp, sel), x)
 
     return jax.lax.cond(few, compacted, full, x)
 
