@@ -343,8 +343,7 @@ def bend_problem(result, rollout_steps=30):
 
     m, s = result.model, result.state
     state = pbd.BendState(x=s.rest_x, v=jnp.zeros_like(s.x), free=s.separated & s.live,
-                          faces=s.faces, twin=fracture.twin_now(m, s), vert_he=s.vert_he,
-                          face_alive=~s.removed)
+                          faces=s.faces, twin=fracture.twin_now(m, s), face_alive=~s.removed)
     model = pbd.settle_compaction(
         dataclasses.replace(m.bend, rest_x=s.rest_x, rest_normal=s.rest_normal), state)
 

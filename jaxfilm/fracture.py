@@ -105,7 +105,6 @@ class FilmState:
     faces: (F, 3) int32 slot of each face corner.
     torn: (E,) bool edge torn.
     removed: (F,) bool face flaked off.
-    vert_he: (S, K) int32 corners (half-edges) of each slot, padded with H.
     t_separated: (S,), t_torn: (E,), t_removed: (F,) int32 step it happened, -1 never.
     overflow: () bool the split budget ran out (results after it are invalid).
     rust, dust: (S,) stain amounts, or None when the run has no stains.
@@ -124,7 +123,6 @@ class FilmState:
     faces: Any
     torn: Any
     removed: Any
-    vert_he: Any
     t_separated: Any
     t_torn: Any
     t_removed: Any
@@ -194,7 +192,7 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         rest_normal=bend.rest_normal, adhesion0=f(a0), vertex=jnp.asarray(vertex),
         live=jnp.asarray(np.asarray(topo.vertex_live)), n_live=jnp.asarray(V, jnp.int32),
         separated=jnp.zeros(S, bool), faces=bstate.faces, torn=jnp.zeros(E, bool),
-        removed=jnp.zeros(F, bool), vert_he=bstate.vert_he,
+        removed=jnp.zeros(F, bool),
         t_separated=jnp.full(S, NEVER, jnp.int32), t_torn=jnp.full(E, NEVER, jnp.int32),
         t_removed=jnp.full(F, NEVER, jnp.int32), overflow=jnp.asarray(False),
         rust=None if stains is None else jnp.zeros(S, dtype),
@@ -208,7 +206,6 @@ def grow(state: FilmState, n_slots: int) -> FilmState:
     if n_slots < S:
         raise ValueError("cannot shrink the vertex capacity")
     pad = n_slots - S
-    H = 3 * state.faces.shape[0]
 
     def p(a, value):
         a = np.asarray(a)
@@ -218,7 +215,7 @@ def grow(state: FilmState, n_slots: int) -> FilmState:
         state, x=p(state.x, 0), v=p(state.v, 0), rest_x=p(state.rest_x, 0),
         rest_normal=p(state.rest_normal, 0), adhesion0=p(state.adhesion0, 0),
         vertex=p(state.vertex, -1), live=p(state.live, False),
-        separated=p(state.separated, False), vert_he=p(state.vert_he, H),
+        separated=p(state.separated, False),
         t_separated=p(state.t_separated, NEVER), overflow=jnp.asarray(False),
         rust=None if state.rust is None else p(state.rust, 0),
         dust=None if state.dust is None else p(state.dust, 0))
@@ -233,12 +230,11 @@ def twin_now(model: FilmModel, state: FilmState):
     return jnp.where(state.torn[model.he_edge], -1, model.twin0)
 
 
-def _corner_sum(vert_he, values):
-    """Per slot, the sum of a per-corner (H,) array over the slot's corners (one 1-D gather
-    per table column: much faster on CPU than a 2-D gather)."""
-    padded = jnp.concatenate([values, jnp.zeros((1,), values.dtype)])
-    table = vert_he.T
-    return sum(padded[table[j]] for j in range(table.shape[0]))
+def _corner_sum(faces, values, n_slots):
+    """Per slot (S,), the sum of a per-corner (H,) array over the slot's corners (corner h
+    belongs to slot ``faces.reshape(-1)[h]``): one scatter-add, which XLA's CPU backend runs
+    in a single pass, unlike gathers through a padded (S, K) corner table."""
+    return jnp.zeros(n_slots, values.dtype).at[faces.reshape(-1)].add(values)
 
 
 # The force laws below take degrees in [0, 1] (the hard model passes 0/1, the relaxed model of
@@ -251,11 +247,11 @@ def separation_margin(forces: Forces, adhesion0, n_alive, t):
     return lift - (adhesion0 - forces.adhesion_decay * t)
 
 
-def edge_load(model: FilmModel, torn, removed, vert_he, faces, t):
+def edge_load(model: FilmModel, torn, removed, faces, n_slots, t):
     """Per edge: tearing load S_e and bond B_e at time t (DESIGN section 2).
 
-    torn: (E,) and removed: (F,) degrees in [0, 1]; vert_he, faces: the current corner table
-    and face corners."""
+    torn: (E,) and removed: (F,) degrees in [0, 1]; faces: the current face corners (slots of
+    ``n_slots``)."""
     F = model.forces
     H = model.twin0.shape[0]
     h = jnp.arange(H)
@@ -263,7 +259,8 @@ def edge_load(model: FilmModel, torn, removed, vert_he, faces, t):
     k_f = torn_he.reshape(-1, 3).sum(axis=1)
     relief = 1.0 - F.rho * k_f / 3.0
     tension = (F.tension + F.tension_growth * t) * model.face_area * relief * (1.0 - removed)
-    on_crack = jnp.minimum(1.0, _corner_sum(vert_he, torn_he + torn_he[prev_half_edge(h)]))
+    on_crack = jnp.minimum(1.0, _corner_sum(faces, torn_he + torn_he[prev_half_edge(h)],
+                                             n_slots))
     he = model.edge_he
     flat = faces.reshape(-1)
     o, tt = flat[he], flat[next_half_edge(he)]
@@ -279,7 +276,7 @@ def edge_load(model: FilmModel, torn, removed, vert_he, faces, t):
 def _separate(model, state, t):
     H = model.twin0.shape[0]
     alive_corner = (~state.removed)[jnp.arange(H) // 3].astype(state.x.dtype)
-    n_alive = _corner_sum(state.vert_he, alive_corner)
+    n_alive = _corner_sum(state.faces, alive_corner, state.n_slots)
     margin = separation_margin(model.forces, state.adhesion0, n_alive, t)
     new = state.live & ~state.separated & (margin > 0)
     return dataclasses.replace(state, separated=state.separated | new,
@@ -290,7 +287,7 @@ def _tear(model, state, t):
     dt = state.x.dtype
     for _ in range(model.cascade_iterations):
         load, bond, (o, tt) = edge_load(model, state.torn.astype(dt), state.removed.astype(dt),
-                                        state.vert_he, state.faces, t)
+                                        state.faces, state.n_slots, t)
         both = state.separated[o] & state.separated[tt]
         new = model.interior & ~state.torn & both & (load > bond)
         state = dataclasses.replace(state, torn=state.torn | new,
@@ -333,7 +330,8 @@ def _flake(model, state):
 
 def _corner_groups(model, state):
     """Group label of every corner: corners of one slot joined through untorn edges, by
-    min-label propagation around the vertex (converges within the max valence)."""
+    min-label propagation around the vertex (labels only fall, so it stops, within the max
+    valence's rounds)."""
     H = model.twin0.shape[0]
     h = jnp.arange(H, dtype=jnp.int32)
     big = jnp.int32(H)
@@ -350,8 +348,7 @@ def _corner_groups(model, state):
         new = jnp.where(alive, jnp.minimum(label, jnp.minimum(lp[back], lp[fwd])), big)
         return i + 1, new, jnp.any(new != label)
 
-    # stops once no label changes (usually after a few rounds), at most the valence
-    _, label, _ = jax.lax.while_loop(lambda c: (c[0] < state.vert_he.shape[1]) & c[2], body,
+    _, label, _ = jax.lax.while_loop(lambda c: c[2], body,
                                      (jnp.int32(0), label, jnp.asarray(True)))
     return label, alive
 
@@ -359,9 +356,9 @@ def _corner_groups(model, state):
 def _split(model, state):
     """Give every extra corner group around a slot its own new slot (DESIGN: topology updates).
 
-    A step makes few new slots, so while they fit :func:`_few_splits`' capacity only the rows
-    of the slots involved are rebuilt (``lax.cond``); the whole-mesh rebuild gives the same
-    state and serves the rest."""
+    A step makes few new slots, so while they fit :func:`_few_splits`' capacity only those
+    slots are copied (``lax.cond``); the copy over every corner gives the same state and serves
+    the rest."""
     H = model.twin0.shape[0]
     S = state.n_slots
     h = jnp.arange(H, dtype=jnp.int32)
@@ -379,20 +376,18 @@ def _split(model, state):
     C = _few_splits(H)
 
     def everywhere(state):
-        src = jnp.where(leader, slot, 0)
-        return _copy_slots(state, new_id, src), _vertex_table(state.vert_he, faces, S)
+        return _copy_slots(state, new_id, jnp.where(leader, slot, 0))
 
     def few(state):
         first = jnp.nonzero(leader, size=C, fill_value=H)[0].astype(jnp.int32)  # rank order
         ok = first < H
         src = jnp.where(ok, slot[jnp.minimum(first, H - 1)], 0)
         dst = jnp.where(ok, state.n_live + jnp.arange(C, dtype=jnp.int32), S)
-        return _copy_slots(state, dst, src), _rebuild_rows(state.vert_he, new_slot, src, dst,
-                                                           ok, S)
+        return _copy_slots(state, dst, src)
 
-    state, vert_he = jax.lax.cond(n_new <= C, few, everywhere, state)
+    state = jax.lax.cond(n_new <= C, few, everywhere, state)
     return dataclasses.replace(state, n_live=jnp.minimum(state.n_live + n_new, S), faces=faces,
-                               vert_he=vert_he, overflow=overflow)
+                               overflow=overflow)
 
 
 def _few_splits(n_half_edges):
@@ -413,48 +408,10 @@ def _copy_slots(state, dst, src):
         dust=None if state.dust is None else copy(state.dust))
 
 
-def _rebuild_rows(vert_he, new_slot, src, dst, ok, n_slots):
-    """The corner table after a few splits: only the rows of the split slots ``src`` and of
-    their copies ``dst`` change. Each row keeps, in order, the old row's entries bound for it
-    (as :func:`_vertex_table` does for every row)."""
-    H = new_slot.shape[0]
-    K = vert_he.shape[1]
-    rows = vert_he[src]                                           # (C, K) old rows
-    dest = jnp.concatenate([new_slot, jnp.full((1,), n_slots, new_slot.dtype)])[rows]  # H: pad
-
-    def row_for(target):
-        mine = dest == target[:, None]
-        pos = jnp.where(mine, jnp.cumsum(mine, axis=1) - 1, K)   # K: dropped
-        out = jnp.full(rows.shape, H, rows.dtype)
-        r = jnp.broadcast_to(jnp.arange(rows.shape[0])[:, None], rows.shape)
-        return out.at[r, pos].set(rows, mode="drop")
-
-    kept, moved = row_for(src), row_for(dst)
-    src_or_drop = jnp.where(ok, src, n_slots)
-    return vert_he.at[src_or_drop].set(kept, mode="drop").at[dst].set(moved, mode="drop")
-
-
-def _vertex_table(vert_he, faces, n_slots):
-    """The (S, K) corner table after splits, padded with H. Corners only move from a slot to
-    its copies, so every corner is found in its old row: each entry goes to its new slot's row,
-    at its rank among the entries of that row bound for the same slot (no sort needed)."""
-    flat = faces.reshape(-1)
-    H = flat.shape[0]
-    K = vert_he.shape[1]
-    valid = vert_he < H
-    dest = jnp.where(valid, jnp.concatenate([flat, jnp.full((1,), n_slots, flat.dtype)])[
-        jnp.minimum(vert_he, H)], n_slots)
-    earlier = jnp.tril(jnp.ones((K, K), bool), -1)              # [k, k'] = k' < k
-    same = dest[:, :, None] == dest[:, None, :]
-    rank = (same & earlier[None]).sum(axis=2)
-    table = jnp.full((n_slots, K), H, jnp.int32)
-    return table.at[dest, rank].set(vert_he, mode="drop")
-
-
 def _bend(model, state):
     bstate = pbd.BendState(x=state.x, v=state.v, free=state.separated & state.live,
                            faces=state.faces, twin=twin_now(model, state),
-                           vert_he=state.vert_he, face_alive=~state.removed)
+                           face_alive=~state.removed)
     bmodel = dataclasses.replace(model.bend, rest_x=state.rest_x, rest_normal=state.rest_normal)
     out = jax.lax.cond(jnp.any(bstate.free), pbd.step, lambda m, s: s, bmodel, bstate)
     return dataclasses.replace(state, x=out.x, v=out.v)

@@ -150,7 +150,6 @@ class BendState:
     free: (S,) bool separated from the substrate (inverse mass 1); others are attached.
     faces: (F, 3) int32 vertex slot of each face corner.
     twin: (H,) int32 opposite half-edge, -1 on a boundary or a torn edge.
-    vert_he: (S, K) int32 half-edges (= face corners) at each vertex slot, padded with H.
     face_alive: (F,) bool face not flaked off.
     """
 
@@ -159,7 +158,6 @@ class BendState:
     free: Any
     faces: Any
     twin: Any
-    vert_he: Any
     face_alive: Any
 
 
@@ -292,7 +290,6 @@ def make_bend(
         free=jnp.asarray(fr),
         faces=jnp.asarray(faces, jnp.int32),
         twin=jnp.asarray(topo.twin, jnp.int32),
-        vert_he=jnp.asarray(topo.vert_he, jnp.int32),
         face_alive=jnp.ones(topo.n_faces, bool),
     )
     return model, state
@@ -493,12 +490,6 @@ def _vec(a):
     return [a[i] for i in range(3)]
 
 
-def _gather_vertex_sums(values, vert_he):
-    """Per vertex slot, the sums of ``values`` (..., N) over its table entries ``vert_he``
-    (S, K). One 1-D gather per table column: far faster on CPU than one 2-D gather."""
-    return sum(values[..., col] for col in vert_he.T)
-
-
 def _corner_counts(on_len, on_bend):
     """Constraints touching each corner (3, P): corner c is the origin of half-edge c, the
     target of c - 1 and the tip of c + 1; a bending pair counts half at each edge end per face
@@ -546,14 +537,14 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None):
     H = opp.shape[0]
     F, S = H // 3, w.shape[0]
     B = _block_size(F) if sel is None else 0
-    if sel is None:
-        P = -(-(F + 1) // B) * B if B else _padded(F)
-        sel = jnp.asarray(np.minimum(np.arange(P), F), jnp.int32)
+    P = (-(-(F + 1) // B) * B if B else _padded(F)) if sel is None else sel.shape[0]
     tw = jnp.maximum(state.twin, 0)
 
     def per(a, fill=0):
-        a = jnp.concatenate([a.reshape(F, 3), jnp.full((1, 3), fill, a.dtype)])
-        return a.T[:, sel]
+        a = a.reshape(F, 3)
+        if sel is None:  # every face in order: padding, no gather
+            return jnp.pad(a, ((0, P - F), (0, 0)), constant_values=fill).T
+        return jnp.concatenate([a, jnp.full((1, 3), fill, a.dtype)]).T[:, sel]
 
     pair, phi0 = _pairs(model, state, on_bend)
     on_l, on_b = per(on_len), per(pair)

@@ -49,12 +49,11 @@ class RelaxedState:
 @dataclasses.dataclass(frozen=True)
 class Setup:
     """What the relaxed model needs of a mesh: rest positions scaled to noise space
-    ``(S, 3)`` (unused slots zero), face corners, corner table, and the fracture model."""
+    ``(S, 3)`` (unused slots zero), face corners, and the fracture model."""
 
     points: Any
     live: Any
     faces: Any
-    vert_he: Any
     model: FilmModel
 
 
@@ -64,7 +63,7 @@ def setup(model: FilmModel, state) -> Setup:
     live = np.asarray(state.live)
     extent = float(np.ptp(x[live], axis=0).max()) or 1.0
     return Setup(points=jnp.asarray(x / extent, state.x.dtype), live=state.live,
-                 faces=state.faces, vert_he=state.vert_he, model=model)
+                 faces=state.faces, model=model)
 
 
 def adhesion(points, live, *, adhesion, noise_amplitude, noise_size, persistence, offset,
@@ -89,12 +88,13 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
     if not coupled_gradient:
         torn, removed = jax.lax.stop_gradient(torn), jax.lax.stop_gradient(removed)
     alive_corner = 1.0 - removed[jnp.arange(H) // 3]
-    n_alive = _corner_sum(su.vert_he, alive_corner)
+    S = su.live.shape[0]
+    n_alive = _corner_sum(su.faces, alive_corner, S)
     separate = jnp.maximum(rs.separate, separation_margin(forces, adhesion0, n_alive, t))
     model = dataclasses.replace(m, forces=forces)
     tear = rs.tear
     for _ in range(cascade):
-        load, bond, (o, tt) = edge_load(model, torn, removed, su.vert_he, su.faces, t)
+        load, bond, (o, tt) = edge_load(model, torn, removed, su.faces, S, t)
         drive = jnp.minimum(jnp.minimum(separate[o], separate[tt]), load - bond)
         tear = jnp.where(m.interior, jnp.maximum(tear, drive), -jnp.inf)
         torn = jax.nn.sigmoid(tear / temperature)

@@ -65,7 +65,7 @@ def check_invariants(model, state, original_area):
     # removed faces own no active constraint
     bstate = pbd.BendState(x=state.x, v=state.v, free=state.separated & state.live,
                            faces=state.faces, twin=fracture.twin_now(model, state),
-                           vert_he=state.vert_he, face_alive=~state.removed)
+                           face_alive=~state.removed)
     on_len, on_bend, *_ = pbd._activity(model.bend, bstate)
     on_len, on_bend = np.asarray(on_len), np.asarray(on_bend)
     assert (on_len[~alive_corner] == 0).all() and (on_bend[~alive_corner] == 0).all()
@@ -284,9 +284,9 @@ def test_region_flaking_removes_loose_fragments():
         assert not (face_sep[members].all() and cracked)
 
 
-def test_local_split_rebuild_equals_the_whole_mesh_rebuild(monkeypatch):
-    """Steps that make few vertex copies rebuild only the rows of the slots involved; that
-    gives bit for bit the state of rebuilding every row (stains carried too)."""
+def test_local_split_copies_equal_the_whole_mesh_copies(monkeypatch):
+    """Steps that make few vertex copies copy only the slots involved; that gives bit for bit
+    the state of copying over every corner (stains carried too)."""
     from jaxfilm import stains as stainmod
 
     m = meshmod.scene("plate", n_faces=600, seed=2)
@@ -305,7 +305,7 @@ def test_local_split_rebuild_equals_the_whole_mesh_rebuild(monkeypatch):
         return s, np.diff(np.concatenate([[int(state0.n_live)], np.asarray(n_live)]))
 
     local, made = run(64)
-    whole, _ = run(0)                          # every step with a split rebuilds every row
+    whole, _ = run(0)                          # every step with a split copies everywhere
     assert made.max() > 0 and (made > 0).sum() >= 10      # many steps split...
     assert made.max() <= 64                               # ...each within the local capacity
     for a, b in zip(jax.tree_util.tree_leaves(local), jax.tree_util.tree_leaves(whole)):
