@@ -19,7 +19,7 @@ parameters, seed 0, PBD Jacobi 10 iterations, float32:
    installed) after each stage; the peak includes XLA's compile-time memory.
 4. With ``--profile`` (default in a full run), the parts of one fracture step in the late
    state, each jitted alone (minimum over repeats): separation, tearing, flaking, splits (and
-   their corner grouping and corner-table rebuild), the bend step and the observables.
+   their corner grouping), the bend step and the observables.
 
 Exponents: least squares of log(time) against log(faces), over 10k-100k faces (acceptance:
 <= 1.1) and over the whole range. ``bench_table1.timed`` times whole 1,000-step runs from step
@@ -161,7 +161,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     return {
         "cores": len(os.sched_getaffinity(0)),
         "faces": film.n_faces, "vertices": film.n_vertices, "slots": capacity,
-        "max_valence": int(late_state.vert_he.shape[1]), "steps": steps, "repeats": repeats,
+        "steps": steps, "repeats": repeats,
         "late_step": late, "scene_s": scene_s,
         "simulate": {"compile_s": timings["compile_s"], "run_s": timings["run_s"],
                      "setup_s": timings["setup_s"], "regrowths": timings["regrowths"],
@@ -187,7 +187,6 @@ def _profile_parts(model, state, repeats):
         "_flake": lambda m, s: fr._flake(m, s),
         "_split": lambda m, s: fr._split(m, s),
         "  _corner_groups": lambda m, s: fr._corner_groups(m, s)[0],
-        "  _vertex_table": lambda m, s: fr._vertex_table(s.vert_he, s.faces, s.n_slots),
         "_bend (PBD)": lambda m, s: fr._bend(m, s),
         "observables": lambda m, s: fr.observables(m, s),
     }
@@ -281,30 +280,21 @@ def _reading(ok, exps, args):
         f"\n- Splits in the early window: {fa:.0%} of its steps at {a['faces']:,} faces, "
         f"{fb:.0%} at {b['faces']:,}. Any one tear anywhere runs the split that step "
         f"(`lax.cond(any(torn changed), _split, ...)` in `fracture.step`); its corner grouping "
-        f"passes over every half-edge, while the copies and the corner-table rebuild are local "
-        f"to the slots involved unless a step makes many copies (`fracture._few_splits`). The "
+        f"passes over every half-edge, while the copies are local to the slots involved unless "
+        f"a step makes many (`fracture._few_splits`). The "
         f"chance that some edge tears in a given step grows with the mesh, so while tears are "
         f"sparse the cost per step grows faster than the mesh, until every step splits.")
-    ka, kb = a["max_valence"], b["max_valence"]
-    if kb != ka:
-        out.append(
-            f"- The maximum valence K, the width of the padded corner table (S, K), grows from "
-            f"{ka} to {kb}: `fracture._vertex_table` (the whole-mesh rebuild, for steps with many "
-            f"copies) ranks the entries of each row pairwise, O(S K^2) (x{(kb / ka) ** 2:.2f} "
-            f"from K alone), and `_corner_sum`, "
-            f"`_corner_groups` and the PBD's per-vertex gathers are O(S K) (x{kb / ka:.2f}).")
     arr = next(e for e in exps if e["quantity"].startswith("model + late state"))
     line = (f"- The arrays grow linearly (model + late state: p = "
             f"{_f(arr['exponent_10k_100k'], '.2f')}); peak RSS is dominated by the runtime and "
             f"XLA compilation and hardly moves.")
     if a.get("parts_ms") and b.get("parts_ms"):
         pb = fit_exponent([r["faces"] for r in hi], [r["parts_ms"]["_bend (PBD)"] for r in hi])
-        k_share = math.log(kb / ka) / math.log(b["faces"] / a["faces"])
-        line += (f" Beyond K, the parts still exceed p = 1 (e.g. `_bend (PBD)`, the largest "
-                 f"part: p = {_f(pb, '.2f')}, of which K's growth, O(S K), explains "
-                 f"{k_share:.2f}): the step is chains of gathers and scatters over (S,) and "
-                 f"(3F,) arrays, most likely dearer per element as the arrays outgrow the CPU "
-                 f"caches between 10k and 100k faces.")
+        line += (f" `_bend (PBD)`, the largest part, has p = {_f(pb, '.2f')}: the step is "
+                 f"chains of gathers and scatters over (S,) and (3F,) arrays, dearer per element "
+                 f"as they outgrow the CPU caches (meshes are renumbered for locality, "
+                 f"`jaxfilm.mesh.reorder`, but vertex copies made by splits are appended at the "
+                 f"end of the slot arrays).")
     out.append(line)
     return out
 
@@ -371,7 +361,7 @@ def report(rows, args, machine=None):
     ok = [r for r in rows if "error" not in r]
     faces = [r["faces"] for r in ok]
 
-    header = ["faces", "vertex slots", "K", "compile s (PBD / fracture)",
+    header = ["faces", "vertex slots", "compile s (PBD / fracture)",
               f"whole run 0–{args.late}, PBD", "early PBD", "early fracture", "late PBD",
               "late fracture", "late PBD share",
               "separated fraction (end of early window / start of late)",
@@ -383,7 +373,7 @@ def report(rows, args, machine=None):
         s = r["simulate"]
         n_exe = 1 + s["regrowths"]
         table.append([
-            r["faces"], r["slots"], r["max_valence"],
+            r["faces"], r["slots"],
             f"{s['compile_s'] / n_exe:.1f} / {ph['early_fracture']['compile_s']:.1f}",
             f"{s['ms_per_step']:.2f}", f"{ph['early_pbd']['ms_per_step']:.2f}",
             f"{ph['early_fracture']['ms_per_step']:.2f}", f"{ph['late_pbd']['ms_per_step']:.2f}",
@@ -426,17 +416,15 @@ def report(rows, args, machine=None):
             prow.append([name] + [f"{v:.2f}" for v in vals]
                         + [_f(fit_exponent(faces, vals, *FIT_RANGE), ".2f"),
                            _f(fit_exponent(faces, vals), ".2f")])
-        extra += [f"\n## Parts of one step in the late state (ms, each jitted alone, minimum "
-                  f"of repeats; max valence K = "
-                  f"{', '.join(str(r['max_valence']) for r in ok)})\n",
+        extra += ["\n## Parts of one step in the late state (ms, each jitted alone, minimum "
+                  "of repeats)\n",
                   _common.markdown_table(["part"] + [f"{f:,}" for f in faces]
                                          + ["p 10k–100k", "p all"], prow)]
     pinned = (f", each pinned to {args.cores} core(s)" if args.cores else
               ", free to use every core")
     notes = (
         f"Default plate, default parameters, seed 0, Jacobi 10 iterations, float32, one fresh "
-        f"subprocess per size{pinned}. K: the maximum vertex valence, the width of the padded "
-        f"corner table (S, K). Times in ms per step: 'whole run' is simulate's run time over "
+        f"subprocess per size{pinned}. Times in ms per step: 'whole run' is simulate's run time over "
         f"steps 0–{args.late} with PBD (compile excluded; chunks of {args.steps} steps; chunks "
         f"redone after a capacity regrowth included); 'early' and 'late' are medians of "
         f"{args.repeats} repeats of a {args.steps}-step window from step 0 and from step "

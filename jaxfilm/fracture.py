@@ -368,7 +368,7 @@ def _split(model, state):
     keeps = ~alive | (label == main[slot])
     leader = alive & (label == h) & ~keeps
     rank = jnp.cumsum(leader.astype(jnp.int32)) - 1
-    n_new = leader.sum(dtype=jnp.int32)
+    n_new = rank[-1] + 1
     new_id = jnp.where(leader, state.n_live + rank, S)        # S: dropped by scatters
     overflow = state.overflow | (state.n_live + n_new > S)
     new_slot = jnp.where(keeps, slot, new_id[jnp.minimum(label, H - 1)])
@@ -379,7 +379,8 @@ def _split(model, state):
         return _copy_slots(state, new_id, jnp.where(leader, slot, 0))
 
     def few(state):
-        first = jnp.nonzero(leader, size=C, fill_value=H)[0].astype(jnp.int32)  # rank order
+        # the leaders in rank order (what nonzero gives, without a second prefix sum)
+        first = jnp.full((C,), H, jnp.int32).at[jnp.where(leader, rank, C)].set(h, mode="drop")
         ok = first < H
         src = jnp.where(ok, slot[jnp.minimum(first, H - 1)], 0)
         dst = jnp.where(ok, state.n_live + jnp.arange(C, dtype=jnp.int32), S)

@@ -15,8 +15,8 @@ Every constraint is indexed by a half-edge ``h`` of face ``f = h // 3``:
 
 Projection follows Müller et al. 2007 (``dx_i = -k w_i s grad_i C``, ``s = C / sum_j w_j
 |grad_j C|^2``) with analytic gradients. Jacobi accumulates every correction per face corner and
-gathers them per vertex through the padded vertex table (no scatter), then averages by the number
-of constraints touching the vertex, times a relaxation factor. Gauss–Seidel walks constraint
+adds them to the corners' vertices in one scatter, averaged by the number of constraints
+touching the vertex, times a relaxation factor. Gauss–Seidel walks constraint
 colours (computed once on the host, see :func:`colour_constraints`) so that constraints of one
 colour share no vertex; a bending pair (a half-edge and its twin) is one constraint to both
 solvers, since with the bisecting axis its two halves measure the same angle. Degenerate
@@ -69,11 +69,10 @@ class SolverSettings:
     relaxation: Jacobi over-relaxation factor applied to the averaged correction.
     inertia: integrate velocities (with ``damping`` and ``gravity``); off: quasi-static.
     substrate: keep separated vertices on the outer side of the substrate.
-    compact: Jacobi only: while at most ``compact`` of the faces touch a free vertex (and at
-        most that share of vertex slots is free with film around it), sweep only those faces and
-        update only those vertices, compacted into arrays of that size, so a step costs what is
-        active (a second compiled variant of the sweep, on meshes of 2,048 faces or more; 0 or
-        1: always sweep everything).
+    compact: Jacobi only: while at most ``compact`` of the faces touch a free vertex, sweep
+        only those faces, compacted into arrays of that size, so a step costs what is active (a
+        second compiled variant of the sweep, on meshes of 2,048 faces or more; 0 or 1: always
+        sweep everything).
     """
 
     iterations: int = 10
@@ -707,8 +706,8 @@ def settle_compaction(model: BendModel, state: BendState) -> BendModel:
 
 
 def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
-    """The Jacobi iterations; while few faces touch a free vertex, on those faces and the free
-    vertices only, compacted (``lax.cond``: both variants compiled, one runs)."""
+    """The Jacobi iterations; while few faces touch a free vertex, on those faces only,
+    compacted (``lax.cond``: both variants compiled, one runs)."""
     F = state.faces.shape[0]
     loop = lambda plan, x: jax.lax.fori_loop(  # noqa: E731
         0, model.settings.iterations, lambda _, xs: body(_jacobi_sweep(model, plan, xs, tiny)), x)
