@@ -334,31 +334,29 @@ def _corner_groups(model, state):
     valence's rounds)."""
     H = model.twin0.shape[0]
     h = jnp.arange(H, dtype=jnp.int32)
-    big = jnp.int32(H)
     cut = state.torn[model.he_edge] | (model.twin0 < 0)
-    prev = prev_half_edge(h)
-    back = jnp.where(cut[prev], H, model.twin0[prev])          # corner across incoming edge
-    fwd = jnp.where(cut, H, next_half_edge(jnp.maximum(model.twin0, 0)))  # across outgoing
     alive = ~state.removed[h // 3]
-    label = jnp.where(alive, h, big)
+    prev = prev_half_edge(h)
+    # the corner across the incoming and the outgoing edge; a corner itself where that is cut
+    # or the corner is gone (its label stays H, which no neighbour's minimum picks up)
+    back = jnp.where(cut[prev] | ~alive, h, model.twin0[prev])
+    fwd = jnp.where(cut | ~alive, h, next_half_edge(jnp.maximum(model.twin0, 0)))
 
     def body(c):
-        i, label, _ = c
-        lp = jnp.concatenate([label, jnp.full((1,), big, jnp.int32)])
-        new = jnp.where(alive, jnp.minimum(label, jnp.minimum(lp[back], lp[fwd])), big)
-        return i + 1, new, jnp.any(new != label)
+        label, _ = c
+        new = jnp.minimum(label, jnp.minimum(label[back], label[fwd]))
+        return new, jnp.any(new != label)
 
-    _, label, _ = jax.lax.while_loop(lambda c: c[2], body,
-                                     (jnp.int32(0), label, jnp.asarray(True)))
+    label, _ = jax.lax.while_loop(lambda c: c[1], body,
+                                  (jnp.where(alive, h, H), jnp.asarray(True)))
     return label, alive
 
 
 def _split(model, state):
     """Give every extra corner group around a slot its own new slot (DESIGN: topology updates).
 
-    A step makes few new slots, so while they fit :func:`_few_splits`' capacity only those
-    slots are copied (``lax.cond``); the copy over every corner gives the same state and serves
-    the rest."""
+    New slots are copied in chunks of :func:`_few_splits`' capacity, so that a step's cost
+    follows the copies it makes."""
     H = model.twin0.shape[0]
     S = state.n_slots
     h = jnp.arange(H, dtype=jnp.int32)
@@ -375,25 +373,25 @@ def _split(model, state):
     faces = new_slot.reshape(-1, 3)
     C = _few_splits(H)
 
-    def everywhere(state):
-        return _copy_slots(state, new_id, jnp.where(leader, slot, 0))
-
-    def few(state):
-        # the leaders in rank order (what nonzero gives, without a second prefix sum)
-        first = jnp.full((C,), H, jnp.int32).at[jnp.where(leader, rank, C)].set(h, mode="drop")
+    def copy_chunk(c):
+        # the copies of ranks [k C, (k + 1) C): their leaders in rank order, one scatter
+        k, state = c
+        j = jnp.where(leader, rank - k * C, C)
+        first = jnp.full((C,), H, jnp.int32).at[jnp.where(j >= 0, j, C)].set(h, mode="drop")
         ok = first < H
         src = jnp.where(ok, slot[jnp.minimum(first, H - 1)], 0)
-        dst = jnp.where(ok, state.n_live + jnp.arange(C, dtype=jnp.int32), S)
-        return _copy_slots(state, dst, src)
+        dst = jnp.where(ok, state.n_live + k * C + jnp.arange(C, dtype=jnp.int32), S)
+        return k + 1, _copy_slots(state, dst, src)
 
-    state = jax.lax.cond(n_new <= C, few, everywhere, state)
+    # usually one chunk; the first steps of a run, which split much of the film, take more
+    _, state = jax.lax.while_loop(lambda c: c[0] * C < n_new, copy_chunk, (jnp.int32(0), state))
     return dataclasses.replace(state, n_live=jnp.minimum(state.n_live + n_new, S), faces=faces,
                                overflow=overflow)
 
 
 def _few_splits(n_half_edges):
-    """Capacity of the local split rebuild: new slots one step may make before the whole-mesh
-    rebuild takes over."""
+    """New slots a split copies per chunk (:func:`_split`): a few hundredths of the corners,
+    so that a step with few copies costs little and one with many takes few chunks."""
     return max(64, -(-n_half_edges // 64 // 64) * 64)
 
 

@@ -566,15 +566,16 @@ def _jacobi_plan(model, state, w, on_len, on_bend, opp, sel=None):
 
 
 _FACE_KEYS = ("vert", "far", "w", "w_far", "rest", "phi0", "on_len", "on_bend", "dest", "scale")
-_BLOCK = 2048              # faces per block of the full Jacobi sweep on large meshes
+_BLOCK = 1024              # faces per block of the full Jacobi sweep on large meshes
 _BLOCK_MIN_FACES = 16_384  # below this a sweep's intermediates stay in cache: one block
 
 
 def _block_size(F):
     """Faces per block of the full Jacobi sweep, 0 for one block. A sweep's stages pass about 60
     numbers per face between them; on large meshes they no longer fit the CPU's cache, so the
-    faces are swept block by block, each block through all stages (measured on one thread:
-    100,000 faces 195 -> 86 ms per 10-iteration step)."""
+    faces are swept block by block, each block through all stages (measured on one thread, a
+    late state of the 100,000-face plate: 176 ms per 10-iteration step in one block, 92-98 ms
+    in blocks of 512 to 2,048 faces)."""
     return _BLOCK if F >= _BLOCK_MIN_FACES else 0
 
 

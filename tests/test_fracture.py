@@ -284,9 +284,9 @@ def test_region_flaking_removes_loose_fragments():
         assert not (face_sep[members].all() and cracked)
 
 
-def test_local_split_copies_equal_the_whole_mesh_copies(monkeypatch):
-    """Steps that make few vertex copies copy only the slots involved; that gives bit for bit
-    the state of copying over every corner (stains carried too)."""
+def test_split_copies_in_chunks_equal_one_chunk(monkeypatch):
+    """A split copies its new slots in chunks of a fixed capacity; many small chunks give bit
+    for bit the state of one chunk holding every copy (stains carried too)."""
     from jaxfilm import stains as stainmod
 
     m = meshmod.scene("plate", n_faces=600, seed=2)
@@ -295,7 +295,7 @@ def test_local_split_copies_equal_the_whole_mesh_copies(monkeypatch):
 
     def run(capacity):
         monkeypatch.setattr(fracture, "_few_splits", lambda n_half_edges: capacity)
-        jax.clear_caches()                     # lax.cond keeps traced branches of _split
+        jax.clear_caches()                     # traces of _split keep the capacity they saw
 
         def body(s, _):
             s = fracture.step(model, s)
@@ -304,10 +304,9 @@ def test_local_split_copies_equal_the_whole_mesh_copies(monkeypatch):
         s, n_live = jax.jit(lambda s: jax.lax.scan(body, s, None, length=120))(state0)
         return s, np.diff(np.concatenate([[int(state0.n_live)], np.asarray(n_live)]))
 
-    local, made = run(64)
-    whole, _ = run(0)                          # every step with a split copies everywhere
-    assert made.max() > 0 and (made > 0).sum() >= 10      # many steps split...
-    assert made.max() <= 64                               # ...each within the local capacity
-    for a, b in zip(jax.tree_util.tree_leaves(local), jax.tree_util.tree_leaves(whole)):
+    chunked, made = run(4)
+    whole, _ = run(3 * len(m.faces))           # one chunk holds every copy a step can make
+    assert (made > 0).sum() >= 10 and (made > 4).sum() >= 3   # steps of several chunks
+    for a, b in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(whole)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert not bool(local.overflow)
+    assert not bool(chunked.overflow)

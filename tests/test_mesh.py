@@ -169,3 +169,32 @@ def test_check_report_counts_and_flags_a_grid():
     rep = meshmod.check(two)
     assert rep.n_components == 2 and rep.n_boundary_loops == 2
     assert any("2 separate components" in p for p in rep.problems)
+
+
+def test_reorder_keeps_the_surface_and_brings_neighbours_close():
+    """Reordering renumbers faces and vertices only: the same oriented triangles, and adjacent
+    faces (and a face's vertices) end up close in memory, unlike a shuffled numbering."""
+    m = meshmod.scene("plate", n_faces=4000)
+    rng = np.random.default_rng(0)
+    vp, fp = rng.permutation(m.n_vertices), rng.permutation(m.n_faces)
+    inv = np.empty_like(vp)
+    inv[vp] = np.arange(m.n_vertices)
+    shuffled = meshmod.Mesh(m.vertices[vp], inv[m.faces[fp]], name="shuffled")
+    r = meshmod.reorder(shuffled)
+
+    def triangles(mesh):  # each face's corner positions, rotated to start at its smallest
+        p = [tuple(map(tuple, mesh.vertices[f])) for f in mesh.faces]
+        return sorted(min(t[i:] + t[:i] for i in range(3)) for t in p)
+
+    assert triangles(r) == triangles(shuffled)
+
+    def spread(mesh):
+        adj = mesh.to_trimesh().face_adjacency
+        faces_apart = np.median(np.abs(adj[:, 0] - adj[:, 1]))
+        centre = np.arange(mesh.n_faces)[:, None] * mesh.n_vertices / mesh.n_faces
+        return faces_apart, np.median(np.abs(mesh.faces - centre))
+
+    before, after = spread(shuffled), spread(r)
+    assert after[0] < before[0] / 10 and after[1] < before[1] / 10
+    # built-in scenes come reordered
+    assert spread(m)[0] < before[0] / 10
