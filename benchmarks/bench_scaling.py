@@ -27,7 +27,7 @@ Exponents: least squares of log(time) against log(faces), over 10k-100k faces (a
 states separate the phases, so this script times those windows instead and reuses simulate's
 compile/run split for the whole-run column.
 
-    python benchmarks/bench_scaling.py [--quick] [--sizes 1000 3000 ...] [--steps 20]
+    python benchmarks/bench_scaling.py [--quick] [--sizes 1000 3000 ...] [--rounds 2] [--steps 20]
                                        [--repeats 5] [--late 600] [--no-profile] [--out ...]
 """
 
@@ -313,6 +313,10 @@ def main(argv=None):
     ap.add_argument("--no-profile", dest="profile", action="store_false")
     ap.add_argument("--cores", type=int, default=1, help="pin each size's process to this "
                     "many cores before JAX starts (default 1, as `jaxfilm run`; 0: every core)")
+    ap.add_argument("--rounds", type=int, help="run every size this many times, interleaved "
+                    "(1k, ..., 100k, then again), and keep each time's minimum over the rounds: "
+                    "wall times on a shared machine drift by tens of percent over minutes "
+                    "(default 2; quick 1)")
     ap.add_argument("--timeout", type=float, default=3600, help="seconds per size")
     ap.add_argument("--out", default=str(_common.RESULTS / "scaling.md"))
     ap.add_argument("--from-json", metavar="JSON",
@@ -323,6 +327,7 @@ def main(argv=None):
     args.steps = args.steps or (10 if q else 20)
     args.repeats = args.repeats or (3 if q else 5)
     args.late = args.late or (100 if q else 600)
+    args.rounds = args.rounds or (1 if q else 2)
     if args.late % args.steps:
         raise SystemExit("--late must be a multiple of --steps")
     if args.profile is None:
@@ -331,6 +336,7 @@ def main(argv=None):
         saved = json.loads(pathlib.Path(args.from_json).read_text())
         for k in ("steps", "repeats", "late"):
             setattr(args, k, saved[k])
+        args.rounds = saved.get("rounds", 1)
         args.profile = any(r.get("parts_ms") for r in saved["results"])
         args.cores = saved.get("cores")
         return report(saved["results"], args, machine=saved["machine"])
@@ -340,19 +346,43 @@ def main(argv=None):
         return None
     sizes = sorted(args.sizes or (QUICK_SIZES if q else SIZES))
 
-    rows = []
-    for n in sizes:
-        row = run_size(n, args)
-        rows.append(row)
-        if "error" in row:
-            print(f"{n} faces: {row['error']}", flush=True)
-        else:
-            ph = row["phases"]
-            print(f"{row['faces']} faces: whole {row['simulate']['ms_per_step']:.2f} ms/step, "
-                  f"late PBD {ph['late_pbd']['ms_per_step']:.2f}, late fracture "
-                  f"{ph['late_fracture']['ms_per_step']:.2f}, peak {row['peak_mib']:.0f} MiB, "
-                  f"{row['subprocess_wall_s']:.0f} s", flush=True)
-    return report(rows, args)
+    runs = {n: [] for n in sizes}
+    for r in range(args.rounds):
+        for n in sizes:
+            row = run_size(n, args)
+            runs[n].append(row)
+            if "error" in row:
+                print(f"round {r + 1}, {n} faces: {row['error']}", flush=True)
+            else:
+                ph = row["phases"]
+                print(f"round {r + 1}, {row['faces']} faces: whole "
+                      f"{row['simulate']['ms_per_step']:.2f} ms/step, late PBD "
+                      f"{ph['late_pbd']['ms_per_step']:.2f}, late fracture "
+                      f"{ph['late_fracture']['ms_per_step']:.2f}, peak {row['peak_mib']:.0f} MiB, "
+                      f"{row['subprocess_wall_s']:.0f} s", flush=True)
+    return report([_best_of(runs[n]) for n in sizes], args)
+
+
+_TIMES = ("ms_per_step", "ms_per_step_min", "cpu_ms_per_step")
+
+
+def _best_of(rounds):
+    """One row per size from its rounds: every time the minimum over the rounds (each round's
+    whole-run time kept under ``rounds_ms_per_step``); the rest from the first round."""
+    ok = [r for r in rounds if "error" not in r]
+    if not ok:
+        return rounds[0]
+    row = json.loads(json.dumps(ok[0]))
+    row["rounds_ms_per_step"] = [r["simulate"]["ms_per_step"] for r in ok]
+    row["simulate"]["ms_per_step"] = min(row["rounds_ms_per_step"])
+    for phase in row["phases"]:
+        for k in _TIMES:
+            row["phases"][phase][k] = min(r["phases"][phase][k] for r in ok)
+    if row.get("parts_ms"):
+        for k in row["parts_ms"]:
+            row["parts_ms"][k] = min(r["parts_ms"][k] for r in ok)
+    row["peak_mib"] = max(r["peak_mib"] for r in ok)
+    return row
 
 
 def report(rows, args, machine=None):
@@ -362,7 +392,7 @@ def report(rows, args, machine=None):
     faces = [r["faces"] for r in ok]
 
     header = ["faces", "vertex slots", "compile s (PBD / fracture)",
-              f"whole run 0–{args.late}, PBD", "early PBD", "early fracture", "late PBD",
+              f"whole run 0–{args.late}, PBD", "whole run per round", "early PBD", "early fracture", "late PBD",
               "late fracture", "late PBD share",
               "separated fraction (end of early window / start of late)",
               "steps with splits (whole / early / late)",
@@ -375,7 +405,9 @@ def report(rows, args, machine=None):
         table.append([
             r["faces"], r["slots"],
             f"{s['compile_s'] / n_exe:.1f} / {ph['early_fracture']['compile_s']:.1f}",
-            f"{s['ms_per_step']:.2f}", f"{ph['early_pbd']['ms_per_step']:.2f}",
+            f"{s['ms_per_step']:.2f}",
+            " / ".join(f"{v:.2f}" for v in r.get("rounds_ms_per_step", [s["ms_per_step"]])),
+            f"{ph['early_pbd']['ms_per_step']:.2f}",
             f"{ph['early_fracture']['ms_per_step']:.2f}", f"{ph['late_pbd']['ms_per_step']:.2f}",
             f"{ph['late_fracture']['ms_per_step']:.2f}",
             f"{1 - ph['late_fracture']['ms_per_step'] / ph['late_pbd']['ms_per_step']:.0%}",
@@ -424,7 +456,10 @@ def report(rows, args, machine=None):
               ", free to use every core")
     notes = (
         f"Default plate, default parameters, seed 0, Jacobi 10 iterations, float32, one fresh "
-        f"subprocess per size{pinned}. Times in ms per step: 'whole run' is simulate's run time over "
+        f"subprocess per size{pinned}, every size run {args.rounds} time(s), interleaved "
+        f"(all sizes, then all again), each time below the minimum over those rounds ('whole run "
+        f"per round' shows the spread). Times in ms per step: 'whole run' is simulate's run "
+        f"time over "
         f"steps 0–{args.late} with PBD (compile excluded; chunks of {args.steps} steps; chunks "
         f"redone after a capacity regrowth included); 'early' and 'late' are medians of "
         f"{args.repeats} repeats of a {args.steps}-step window from step 0 and from step "
@@ -438,6 +473,7 @@ def report(rows, args, machine=None):
         f"wall times move with the load (CPU-time and min-of-repeats exponents are given as a "
         f"check).")
     data = {"sizes": sizes, "cores": args.cores, "steps": args.steps, "repeats": args.repeats,
+            "rounds": args.rounds,
             "late": args.late, "fit_range": FIT_RANGE, "acceptance_exponent": ACCEPT,
             "exponents": exps, "results": rows}
     text = _common.write_table(
