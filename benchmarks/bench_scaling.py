@@ -281,7 +281,7 @@ def _reading(ok, exps, args):
         f"{fb:.0%} at {b['faces']:,}. Any one tear anywhere runs the split that step "
         f"(`lax.cond(any(torn changed), _split, ...)` in `fracture.step`); its corner grouping "
         f"passes over every half-edge, while the copies follow their number (chunks of "
-        f"`fracture._few_splits`' capacity). The "
+        f"`fracture._split_chunk`' capacity). The "
         f"chance that some edge tears in a given step grows with the mesh, so while tears are "
         f"sparse the cost per step grows faster than the mesh, until every step splits.")
     arr = next(e for e in exps if e["quantity"].startswith("model + late state"))

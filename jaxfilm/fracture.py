@@ -355,7 +355,7 @@ def _corner_groups(model, state):
 def _split(model, state):
     """Give every extra corner group around a slot its own new slot (DESIGN: topology updates).
 
-    New slots are copied in chunks of :func:`_few_splits`' capacity, so that a step's cost
+    New slots are copied in chunks of :func:`_split_chunk`' capacity, so that a step's cost
     follows the copies it makes."""
     H = model.twin0.shape[0]
     S = state.n_slots
@@ -371,7 +371,7 @@ def _split(model, state):
     overflow = state.overflow | (state.n_live + n_new > S)
     new_slot = jnp.where(keeps, slot, new_id[jnp.minimum(label, H - 1)])
     faces = new_slot.reshape(-1, 3)
-    C = _few_splits(H)
+    C = _split_chunk(H)
 
     def copy_chunk(c):
         # the copies of ranks [k C, (k + 1) C): their leaders in rank order, one scatter
@@ -389,7 +389,7 @@ def _split(model, state):
                                overflow=overflow)
 
 
-def _few_splits(n_half_edges):
+def _split_chunk(n_half_edges):
     """New slots a split copies per chunk (:func:`_split`): a few hundredths of the corners,
     so that a step with few copies costs little and one with many takes few chunks."""
     return max(64, -(-n_half_edges // 64 // 64) * 64)

@@ -110,8 +110,9 @@ def reorder(mesh: Mesh) -> Mesh:
         (np.ones(len(adjacency), np.int8), (adjacency[:, 0], adjacency[:, 1])), shape=(F, F))
     face_order = scipy.sparse.csgraph.reverse_cuthill_mckee(graph.tocsr(), symmetric_mode=False)
     faces = faces[face_order]
-    _, first = np.unique(faces.reshape(-1), return_index=True)
-    vertex_order = np.unique(faces.reshape(-1))[np.argsort(first)]
+    used, first = np.unique(faces.reshape(-1), return_index=True)
+    unused = np.setdiff1d(np.arange(mesh.n_vertices), used)  # kept, after the used ones
+    vertex_order = np.concatenate([used[np.argsort(first)], unused])
     new_index = np.empty(mesh.n_vertices, np.int64)
     new_index[vertex_order] = np.arange(mesh.n_vertices)
     return dataclasses.replace(mesh, vertices=mesh.vertices[vertex_order],

@@ -294,7 +294,7 @@ def test_split_copies_in_chunks_equal_one_chunk(monkeypatch):
                                       with_pbd=False, stains=stainmod.make_params())
 
     def run(capacity):
-        monkeypatch.setattr(fracture, "_few_splits", lambda n_half_edges: capacity)
+        monkeypatch.setattr(fracture, "_split_chunk", lambda n_half_edges: capacity)
         jax.clear_caches()                     # traces of _split keep the capacity they saw
 
         def body(s, _):

@@ -198,3 +198,8 @@ def test_reorder_keeps_the_surface_and_brings_neighbours_close():
     assert after[0] < before[0] / 10 and after[1] < before[1] / 10
     # built-in scenes come reordered
     assert spread(m)[0] < before[0] / 10
+    # a vertex no face uses is kept (at the end), not dropped or mistaken for a used one
+    extra = meshmod.Mesh(np.vstack([m.vertices, [[9.0, 9.0, 9.0]]]), m.faces, name="extra")
+    e = meshmod.reorder(extra)
+    assert e.n_vertices == extra.n_vertices and (e.vertices[-1] == 9.0).all()
+    assert triangles(e) == triangles(m)
