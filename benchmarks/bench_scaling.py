@@ -18,7 +18,7 @@ parameters, seed 0, PBD Jacobi 10 iterations, float32:
 3. Peak resident set of the subprocess (``ru_maxrss``, and psutil's current RSS where
    installed) after each stage; the peak includes XLA's compile-time memory.
 4. With ``--profile`` (default in a full run), the parts of one fracture step in the late
-   state, each jitted alone (minimum over repeats): separation, tearing, flaking, splits (and
+   state (in the slot order simulate steps in, ``fracture.slot_order``), each jitted alone (minimum over repeats): separation, tearing, flaking, splits (and
    their corner grouping), the bend step and the observables.
 
 Exponents: least squares of log(time) against log(faces), over 10k-100k faces (acceptance:
@@ -82,7 +82,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     import jaxfilm
     from jaxfilm import fracture
     from jaxfilm import mesh as meshmod
-    from jaxfilm.simulate import _scan_steps
+    from jaxfilm.simulate import _scan_localized  # what simulate runs per chunk
 
     memory = {}
 
@@ -114,7 +114,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
 
     def window(model, state):
         t1 = time.perf_counter()
-        exe = _scan_steps.lower(model, state, marker).compile()
+        exe = _scan_localized.lower(model, state, marker).compile()
         compile_s = time.perf_counter() - t1
         out, _ = exe(model, state, marker)                       # warm-up
         jax.block_until_ready(out.x)
@@ -151,7 +151,9 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     # 4. the parts of one step, late state
     parts = None
     if profile:
-        parts = _profile_parts(model_pbd, late_state, repeats=max(repeats, 10))
+        # in the slot order simulate's chunks step in (fracture.slot_order)
+        inner = jax.jit(lambda s: fracture.permute_slots(s, fracture.slot_order(s)))(late_state)
+        parts = _profile_parts(model_pbd, inner, repeats=max(repeats, 10))
         mark("profile")
 
     timings = r.timings

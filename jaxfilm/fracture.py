@@ -221,6 +221,48 @@ def grow(state: FilmState, n_slots: int) -> FilmState:
         dust=None if state.dust is None else p(state.dust, 0))
 
 
+_PER_SLOT = ("x", "v", "rest_x", "rest_normal", "adhesion0", "vertex", "live", "separated",
+             "t_separated", "rust", "dust")
+
+
+def slot_order(state: FilmState):
+    """(S,) int32 a numbering of the slots that puts every slot next to the other copies of its
+    mesh vertex, in vertex order, keeping slot order among copies and the unused slots last.
+
+    Splits append copies at the end of the slots, so late in a run most of a face's corners are
+    far from each other in memory; in this order (:func:`permute_slots`) they are as close as
+    the mesh's own numbering (:func:`jaxfilm.mesh.reorder`) makes them."""
+    # a counting sort: each vertex's copies get the places after the copies of lower vertices,
+    # ranked by rounds of "lowest unplaced slot per vertex" (as many rounds as the most copies
+    # of one vertex; several times cheaper than a general sort on CPU). The used slots are the
+    # first n_live, so the unused ones keep their places.
+    S = state.n_slots
+    i = jnp.arange(S, dtype=jnp.int32)
+    vertex = jnp.where(state.live, state.vertex, 0)
+    count = jnp.zeros(S, jnp.int32).at[vertex].add(state.live.astype(jnp.int32))
+    start = jnp.cumsum(count) - count
+
+    def place(c):
+        pos, todo, rank = c
+        lowest = jnp.full(S, S, jnp.int32).at[vertex].min(jnp.where(todo, i, S))
+        now = todo & (lowest[vertex] == i)
+        return jnp.where(now, start[vertex] + rank, pos), todo & ~now, rank + 1
+
+    pos, _, _ = jax.lax.while_loop(lambda c: jnp.any(c[1]), place, (i, state.live, jnp.int32(0)))
+    return jnp.zeros(S, jnp.int32).at[pos].set(i)
+
+
+def permute_slots(state: FilmState, order) -> FilmState:
+    """The same film with slot ``i`` holding what slot ``order[i]`` held (``order`` a
+    permutation of the S slots that keeps the used ones first); undone by
+    ``permute_slots(s, jnp.argsort(order))``. Every step is numbering-independent: its corner
+    sums add in corner order whatever the slots' numbers, so stepping a permuted state and
+    permuting back gives the same film bit for bit."""
+    new = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
+    moved = {k: getattr(state, k)[order] for k in _PER_SLOT if getattr(state, k) is not None}
+    return dataclasses.replace(state, faces=new[state.faces], **moved)
+
+
 # ---------------------------------------------------------------------------------------------
 # the fracture update (pure, jit-able)
 

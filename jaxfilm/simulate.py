@@ -71,6 +71,18 @@ def _scan_steps(model, state, marker):
     return jax.lax.scan(body, state, None, length=marker.shape[0])
 
 
+@jax.jit
+def _scan_localized(model, state, marker):
+    """``_scan_steps`` on the state with its slots in :func:`jaxfilm.fracture.slot_order`, the
+    result back in the caller's numbering (new copies keep the numbers they get in the scan,
+    which the permutation leaves in place): the same film, bit for bit, faster on large meshes
+    late in a run, whose split copies are otherwise scattered through memory."""
+    order = fracture.slot_order(state)
+    inner, obs = _scan_steps(model, fracture.permute_slots(state, order), marker)
+    back = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
+    return fracture.permute_slots(inner, back), obs
+
+
 def _as_mesh(scene) -> meshmod.Mesh:
     if isinstance(scene, meshmod.Mesh):
         return scene
@@ -221,7 +233,7 @@ def _run_chunks(model, state, m, steps, save_every, history, progress, on_chunk,
             key = (n, start.n_slots)
             if key not in compiled:
                 t1 = time.perf_counter()
-                compiled[key] = _scan_steps.lower(model, start, marker).compile()
+                compiled[key] = _scan_localized.lower(model, start, marker).compile()
                 compile_s += time.perf_counter() - t1
             t1 = time.perf_counter()
             new, chunk_obs = compiled[key](model, start, marker)

@@ -310,3 +310,58 @@ def test_split_copies_in_chunks_equal_one_chunk(monkeypatch):
     for a, b in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(whole)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert not bool(chunked.overflow)
+
+
+def _split_state(solver="jacobi", steps=60, **kw):
+    """A 600-face plate some way into its cracking, with many split copies made (stains on)."""
+    from jaxfilm import stains as stainmod
+
+    m = meshmod.scene("plate", n_faces=600, seed=2)
+    settings = pbd.SolverSettings(solver=solver, inertia=True, substrate=True)
+    _, model, state = fracture.build(m.vertices, m.faces, FAST, 3, split_budget=3 * len(m.faces),
+                                     settings=settings, stains=stainmod.make_params(), **kw)
+    state = jax.jit(lambda s: jax.lax.scan(lambda s, _: (fracture.step(model, s), None), s,
+                                           None, length=steps)[0])(state)
+    assert int(state.n_live) > m.n_vertices + 50, "the film must have split"
+    return m, model, state
+
+
+def test_slot_order_puts_copies_next_to_their_vertex():
+    """slot_order is the stable sort of the used slots by mesh vertex, leaves the unused ones in
+    place, and permute_slots gives the same film (every invariant holds) and back again."""
+    m, model, state = _split_state()
+    order = np.asarray(jax.jit(fracture.slot_order)(state))
+    S, n_live = state.n_slots, int(state.n_live)
+    live, vertex = np.asarray(state.live), np.asarray(state.vertex)
+    expected = np.argsort(np.where(live, vertex, np.iinfo(np.int32).max), kind="stable")
+    np.testing.assert_array_equal(order, expected)
+    assert (order[n_live:] == np.arange(n_live, S)).all()
+    assert not (order[:n_live] == np.arange(n_live)).all()   # the film's copies did move
+    inner = fracture.permute_slots(state, jnp.asarray(order))
+    assert (np.diff(np.asarray(inner.vertex)[:n_live]) >= 0).all()
+    rest = m.vertices[np.asarray(m.faces)]
+    area = 0.5 * np.linalg.norm(np.cross(rest[:, 1] - rest[:, 0], rest[:, 2] - rest[:, 0]),
+                                axis=1).sum()
+    check_invariants(model, inner, area)
+    np.testing.assert_array_equal(np.asarray(inner.x)[np.argsort(order)], np.asarray(state.x))
+    back = fracture.permute_slots(inner, jnp.argsort(jnp.asarray(order)))
+    for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
+def test_stepping_in_slot_order_changes_nothing(solver):
+    """simulate steps its chunks with the slots in slot_order and permutes back: bit for bit the
+    film and observables of stepping in the original numbering, splits within the chunk
+    included (their copies keep the numbers they got)."""
+    import importlib
+
+    sim = importlib.import_module("jaxfilm.simulate")
+    _, model, state = _split_state(solver)
+    marker = jnp.zeros((40, 0))
+    plain, obs_plain = sim._scan_steps(model, state, marker)
+    local, obs_local = sim._scan_localized(model, state, marker)
+    assert int(plain.n_live) > int(state.n_live), "the window must split"
+    for a, b in zip(jax.tree_util.tree_leaves((local, obs_local)),
+                    jax.tree_util.tree_leaves((plain, obs_plain))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
