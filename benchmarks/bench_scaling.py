@@ -82,7 +82,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     import jaxfilm
     from jaxfilm import fracture
     from jaxfilm import mesh as meshmod
-    from jaxfilm.simulate import _scan_localized  # what simulate runs per chunk
+    from jaxfilm.simulate import _LOCALIZE_MIN_SLOTS, _chunk_scan  # simulate's chunks
 
     memory = {}
 
@@ -114,7 +114,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
 
     def window(model, state):
         t1 = time.perf_counter()
-        exe = _scan_localized.lower(model, state, marker).compile()
+        exe = _chunk_scan(model, state).lower(model, state, marker).compile()
         compile_s = time.perf_counter() - t1
         out, _ = exe(model, state, marker)                       # warm-up
         jax.block_until_ready(out.x)
@@ -151,8 +151,10 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     # 4. the parts of one step, late state
     parts = None
     if profile:
-        # in the slot order simulate's chunks step in (fracture.slot_order)
-        inner = jax.jit(lambda s: fracture.permute_slots(s, fracture.slot_order(s)))(late_state)
+        # in the slot order simulate's chunks step in (fracture.slot_order, large meshes)
+        inner = late_state
+        if late_state.n_slots >= _LOCALIZE_MIN_SLOTS:
+            inner = jax.jit(lambda s: fracture.permute_slots(s, fracture.slot_order(s)))(inner)
         parts = _profile_parts(model_pbd, inner, repeats=max(repeats, 10))
         mark("profile")
 
@@ -318,7 +320,7 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, help="run every size this many times, interleaved "
                     "(1k, ..., 100k, then again), and keep each time's minimum over the rounds: "
                     "wall times on a shared machine drift by tens of percent over minutes "
-                    "(default 2; quick 1)")
+                    "(default 3; quick 1)")
     ap.add_argument("--timeout", type=float, default=3600, help="seconds per size")
     ap.add_argument("--out", default=str(_common.RESULTS / "scaling.md"))
     ap.add_argument("--from-json", metavar="JSON",
@@ -329,7 +331,7 @@ def main(argv=None):
     args.steps = args.steps or (10 if q else 20)
     args.repeats = args.repeats or (3 if q else 5)
     args.late = args.late or (100 if q else 600)
-    args.rounds = args.rounds or (1 if q else 2)
+    args.rounds = args.rounds or (1 if q else 3)
     if args.late % args.steps:
         raise SystemExit("--late must be a multiple of --steps")
     if args.profile is None:

@@ -3,7 +3,10 @@
 ``simulate`` runs the fracture + bend step in jit-compiled chunks of ``save_every`` steps
 (``lax.scan``), records observables after every step, and handles split-budget overflow on the
 host: when a chunk runs out of vertex slots it doubles the capacity and redoes that chunk from
-its start, so the result is the one a large enough capacity would have given.
+its start, so the result is the one a large enough capacity would have given. On large meshes
+each chunk steps with the slots renumbered so that split copies sit next to their vertex
+(:func:`jaxfilm.fracture.slot_order`) and numbers them back after: the same result, bit for
+bit, with the bend sweeps' memory accesses local.
 """
 
 from __future__ import annotations
@@ -71,6 +74,13 @@ def _scan_steps(model, state, marker):
     return jax.lax.scan(body, state, None, length=marker.shape[0])
 
 
+# below this many vertex slots the positions stay in a core's cache in any order and putting
+# the slots in order only costs: late windows, CPU time, original / reordered: 10,000-face plate
+# (20,532 slots) 7.02 / 6.95 ms per step, 30,000 (60,916) 23.5 / 22.5, 100,000 (201,668)
+# 99.1 / 85.0
+_LOCALIZE_MIN_SLOTS = 32_768
+
+
 @jax.jit
 def _scan_localized(model, state, marker):
     """``_scan_steps`` on the state with its slots in :func:`jaxfilm.fracture.slot_order`, the
@@ -81,6 +91,16 @@ def _scan_localized(model, state, marker):
     inner, obs = _scan_steps(model, fracture.permute_slots(state, order), marker)
     back = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
     return fracture.permute_slots(inner, back), obs
+
+
+def _chunk_scan(model, state):
+    """The jitted chunk of steps simulate runs: in slot order where the bend sweeps gain by it.
+    Fracture-only steps do not gain: a 20-step window of the 100,000-face plate late in a run
+    took 11.0 ms per step reordered against 10.2 in the original numbering (CPU time, minimum
+    of 8)."""
+    if model.with_pbd and state.n_slots >= _LOCALIZE_MIN_SLOTS:
+        return _scan_localized
+    return _scan_steps
 
 
 def _as_mesh(scene) -> meshmod.Mesh:
@@ -233,7 +253,8 @@ def _run_chunks(model, state, m, steps, save_every, history, progress, on_chunk,
             key = (n, start.n_slots)
             if key not in compiled:
                 t1 = time.perf_counter()
-                compiled[key] = _scan_localized.lower(model, start, marker).compile()
+                scan = _chunk_scan(model, start)
+                compiled[key] = scan.lower(model, start, marker).compile()
                 compile_s += time.perf_counter() - t1
             t1 = time.perf_counter()
             new, chunk_obs = compiled[key](model, start, marker)

@@ -365,3 +365,26 @@ def test_stepping_in_slot_order_changes_nothing(solver):
     for a, b in zip(jax.tree_util.tree_leaves((local, obs_local)),
                     jax.tree_util.tree_leaves((plain, obs_plain))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_simulate_in_slot_order_gives_the_same_result(monkeypatch):
+    """simulate puts the slots in order for each chunk on large meshes only; forced on a small
+    one, its result (states and observables) is bit for bit the plain one."""
+    import importlib
+
+    sim = importlib.import_module("jaxfilm.simulate")
+    runs = []
+    for threshold in (0, 10**9):
+        monkeypatch.setattr(sim, "_LOCALIZE_MIN_SLOTS", threshold)
+        runs.append(jaxfilm.simulate("plate", FAST, steps=80, seed=1, save_every=20,
+                                     split_budget=50))           # a regrowth on the way
+    a, b = runs
+    assert a.timings["regrowths"] >= 1 and int(a.state.n_live) > a.mesh.n_vertices
+    monkeypatch.setattr(sim, "_LOCALIZE_MIN_SLOTS", 0)
+    assert sim._chunk_scan(a.model, a.state) is sim._scan_localized
+    monkeypatch.setattr(sim, "_LOCALIZE_MIN_SLOTS", 10**9)
+    assert sim._chunk_scan(a.model, a.state) is sim._scan_steps
+    for x, y in zip(jax.tree_util.tree_leaves(a.state), jax.tree_util.tree_leaves(b.state)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    for k in a.observables:
+        np.testing.assert_array_equal(a.observables[k], b.observables[k])
