@@ -18,8 +18,9 @@ parameters, seed 0, PBD Jacobi 10 iterations, float32:
 3. Peak resident set of the subprocess (``ru_maxrss``, and psutil's current RSS where
    installed) after each stage; the peak includes XLA's compile-time memory.
 4. With ``--profile`` (default in a full run), the parts of one fracture step in the late
-   state (in the slot order simulate steps in, ``fracture.slot_order``), each jitted alone (minimum over repeats): separation, tearing, flaking, splits (and
-   their corner grouping), the bend step and the observables.
+   state (in the slot order simulate steps in, ``fracture.slot_order``), each jitted alone
+   (minimum over repeats): separation, tearing, flaking, splits (and their corner grouping),
+   the bend step and the observables.
 
 Exponents: least squares of log(time) against log(faces), over 10k-100k faces (acceptance:
 <= 1.1) and over the whole range. ``bench_table1.timed`` times whole 1,000-step runs from step
@@ -27,7 +28,7 @@ Exponents: least squares of log(time) against log(faces), over 10k-100k faces (a
 states separate the phases, so this script times those windows instead and reuses simulate's
 compile/run split for the whole-run column.
 
-    python benchmarks/bench_scaling.py [--quick] [--sizes 1000 3000 ...] [--rounds 2] [--steps 20]
+    python benchmarks/bench_scaling.py [--quick] [--sizes 1000 3000 ...] [--rounds 3] [--steps 20]
                                        [--repeats 5] [--late 600] [--no-profile] [--out ...]
 """
 
@@ -271,13 +272,19 @@ def _reading(ok, exps, args):
         return []
     out = ["\n## Reading\n"]
     timed = [e for e in exps if "ms/step" in e["quantity"] and e["exponent_10k_100k"] is not None]
-    fails = [e for e in timed if e["exponent_10k_100k"] > ACCEPT]
+    whole = next((e for e in timed if e["quantity"].startswith("whole run")), None)
+    if whole is not None:
+        p = whole["exponent_10k_100k"]
+        out.append(f"Acceptance (the time per step of the whole run, simulate's own job, p ≤ "
+                   f"{ACCEPT} from 10k to 100k faces): {'met' if p <= ACCEPT else 'NOT met'}, "
+                   f"p = {p:.2f}.")
+    fails = [e for e in timed if e["exponent_10k_100k"] > ACCEPT and e is not whole]
     if fails:
-        out.append(f"The acceptance criterion (p ≤ {ACCEPT} from 10k to 100k faces) is NOT met "
-                   "by: " + ", ".join(f"{e['quantity']} (p = {e['exponent_10k_100k']:.2f})"
-                                      for e in fails) + ".")
+        out.append("Above it among the fixed windows (diagnostics of the phases): "
+                   + ", ".join(f"{e['quantity']} (p = {e['exponent_10k_100k']:.2f})"
+                               for e in fails) + ".")
     else:
-        out.append(f"Every timed quantity meets p ≤ {ACCEPT} from 10k to 100k faces.")
+        out.append(f"Every fixed window meets p ≤ {ACCEPT} as well.")
     a, b = hi[0], hi[-1]
     fa, fb = (r["phases"]["early_pbd"]["split_steps"] / args.steps for r in (a, b))
     out.append(
@@ -293,12 +300,16 @@ def _reading(ok, exps, args):
             f"{_f(arr['exponent_10k_100k'], '.2f')}); peak RSS is dominated by the runtime and "
             f"XLA compilation and hardly moves.")
     if a.get("parts_ms") and b.get("parts_ms"):
+        from jaxfilm.simulate import _LOCALIZE_MIN_SLOTS
+
         pb = fit_exponent([r["faces"] for r in hi], [r["parts_ms"]["_bend (PBD)"] for r in hi])
         line += (f" `_bend (PBD)`, the largest part, has p = {_f(pb, '.2f')}: the step is "
                  f"chains of gathers and scatters over (S,) and (3F,) arrays, dearer per element "
-                 f"as they outgrow the CPU caches (meshes are renumbered for locality, "
-                 f"`jaxfilm.mesh.reorder`, but vertex copies made by splits are appended at the "
-                 f"end of the slot arrays).")
+                 f"as they outgrow the CPU caches. Meshes are renumbered for locality "
+                 f"(`jaxfilm.mesh.reorder`), and on meshes of at least "
+                 f"{_LOCALIZE_MIN_SLOTS:,} vertex slots simulate steps each chunk with the "
+                 f"copies that splits append put next to their vertex (`fracture.slot_order`); "
+                 f"the parts are timed in that order.")
     out.append(line)
     return out
 

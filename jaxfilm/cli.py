@@ -182,6 +182,7 @@ def _export_command(args: argparse.Namespace) -> int:
 
 
 def _fit_command(args: argparse.Namespace) -> int:
+    n_threads = _threads(args.threads)
     from . import fit
 
     if args.request:
@@ -201,6 +202,8 @@ def _fit_command(args: argparse.Namespace) -> int:
     for key in ("seeds", "iterations"):
         if getattr(args, key) is not None:
             req[key] = getattr(args, key)
+    print(f"jaxfilm fit: {req['scene']}, fitting {', '.join(req['names'])} "
+          f"({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
     result = fit.fit(req["scene"], req["targets"], req["names"], steps=req["steps"],
                      seeds=range(req["seeds"]), iterations=req["iterations"],
                      progress=not args.quiet)
@@ -367,6 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--iterations", type=int)
     f.add_argument("--out", help="write the fitted parameters as TOML")
     f.add_argument("--quiet", action="store_true")
+    f.add_argument("--threads", default="1", help="CPU threads for XLA: a count or 'all' "
+                   "(default 1, as jaxfilm run)")
     f.set_defaults(func=_fit_command)
 
     g = sub.add_parser("render", help="render frame N of a trajectory to a PNG",

@@ -28,7 +28,8 @@ from . import noise, pbd, stains as stainmod
 from .params import Params
 from .topology import Topology, build_topology, next_half_edge, prev_half_edge
 
-__all__ = ["FilmModel", "FilmState", "init", "step", "observables", "grow", "twin_now"]
+__all__ = ["FilmModel", "FilmState", "init", "step", "observables", "grow", "twin_now",
+           "slot_order", "permute_slots"]
 
 NEVER = -1
 

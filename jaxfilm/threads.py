@@ -3,7 +3,7 @@
 A step is a chain of many small array operations (per constraint colour, per fracture stage,
 per block of faces), and XLA's CPU runtime splits each across its thread pool; handing the
 pieces between threads costs more than it saves. On the 2-core machine measured
-(``benchmarks/bench_threads.py``) one thread ran whole simulations 1.4-1.8x faster than two from
+(``benchmarks/bench_threads.py``) one thread ran whole simulations 1.3-1.6x faster than two from
 3,000 to 100,000 faces, so ``jaxfilm run`` uses one unless told otherwise.
 
 XLA sizes its pool from the process's CPU affinity when it starts (at the first JAX

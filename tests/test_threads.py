@@ -65,9 +65,11 @@ def test_bad_counts_are_refused():
             jaxfilm.cpu_threads(bad)
 
 
-def test_cli_threads_option_errors_are_one_line(tmp_path):
+@pytest.mark.parametrize("command", [
+    ["run", "--faces", "300", "--steps", "1", "--no-trajectory", "--quiet"],
+    ["fit", "--crack-density", "0.1", "--steps", "10", "--iterations", "1", "--quiet"]])
+def test_cli_threads_option_errors_are_one_line(tmp_path, command):
     for value, expected in (("0", "at least 1"), ("many", "a count or 'all'")):
-        r = subprocess.run([sys.executable, "-m", "jaxfilm", "run", "--faces", "300", "--steps",
-                            "1", "--threads", value, "--no-trajectory", "--quiet"],
+        r = subprocess.run([sys.executable, "-m", "jaxfilm", *command, "--threads", value],
                            capture_output=True, text=True, cwd=tmp_path)
         assert r.returncode == 2 and expected in r.stderr and "Traceback" not in r.stderr
