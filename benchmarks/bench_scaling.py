@@ -407,8 +407,8 @@ def report(rows, args, machine=None):
     faces = [r["faces"] for r in ok]
 
     header = ["faces", "vertex slots", "compile s (PBD / fracture)",
-              f"whole run 0–{args.late}, PBD", "whole run per round", "early PBD", "early fracture", "late PBD",
-              "late fracture", "late PBD share",
+              f"whole run 0–{args.late}, PBD", "whole run per round", "early PBD",
+              "early fracture", "late PBD", "late fracture", "late PBD share",
               "separated fraction (end of early window / start of late)",
               "steps with splits (whole / early / late)",
               "model + state arrays MiB", "peak RSS MiB", "above runtime MiB"]

@@ -29,7 +29,7 @@ from .params import Params
 from .topology import Topology, build_topology, next_half_edge, prev_half_edge
 
 __all__ = ["FilmModel", "FilmState", "init", "step", "observables", "grow", "twin_now",
-           "slot_order", "permute_slots"]
+           "slot_order", "permute_slots", "inverse_order"]
 
 NEVER = -1
 
@@ -201,6 +201,11 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
     return model, state
 
 
+# FilmState's per-slot fields and what an unused slot holds in each
+_PER_SLOT = {"x": 0, "v": 0, "rest_x": 0, "rest_normal": 0, "adhesion0": 0, "vertex": -1,
+             "live": False, "separated": False, "t_separated": NEVER, "rust": 0, "dust": 0}
+
+
 def grow(state: FilmState, n_slots: int) -> FilmState:
     """The same state with ``n_slots`` vertex slots (host side, outside jit)."""
     S = state.n_slots
@@ -212,18 +217,9 @@ def grow(state: FilmState, n_slots: int) -> FilmState:
         a = np.asarray(a)
         return jnp.asarray(np.concatenate([a, np.full((pad,) + a.shape[1:], value, a.dtype)]))
 
-    return dataclasses.replace(
-        state, x=p(state.x, 0), v=p(state.v, 0), rest_x=p(state.rest_x, 0),
-        rest_normal=p(state.rest_normal, 0), adhesion0=p(state.adhesion0, 0),
-        vertex=p(state.vertex, -1), live=p(state.live, False),
-        separated=p(state.separated, False),
-        t_separated=p(state.t_separated, NEVER), overflow=jnp.asarray(False),
-        rust=None if state.rust is None else p(state.rust, 0),
-        dust=None if state.dust is None else p(state.dust, 0))
-
-
-_PER_SLOT = ("x", "v", "rest_x", "rest_normal", "adhesion0", "vertex", "live", "separated",
-             "t_separated", "rust", "dust")
+    return dataclasses.replace(state, overflow=jnp.asarray(False), **{
+        k: p(getattr(state, k), unused) for k, unused in _PER_SLOT.items()
+        if getattr(state, k) is not None})
 
 
 def slot_order(state: FilmState):
@@ -256,12 +252,16 @@ def slot_order(state: FilmState):
 def permute_slots(state: FilmState, order) -> FilmState:
     """The same film with slot ``i`` holding what slot ``order[i]`` held (``order`` a
     permutation of the S slots that keeps the used ones first); undone by
-    ``permute_slots(s, jnp.argsort(order))``. Every step is numbering-independent: its corner
+    ``permute_slots(s, inverse_order(order))``. Every step is numbering-independent: its corner
     sums add in corner order whatever the slots' numbers, so stepping a permuted state and
     permuting back gives the same film bit for bit."""
-    new = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
     moved = {k: getattr(state, k)[order] for k in _PER_SLOT if getattr(state, k) is not None}
-    return dataclasses.replace(state, faces=new[state.faces], **moved)
+    return dataclasses.replace(state, faces=inverse_order(order)[state.faces], **moved)
+
+
+def inverse_order(order):
+    """The inverse of a permutation ``order`` (S,): where each slot went."""
+    return jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -440,14 +440,9 @@ def _split_chunk(n_half_edges):
 
 def _copy_slots(state, dst, src):
     """Per-vertex data of slots ``src`` copied to slots ``dst`` (entries >= S dropped)."""
-    copy = lambda a: a.at[dst].set(a[src], mode="drop")  # noqa: E731
-    return dataclasses.replace(
-        state, x=copy(state.x), v=copy(state.v), rest_x=copy(state.rest_x),
-        rest_normal=copy(state.rest_normal), adhesion0=copy(state.adhesion0),
-        vertex=copy(state.vertex), separated=copy(state.separated),
-        t_separated=copy(state.t_separated), live=state.live.at[dst].set(True, mode="drop"),
-        rust=None if state.rust is None else copy(state.rust),
-        dust=None if state.dust is None else copy(state.dust))
+    copied = {k: getattr(state, k).at[dst].set(getattr(state, k)[src], mode="drop")
+              for k in _PER_SLOT if k != "live" and getattr(state, k) is not None}
+    return dataclasses.replace(state, live=state.live.at[dst].set(True, mode="drop"), **copied)
 
 
 def _bend(model, state):

@@ -89,8 +89,7 @@ def _scan_localized(model, state, marker):
     late in a run, whose split copies are otherwise scattered through memory."""
     order = fracture.slot_order(state)
     inner, obs = _scan_steps(model, fracture.permute_slots(state, order), marker)
-    back = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
-    return fracture.permute_slots(inner, back), obs
+    return fracture.permute_slots(inner, fracture.inverse_order(order)), obs
 
 
 def _chunk_scan(model, state):

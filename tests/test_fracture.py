@@ -344,7 +344,9 @@ def test_slot_order_puts_copies_next_to_their_vertex():
                                 axis=1).sum()
     check_invariants(model, inner, area)
     np.testing.assert_array_equal(np.asarray(inner.x)[np.argsort(order)], np.asarray(state.x))
-    back = fracture.permute_slots(inner, jnp.argsort(jnp.asarray(order)))
+    np.testing.assert_array_equal(np.asarray(fracture.inverse_order(jnp.asarray(order))),
+                                  np.argsort(order))
+    back = fracture.permute_slots(inner, fracture.inverse_order(jnp.asarray(order)))
     for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
