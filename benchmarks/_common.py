@@ -10,8 +10,21 @@ import platform
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
+# the pypbd peer's interpreter, in the environment benchmarks/peers/setup_pypbd.sh makes
+PYPBD_PYTHON = pathlib.Path(os.environ.get("JAXFILM_PYPBD_VENV") or pathlib.Path(
+    os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache") / "jaxfilm"
+    / "venv-pypbd") / "bin" / "python"
 # the cores the benchmark was started with (a restriction by --threads narrows the process)
 ALL_CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+
+
+def bunny_pinned(m, fraction: float = 0.05):
+    """The benchmarks' pinned patch of the bunny scene (z up): its lowest ``fraction`` of
+    vertices, (V,) bool."""
+    import numpy as np
+
+    z = m.vertices[:, 2]
+    return z < np.quantile(z, fraction)
 
 
 def add_threads_option(ap, default="1"):

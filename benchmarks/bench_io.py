@@ -28,7 +28,6 @@ import jaxfilm
 from jaxfilm import mesh as meshmod
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-BUNNY = ROOT.parent / "shared" / "data" / "stanford-bunny.obj"
 
 
 def timed(film, **kw):
@@ -70,10 +69,11 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, nargs="+", default=[200, 1000])
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--faces", type=int, default=10_000)
+    ap.add_argument("--faces", type=int, help="bunny remeshed to this many faces (default: as "
+                    "shipped, 9,745)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "io.md"))
     args = ap.parse_args(argv)
-    film = meshmod.remesh(meshmod.load(BUNNY), args.faces)
+    film = meshmod.scene("bunny", n_faces=args.faces)
     rows = [measure(film, steps, args.every, args.repeats) for steps in args.steps]
     machine = (f"{platform.processor() or platform.machine()}, "
                f"{len(os.sched_getaffinity(0))} cores, {jax.default_backend()}, "

@@ -19,7 +19,7 @@ over repeated steps (compile / first call reported apart); ratios are against ja
 float32, and "equal residual" names, per peer run, the fastest jaxfilm run whose length
 residual is as low or lower.
 
-    python benchmarks/bench_peers.py [--quick] [--pypbd-python /tmp/venv_pbd/bin/python]
+    python benchmarks/bench_peers.py [--quick] [--pypbd-python PYTHON]
 """
 
 from __future__ import annotations
@@ -87,14 +87,9 @@ print("RESULT " + json.dumps(out))
 
 
 def bunny(faces: int):
-    """The benchmark mesh and its pinned patch (the plate if the bunny data is missing)."""
-    if not bench_pbd.BUNNY.exists():
-        print(f"note: {bench_pbd.BUNNY} missing, using the plate scene")
-        m = meshmod.scene("plate")
-        return m, m.vertices[:, 0] < 0.1
-    m = meshmod.remesh(meshmod.load(bench_pbd.BUNNY), faces)
-    y = m.vertices[:, 1]
-    return m, y < np.quantile(y, 0.05)
+    """The benchmark mesh (the bunny scene, remeshed to ``faces``) and its pinned patch."""
+    m = meshmod.scene("bunny", n_faces=faces)
+    return m, _common.bunny_pinned(m)
 
 
 def timed(fn, repeats):
@@ -238,8 +233,9 @@ def table(rows) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="iterations 1 and 10, 3 repeats")
-    ap.add_argument("--faces", type=int, default=10_000, help="remeshed bunny face count")
-    ap.add_argument("--pypbd-python", default="/tmp/venv_pbd/bin/python",
+    ap.add_argument("--faces", type=int, help="bunny remeshed to this face count (default: "
+                    "the bunny scene as shipped, 9,745 faces)")
+    ap.add_argument("--pypbd-python", default=str(_common.PYPBD_PYTHON),
                     help="interpreter of a venv with pypbd (skipped if missing)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "peers.md"))
     _common.add_threads_option(ap)

@@ -1,4 +1,4 @@
-"""The stages the default run goes through (DESIGN section 1), measured: when separation,
+"""The stages the default run goes through (docs/model.md), measured: when separation,
 the crack network and flaking set in on each built-in plate, with the default parameters.
 
     python benchmarks/bench_stages.py [--steps 1000] [--out benchmarks/results/stages.md]

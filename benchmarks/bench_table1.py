@@ -33,15 +33,14 @@ from _common import RESULTS, ROOT, add_threads_option, apply_threads, write_tabl
 from jaxfilm import fracture, pbd  # noqa: E402
 from jaxfilm import mesh as meshmod  # noqa: E402
 
-BUNNY = ROOT.parent / "shared" / "data" / "stanford-bunny.obj"
 PAPER = {"plate": (3005, 15.4), "curved_plate": (3012, 16.7), "bunny": (10000, 65.8)}
 CONFIGS = [("jacobi", 10), ("jacobi", 2), ("gauss_seidel", 2), ("gauss_seidel", 1)]
 
 
 def films(quick: bool):
     out = [("plate", meshmod.scene("plate")), ("curved_plate", meshmod.scene("curved_plate"))]
-    if BUNNY.exists() and not quick:
-        out.append(("bunny", meshmod.remesh(meshmod.load(BUNNY), 10_000)))
+    if not quick:
+        out.append(("bunny", meshmod.scene("bunny")))
     return out
 
 

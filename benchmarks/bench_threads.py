@@ -14,6 +14,7 @@ without what it computes.
 from __future__ import annotations
 
 import argparse
+import tempfile
 import json
 import os
 import pathlib
@@ -36,8 +37,7 @@ def _mesh(name):
     from jaxfilm import mesh as meshmod
 
     if name == "bunny":
-        return meshmod.remesh(meshmod.load(_common.ROOT.parent / "shared" / "data"
-                                           / "stanford-bunny.obj"), 10_000)
+        return meshmod.scene("bunny")
     sizes = {"plate30k": 30_000, "plate100k": 100_000}
     return meshmod.scene("plate", **({"n_faces": sizes[name]} if name in sizes else {}))
 
@@ -56,7 +56,8 @@ def worker(kind, mesh, solver, steps, threads, repeats, out):
         import bench_pbd
         from jaxfilm import pbd
 
-        pinned = m.vertices[:, 1] < np.quantile(m.vertices[:, 1], 0.05)
+        pinned = (_common.bunny_pinned(m) if mesh == "bunny"
+                  else m.vertices[:, 1] < np.quantile(m.vertices[:, 1], 0.05))
         topo, free, phi0, start = bench_pbd.scenario(m, pinned)
         model, state = bench_pbd.make(topo, m, free, phi0, start, solver, 10, jnp.float32)
         t0 = time.perf_counter()
@@ -95,7 +96,7 @@ def run(cases, repeats):
     for kind, mesh, solver, steps in cases:
         res = {}
         for threads in (1, len(os.sched_getaffinity(0))):
-            out = pathlib.Path(f"/tmp/jaxfilm_threads_{kind}_{mesh}_{solver}_{threads}.npy")
+            out = pathlib.Path(tempfile.gettempdir()) / f"jaxfilm_threads_{kind}_{mesh}_{solver}_{threads}.npy"
             cmd = [sys.executable, __file__, "--worker", json.dumps(
                 [kind, mesh, solver, steps, threads, repeats, str(out)])]
             p = subprocess.run(cmd, capture_output=True, text=True)

@@ -16,7 +16,6 @@ from jaxfilm import mesh as meshmod
 from jaxfilm import render, stains
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-BUNNY = ROOT.parent / "shared" / "data" / "stanford-bunny.obj"
 VIEWS = {"plate": dict(elev=40, azim=-60), "curved_plate": dict(elev=30, azim=-30),
          "bunny": dict(elev=10, azim=-70)}
 
@@ -29,12 +28,7 @@ def main(argv=None):
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     films = [("plate", meshmod.scene("plate")), ("curved_plate", meshmod.scene("curved_plate"))]
-    if BUNNY.exists():
-        bunny = meshmod.remesh(meshmod.load(BUNNY), 10_000)
-        v = bunny.vertices.copy()
-        v[:, [1, 2]] = v[:, [2, 1]] * [1, 1]  # the scan's up axis is y; ours is z
-        v[:, 1] *= -1
-        films.append(("bunny", meshmod.prepare(v, bunny.faces, name="bunny")))
+    films.append(("bunny", meshmod.scene("bunny")))
     stages = [args.steps * 3 // 10, args.steps * 6 // 10, args.steps]
     for name, film in films:
         shots = {}

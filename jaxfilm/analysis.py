@@ -1,4 +1,4 @@
-"""Metrics of saved frames (DESIGN section 4), per-frame tables and plots, and export of frames
+"""Metrics of saved frames (docs/model.md, "Measures"), per-frame tables and plots, and export of frames
 (PLY/OBJ/GLB) and whole trajectories (XDMF sidecar for ParaView).
 
 Every metric takes a :class:`jaxfilm.trajectory.Frame` (from a trajectory, from an in-memory

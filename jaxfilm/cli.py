@@ -66,6 +66,7 @@ _RUN_DEFAULTS = {"steps": 1000, "seed": 0, "save_every": 50, "solver": "jacobi",
 
 
 def _run_command(args: argparse.Namespace) -> int:
+    n_threads = _threads(args.threads)  # before anything below can start JAX's runtime
     import json
 
     import numpy as np
@@ -86,7 +87,6 @@ def _run_command(args: argparse.Namespace) -> int:
             raise JaxfilmError(f"--resume takes the mesh, parameters and settings from "
                                f"{args.resume}; drop {', '.join(given)}")
         out = pathlib.Path(args.out) if args.out else pathlib.Path(args.resume).parent
-        n_threads = _threads(args.threads)
         print(f"jaxfilm run: resuming {args.resume} ({n_threads} CPU "
               f"thread{'s' if n_threads > 1 else ''})")
         result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet)
@@ -118,7 +118,6 @@ def _run_command(args: argparse.Namespace) -> int:
 
             stains = make_params()
         seed = args.seed
-        n_threads = _threads(args.threads)
         print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed "
               f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}, "
               f"{n_threads} CPU thread{'s' if n_threads > 1 else ''}")
@@ -276,11 +275,21 @@ def _write_final_mesh(result, path):
                     process=False).export(path)
 
 
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("jaxfilm")
+    except metadata.PackageNotFoundError:  # pragma: no cover - a source tree not installed
+        return "0+unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxfilm",
         description="Simulate how paint films on metal objects crack, peel, curl and flake.",
     )
+    parser.add_argument("--version", action="version", version=f"jaxfilm {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser(

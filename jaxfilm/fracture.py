@@ -1,4 +1,4 @@
-"""Static fracture of the film (DESIGN section 2): separation, tearing, flaking and the vertex
+"""Static fracture of the film (docs/model.md): separation, tearing, flaking and the vertex
 splits that let cracks open, applied between bend-simulation steps on padded arrays.
 
 Per step, at time ``t = step * dt``:
@@ -291,7 +291,7 @@ def separation_margin(forces: Forces, adhesion0, n_alive, t):
 
 
 def edge_load(model: FilmModel, torn, removed, faces, n_slots, t):
-    """Per edge: tearing load S_e and bond B_e at time t (DESIGN section 2).
+    """Per edge: tearing load S_e and bond B_e at time t (docs/model.md).
 
     torn: (E,) and removed: (F,) degrees in [0, 1]; faces: the current face corners (slots of
     ``n_slots``)."""
@@ -396,7 +396,7 @@ def _corner_groups(model, state):
 
 
 def _split(model, state):
-    """Give every extra corner group around a slot its own new slot (DESIGN: topology updates).
+    """Give every extra corner group around a slot its own new slot (docs/model.md, "Vertex splits").
 
     New slots are copied in chunks of :func:`_split_chunk`' capacity, so that a step's cost
     follows the copies it makes."""

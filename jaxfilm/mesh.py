@@ -39,7 +39,9 @@ __all__ = [
     "SCENE_NAMES",
 ]
 
-SCENE_NAMES = tuple(_scenes.SCENES)
+# Scenes shipped as files (package data, jaxfilm/data/): name -> (file, face count)
+_SCENE_FILES = {"bunny": ("bunny.ply", 9_745)}
+SCENE_NAMES = tuple(_scenes.SCENES) + tuple(_SCENE_FILES)
 _MAX_LISTED = 8
 
 
@@ -79,10 +81,16 @@ def _listed(items) -> str:
 
 
 def scene(name: str = "plate", **settings) -> Mesh:
-    """A built-in scene (``"plate"``, ``"curved_plate"``, ``"sphere"``, ...) as a :class:`Mesh`.
+    """A built-in scene (``"plate"``, ``"curved_plate"``, ``"sphere"``, ``"capped_pipe"``,
+    ``"bunny"``) as a :class:`Mesh`.
 
     Settings are the generator's keywords: ``n_faces``, ``size``/``radius``, ``seed``, ...
+    ``"bunny"`` is the Stanford Bunny shipped with the package (9,745 faces, z up, standing on
+    z = 0, about 0.15 units tall); ``n_faces`` other than that remeshes it (:func:`remesh`);
+    ``seed`` is accepted and unused (the shipped mesh is fixed).
     """
+    if name in _SCENE_FILES:
+        return _file_scene(name, **settings)
     if name not in _scenes.SCENES:
         raise SceneError(f"unknown scene {name!r}; built-in scenes are: {', '.join(SCENE_NAMES)}")
     try:
@@ -92,6 +100,24 @@ def scene(name: str = "plate", **settings) -> Mesh:
     except ValueError as exc:
         raise SceneError(f"scene {name!r}: {exc}") from None
     return reorder(Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), name=name))
+
+
+def _file_scene(name: str, n_faces: int | None = None, seed=None, **unknown) -> Mesh:
+    """A scene shipped as package data, remeshed to ``n_faces`` when that is not its own count."""
+    import importlib.resources
+
+    if unknown:
+        raise SceneError(f"scene {name!r}: unknown setting(s) {', '.join(sorted(unknown))}; "
+                         "accepted: n_faces, seed")
+    file, count = _SCENE_FILES[name]
+    with importlib.resources.as_file(importlib.resources.files("jaxfilm") / "data" / file) as p:
+        film = dataclasses.replace(load(p), name=name)
+    if n_faces is None or n_faces == count:
+        return film
+    try:
+        return dataclasses.replace(remesh(film, n_faces), name=f"{name} ({n_faces} faces)")
+    except MeshError as exc:
+        raise SceneError(f"scene {name!r}: {exc}") from None
 
 
 def reorder(mesh: Mesh) -> Mesh:

@@ -1,4 +1,4 @@
-"""Parameters of the film-ageing model (DESIGN section 2), with units and validated ranges.
+"""Parameters of the film-ageing model (docs/model.md), with units and validated ranges.
 
 Lengths are in units of the mesh's mean edge length, areas in units of its mean face area, so
 the same parameters mean the same thing at any mesh resolution. Time is ``step * dt``; rates

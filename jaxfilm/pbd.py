@@ -1,4 +1,4 @@
-"""Position-based bend simulation of the separated film (DESIGN section 2).
+"""Position-based bend simulation of the separated film (docs/model.md).
 
 Every constraint is indexed by a half-edge ``h`` of face ``f = h // 3``:
 

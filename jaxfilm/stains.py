@@ -103,7 +103,7 @@ def rust_step(x, faces, alive, torn_he, separated, rust, sp: StainParams, ell, d
 
 
 def dust_rate(x, faces, alive, sp: StainParams, ell):
-    """Per-vertex dust deposition rate: height, facing and crease factors (DESIGN section 2)."""
+    """Per-vertex dust deposition rate: height, facing and crease factors (docs/model.md)."""
     S = x.shape[0]
     p = x[faces]
     fn = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]) * alive[:, None]

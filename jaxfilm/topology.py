@@ -1,6 +1,6 @@
 """Half-edge topology of a triangle mesh on padded, fixed-size arrays.
 
-Notation (DESIGN section 2): half-edge ``h = 3 f + k`` runs from corner ``k`` to corner
+Notation (docs/model.md): half-edge ``h = 3 f + k`` runs from corner ``k`` to corner
 ``k + 1`` of face ``f``; ``twin[h]`` is the opposite half-edge or ``-1`` on a boundary; an edge is
 the pair ``{h, twin[h]}`` and is named by its canonical (smaller-index) half-edge; ``opp(h)`` is the
 corner of h's face that h does not touch.

@@ -6,7 +6,6 @@ are faster here than one worker on two threads, whose small operations pay for t
 (see :mod:`jaxfilm.threads`)."""
 
 import os
-import pathlib
 
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "")
 if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
@@ -18,17 +17,12 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"
-BUNNY = SHARED / "data" / "stanford-bunny.obj"
-
 import pytest
 
 
 @pytest.fixture(scope="session")
 def bunny_10k():
-    """The Stanford bunny remeshed to about 10,000 faces (about 3 s, once per session)."""
+    """The built-in bunny scene: the Stanford bunny remeshed to 9,745 faces (package data)."""
     from jaxfilm import mesh
 
-    if not BUNNY.exists():
-        pytest.fail(f"test data missing: {BUNNY}")
-    return mesh.remesh(mesh.load(BUNNY), 10_000)
+    return mesh.scene("bunny")

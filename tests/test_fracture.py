@@ -22,7 +22,7 @@ FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
 
 
 def check_invariants(model, state, original_area):
-    """Everything DESIGN asks of the padded topology after an update."""
+    """Everything docs/model.md asks of the padded topology after an update."""
     faces = np.asarray(state.faces)
     removed = np.asarray(state.removed)
     live = np.asarray(state.live)

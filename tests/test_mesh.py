@@ -203,3 +203,20 @@ def test_reorder_keeps_the_surface_and_brings_neighbours_close():
     e = meshmod.reorder(extra)
     assert e.n_vertices == extra.n_vertices and (e.vertices[-1] == 9.0).all()
     assert triangles(e) == triangles(m)
+
+
+def test_bunny_scene_is_package_data_and_remeshes_on_request():
+    import importlib.resources
+
+    data = importlib.resources.files("jaxfilm") / "data" / "bunny.ply"
+    assert data.is_file() and data.stat().st_size < 256 * 1024  # small package data
+    b = meshmod.scene("bunny")
+    assert (b.name, b.n_faces, b.repairs) == ("bunny", 9_745, ())
+    assert abs(b.vertices[:, 2].min()) < 1e-9 and b.vertices[:, 2].max() > 0.1  # z up, on z = 0
+    assert "bunny" in meshmod.SCENE_NAMES
+    small = meshmod.scene("bunny", n_faces=2_000, seed=3)
+    assert 1_800 <= small.n_faces <= 2_200 and meshmod.check(small).n_boundary_loops == 5
+    with pytest.raises(SceneError, match="unknown setting"):
+        meshmod.scene("bunny", radius=2.0)
+    with pytest.raises(SceneError, match="n_faces"):
+        meshmod.scene("bunny", n_faces=3)

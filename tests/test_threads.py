@@ -73,3 +73,31 @@ def test_cli_threads_option_errors_are_one_line(tmp_path, command):
         r = subprocess.run([sys.executable, "-m", "jaxfilm", *command, "--threads", value],
                            capture_output=True, text=True, cwd=tmp_path)
         assert r.returncode == 2 and expected in r.stderr and "Traceback" not in r.stderr
+
+
+_CLI_PROBE = """
+import os, sys
+os.sched_setaffinity(0, range(os.cpu_count()))  # undo a test runner's pinning
+import jaxfilm.simulate
+
+def probe(*args, **kwargs):  # stands in for the simulation: report the cores and stop
+    print("CORES", len(os.sched_getaffinity(0)))
+    raise SystemExit(0)
+
+sys.modules["jaxfilm.simulate"].simulate = probe
+from jaxfilm.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2,
+                    reason="needs CPU affinity and at least two cores to restrict")
+@pytest.mark.parametrize("options", [[], ["--stains"], ["--no-pbd"], ["--params", "p.toml"],
+                                     ["--stains", "--solver", "gauss_seidel"]])
+def test_cli_threads_apply_before_jax_starts_for_every_option(tmp_path, options):
+    (tmp_path / "p.toml").write_text("kappa = 0.5\n")
+    r = subprocess.run([sys.executable, "-c", _CLI_PROBE, "run", "--faces", "200", "--steps",
+                        "1", "--no-trajectory", "--quiet", "--threads", "1", *options],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "CORES 1" in r.stdout, r.stdout

@@ -48,8 +48,7 @@ def test_builtin_scenes(name):
     assert _loops(topo) == ref["n_loops"]
     chi = euler_characteristic(m.n_vertices, topo.n_edges, m.n_faces)
     assert chi == m.to_trimesh().euler_number
-    closed = ref["n_loops"] == 0
-    assert chi == (2 if closed else 1)
+    assert chi == 2 - ref["n_loops"]  # every built-in scene is a sphere with holes (genus 0)
 
 
 def test_remeshed_bunny(bunny_10k):

@@ -1,6 +1,6 @@
 """Peer benchmark: jaxfilm's averaged Jacobi bend step in plain, vectorised NumPy.
 
-Written from the constraint definitions (DESIGN section 2, Müller et al. 2007), not from
+Written from the constraint definitions (docs/model.md, Müller et al. 2007), not from
 ``jaxfilm.pbd``'s kernels, so that agreeing with ``jaxfilm.pbd.step`` (see :func:`check`) is a
 real cross-check and timing it is a fair "same algorithm, no JAX" baseline:
 

@@ -6,13 +6,12 @@ opposite vertices), a pinned patch (mass 0), 10 solver iterations, 1 substep.
 
 Install (own venv, keeps jaxfilm's environment clean)::
 
-    python -m venv /tmp/venv_pbd
-    /tmp/venv_pbd/bin/pip install pypbd numpy scipy trimesh gpytoolbox
+    PY=$(benchmarks/peers/setup_pypbd.sh)     # a venv under ~/.cache/jaxfilm/venv-pypbd
 
 Run::
 
-    /tmp/venv_pbd/bin/python benchmarks/peers/pypbd_bend.py            # bunny, ~10k faces
-    /tmp/venv_pbd/bin/python benchmarks/peers/pypbd_bend.py --sweep    # + iterations / threads / extras
+    $PY benchmarks/peers/pypbd_bend.py            # the bunny scene, 9,745 faces
+    $PY benchmarks/peers/pypbd_bend.py --sweep    # + iterations / threads / extras
 
 Notes on pypbd 2.2.x behaviour (checked against the installed binding):
 
@@ -48,7 +47,10 @@ import time
 
 import numpy as np
 
-BUNNY = "/work/shared/data/stanford-bunny.obj"
+# jaxfilm's built-in bunny scene (package data), z up
+BUNNY = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "jaxfilm", "data",
+                     "bunny.ply")
+BUNNY_FACES = 9_745
 
 
 # --------------------------------------------------------------------------- topology
@@ -224,7 +226,7 @@ def run_pypbd(
 
 
 # --------------------------------------------------------------------------- mesh
-def load_bunny(target_faces: int = 10_000, path: str = BUNNY, iters: int = 10):
+def load_bunny(target_faces: int = BUNNY_FACES, path: str = BUNNY, iters: int = 10):
     import gpytoolbox as gpy
     import trimesh
 
@@ -232,6 +234,8 @@ def load_bunny(target_faces: int = 10_000, path: str = BUNNY, iters: int = 10):
     V = np.asarray(m.vertices, dtype=np.float64)
     F = np.asarray(m.faces, dtype=np.int32)
     h = float(np.sqrt(4.0 * m.area / (np.sqrt(3.0) * target_faces)))
+    if target_faces == BUNNY_FACES:  # the shipped mesh as it is
+        return V, np.asarray(F, np.int64), h
     V2, F2 = gpy.remesh_botsch(V, F, i=iters, h=h)
     m2 = trimesh.Trimesh(V2, F2, process=True)
     parts = m2.split(only_watertight=False)
@@ -243,10 +247,11 @@ def load_bunny(target_faces: int = 10_000, path: str = BUNNY, iters: int = 10):
     return V2, F2, h
 
 
-def lowest_y_patch(V: np.ndarray, frac: float = 0.05) -> np.ndarray:
+def lowest_patch(V: np.ndarray, frac: float = 0.05) -> np.ndarray:
+    """The lowest ``frac`` of the vertices along z (the bunny scene's up axis)."""
     k = max(1, int(round(frac * len(V))))
     mask = np.zeros(len(V), dtype=bool)
-    mask[np.argsort(V[:, 1], kind="stable")[:k]] = True
+    mask[np.argsort(V[:, 2], kind="stable")[:k]] = True
     return mask
 
 
@@ -255,7 +260,7 @@ def _child(args_json: str) -> None:
     """Run one configuration in a fresh process (fresh OMP thread pool) and print JSON."""
     a = json.loads(args_json)
     V, F, _ = load_bunny(a["faces"])
-    pin = lowest_y_patch(V)
+    pin = lowest_patch(V)
     rng = np.random.default_rng(0)
     mean_edge = _mean_edge(V, F)
     D = rng.normal(scale=a["disp"] * mean_edge, size=V.shape) if a["disp"] > 0 else None
@@ -288,7 +293,7 @@ def _spawn(cfg: dict, threads: int | None) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--faces", type=int, default=10_000)
+    ap.add_argument("--faces", type=int, default=BUNNY_FACES)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--iterations", type=int, default=10)
@@ -311,9 +316,9 @@ def main() -> None:
 
     V, F, h = load_bunny(args.faces)
     edges, hinges = edge_topology(F)
-    pin = lowest_y_patch(V)
+    pin = lowest_patch(V)
     print(f"pypbd {version('pypbd')}; bunny remeshed with h={h:.5g}: {len(F)} faces, {len(V)} vertices,"
-          f" {len(edges)} edges, {len(hinges)} interior edges, {pin.sum()} pinned (lowest 5% y);"
+          f" {len(edges)} edges, {len(hinges)} interior edges, {pin.sum()} pinned (lowest 5% z);"
           f" cores={os.cpu_count()}; gravity {'on (dt=0.005)' if args.gravity else 'off (dt=1e-7)'};"
           f" initial displacement {args.disp} x mean edge (free vertices); {args.steps} timed steps after"
           f" {args.warmup} warm-up, best median of {args.repeat} runs")
