@@ -33,7 +33,6 @@ from jaxfilm import pbd  # noqa: E402
 from jaxfilm.topology import build_topology  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-BUNNY = ROOT.parent / "shared" / "data" / "stanford-bunny.obj"
 
 
 def scenario(m: meshmod.Mesh, pinned: np.ndarray, seed: int = 0):
@@ -75,10 +74,8 @@ def run(quick: bool):
     scenes = []
     plate = meshmod.scene("plate")
     scenes.append(("plate", plate, plate.vertices[:, 0] < 0.1))
-    if BUNNY.exists():
-        bunny = meshmod.remesh(meshmod.load(BUNNY), 10_000)
-        y = bunny.vertices[:, 1]
-        scenes.append(("bunny", bunny, y < np.quantile(y, 0.05)))
+    bunny = meshmod.scene("bunny")
+    scenes.append(("bunny", bunny, _common.bunny_pinned(bunny)))
     iterations = [1, 2, 5, 10, 20, 50] if not quick else [1, 10]
     rows = []
     for name, m, pinned in scenes:
@@ -185,8 +182,12 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     out.with_suffix(".json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
-    pareto(rows, out.with_name(out.stem + "_pareto.png"))
-    print(f"\nwrote {out} and {out.stem}_pareto.png")
+    # the full run's plot is shown on docs/benchmarks.md; other runs keep it beside --out
+    default_out = ROOT / "benchmarks" / "results" / "pbd.md"
+    png = (ROOT / "docs" / "images" / "pbd_pareto.png" if out.resolve() == default_out.resolve()
+           else out.with_name(out.stem + "_pareto.png"))
+    pareto(rows, png)
+    print(f"\nwrote {out} and {png}")
 
 
 if __name__ == "__main__":

@@ -1,13 +1,14 @@
 """Every benchmark, one command: runs each script in a fresh process (they set their own JAX
 options, and peak memory must not carry over), writes its table under the results folder, and
-rewrites the README's result blocks from those files, so every number in the README comes
-from this run.
+rewrites the result blocks of the documentation's benchmarks page (docs/benchmarks.md) from
+those files, so every number there comes from this run.
 
     python benchmarks/run_all.py                  # everything, full sizes (about 35 minutes)
     python benchmarks/run_all.py --only table1 dt # some of them
-    python benchmarks/run_all.py --quick          # small sizes into /tmp, README untouched
+    python benchmarks/run_all.py --quick          # small sizes into /tmp, docs untouched
+    python benchmarks/run_all.py --no-docs        # full sizes, docs untouched
 
-The README blocks are delimited by ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->``.
+The blocks are delimited by ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->``.
 """
 
 from __future__ import annotations
@@ -39,9 +40,14 @@ BENCHMARKS = {
 }
 
 
-def readme_block(name: str, text: str) -> str:
-    """What the README shows of a result file: its body under a smaller heading; for the long
-    bend table only the bunny float32 rows (the whole table and the Pareto plot are linked)."""
+# the page whose result blocks a full run rewrites
+DOCS_PAGE = ROOT / "docs" / "benchmarks.md"
+
+
+def docs_block(name: str, text: str) -> str:
+    """What the benchmarks page shows of a result file: its body under a smaller heading; for
+    the long bend table only the bunny float32 rows (the whole table is named, the Pareto plot
+    that bench_pbd.py writes to docs/images is shown)."""
     lines = text.strip().splitlines()
     title = lines[0].lstrip("# ").strip() if lines and lines[0].startswith("#") else name
     body = [re.sub(r"^#+ ", "#### ", line) for line in lines[1:]]
@@ -50,23 +56,24 @@ def readme_block(name: str, text: str) -> str:
                 or line.startswith(("| mesh", "|---")) or ("| bunny |" in line
                                                           and "| float32 |" in line)]
         body.append("\nAll rows: `benchmarks/results/pbd.md`; Pareto plot: "
-                    "![](benchmarks/results/pbd_pareto.png)")
+                    "![Pareto plot of the bend solvers](images/pbd_pareto.png)")
     return f"### {title}\n" + "\n".join(body).rstrip() + "\n"
 
 
-def update_readme(readme: pathlib.Path, results: pathlib.Path, names) -> list[str]:
-    """Replace the README blocks of ``names`` by their result files; returns the names done."""
-    text = readme.read_text()
+def update_docs(page: pathlib.Path, results: pathlib.Path, names) -> list[str]:
+    """Replace the blocks of ``names`` on ``page`` by their result files; returns the names
+    done."""
+    text = page.read_text()
     done = []
     for name in names:
         path = results / BENCHMARKS[name][1]
         pattern = re.compile(rf"(<!-- results:{name} -->\n).*?(<!-- /results:{name} -->)",
                              re.S)
         if path.exists() and pattern.search(text):
-            block = readme_block(name, path.read_text())
+            block = docs_block(name, path.read_text())
             text = pattern.sub(lambda m: m.group(1) + block + m.group(2), text)
             done.append(name)
-    readme.write_text(text)
+    page.write_text(text)
     return done
 
 
@@ -77,7 +84,8 @@ def main(argv=None):
                     help="small sizes, results into --results (default /tmp/jaxfilm-bench)")
     ap.add_argument("--results", help="folder for the result files (default "
                     "benchmarks/results, or /tmp/jaxfilm-bench with --quick)")
-    ap.add_argument("--no-readme", action="store_true", help="leave README.md as it is")
+    ap.add_argument("--no-docs", "--no-readme", dest="no_docs", action="store_true",
+                    help="leave docs/benchmarks.md as it is (--no-readme: the old name)")
     args = ap.parse_args(argv)
     results = pathlib.Path(args.results or ("/tmp/jaxfilm-bench" if args.quick else RESULTS))
     results.mkdir(parents=True, exist_ok=True)
@@ -95,10 +103,10 @@ def main(argv=None):
     text = (f"# Benchmark run\n\nMachine: {machine_line()}.\n\n"
             + markdown_table(["benchmark", "script", "wall s", "status", "results"], rows) + "\n")
     (results / "summary.md").write_text(text)
-    if not (args.quick or args.no_readme):
+    if not (args.quick or args.no_docs):
         ok = [r[0] for r in rows if r[3] == "ok"]
-        print("README blocks updated:", ", ".join(update_readme(ROOT / "README.md", results, ok))
-              or "none")
+        print(f"{DOCS_PAGE.relative_to(ROOT)} blocks updated:",
+              ", ".join(update_docs(DOCS_PAGE, results, ok)) or "none")
     print(text)
     return 0 if all(r[3] == "ok" for r in rows) else 1
 

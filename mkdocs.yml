@@ -1,0 +1,96 @@
+# The documentation site: `mkdocs serve` (live preview) or `mkdocs build` (into build/site/).
+# Needs the docs extra: pip install -e '.[docs]' (also part of '.[test]').
+site_name: jaxfilm
+site_description: Differentiable JAX simulation of ageing paint films on triangle meshes.
+docs_dir: docs
+site_dir: build/site   # build/ is ignored by git
+strict: true
+# every broken link or anchor is a warning, so `mkdocs build --strict` (tests/test_docs.py)
+# fails on it
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+  palette:
+    primary: blue grey
+
+# the hooks live in docs/_hooks and are not pages
+exclude_docs: |
+  _hooks/
+hooks:
+  - docs/_hooks/jaxfilm_docs.py
+watch:
+  - jaxfilm
+  - notebooks
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+
+plugins:
+  - search
+  - mkdocs-jupyter:
+      include: ["*.ipynb"]
+      ignore: ["*.md", "*.py"]
+      execute: false
+      cache: false
+      include_source: true
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            extensions:
+              - docs/_hooks/griffe_docstrings.py:RstToMarkdown
+            docstring_style: sphinx
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 1
+            merge_init_into_class: true
+            show_signature_annotations: false
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - The model: model.md
+  - Command line: cli.md
+  - Notebooks:
+      - Overview: notebooks/README.md
+      - Quickstart: notebooks/quickstart.ipynb
+      - Fitting a look: notebooks/fitting.ipynb
+      - Analysing a trajectory: notebooks/trajectory.ipynb
+  - Benchmarks: benchmarks.md
+  - API reference:
+      - jaxfilm: api/jaxfilm.md
+      - jaxfilm.mesh: api/mesh.md
+      - jaxfilm.scenes: api/scenes.md
+      - jaxfilm.topology: api/topology.md
+      - jaxfilm.params: api/params.md
+      - jaxfilm.simulate: api/simulate.md
+      - jaxfilm.fracture: api/fracture.md
+      - jaxfilm.pbd: api/pbd.md
+      - jaxfilm.stains: api/stains.md
+      - jaxfilm.noise: api/noise.md
+      - jaxfilm.trajectory: api/trajectory.md
+      - jaxfilm.reader: api/reader.md
+      - jaxfilm.analysis: api/analysis.md
+      - jaxfilm.render: api/render.md
+      - jaxfilm.relaxed: api/relaxed.md
+      - jaxfilm.fit: api/fit.md
+      - jaxfilm.threads: api/threads.md
+      - jaxfilm.errors: api/errors.md
