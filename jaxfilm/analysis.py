@@ -168,6 +168,42 @@ def junctions(frame: Frame, reach: int = 2, t_angle: float = 150.0) -> Junctions
                      verts, gap_arr)
 
 
+def median_piece(frame: Frame) -> float:
+    """Area-weighted median piece size in faces: half the remaining film lies in pieces of at
+    least this many faces (0 when nothing is left)."""
+    fr = fragments(frame)
+    if not fr.count:
+        return 0.0
+    order = np.argsort(fr.faces, kind="stable")
+    cum = np.cumsum(fr.area[order])
+    return float(fr.faces[order][np.searchsorted(cum, 0.5 * cum[-1])])
+
+
+def dangling_ends(frame: Frame) -> int:
+    """Crack tips that end in the film: vertices with one torn edge beside remaining film that
+    touch neither the boundary nor a flaked face (a crack that runs into a boundary or a hole
+    is not dangling)."""
+    g = frame.geometry
+    ef = np.maximum(g.edge_faces, 0)
+    gone = frame.removed[ef[:, 0]] | (frame.removed[ef[:, 1]] & g.interior)
+    torn = frame.torn & g.interior & ~(frame.removed[ef[:, 0]] & frame.removed[ef[:, 1]])
+    V = g.vertices.shape[0]
+    deg = np.bincount(g.edges[torn].ravel(), minlength=V)
+    free = np.bincount(g.edges[~g.interior | gone].ravel(), minlength=V)
+    return int(((deg == 1) & (free == 0)).sum())
+
+
+def torn_beside_flakes(frame: Frame) -> float:
+    """Fraction of the torn interior edges that border a flaked face (0 with no torn edge)."""
+    g = frame.geometry
+    ef = np.maximum(g.edge_faces, 0)
+    torn = frame.torn & g.interior
+    if not torn.any():
+        return 0.0
+    beside = frame.removed[ef[:, 0]] | frame.removed[ef[:, 1]]
+    return float((torn & beside).sum() / torn.sum())
+
+
 def peel_height(frame: Frame) -> np.ndarray:
     """(L,) height of each live slot above its substrate point, along the substrate normal
     (0 for attached film; world units)."""

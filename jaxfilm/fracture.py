@@ -4,8 +4,11 @@ splits that let cracks open, applied between bend-simulation steps on padded arr
 Per step, at time ``t = step * dt``:
 
 * separation: a vertex separates once ``L(t) * (alive faces around it) > A_v(t)``;
+* stress (shear-lag law): the film's in-plane stress field relaxes a few Jacobi sweeps
+  (:mod:`jaxfilm.stress`), warm-started from the last step;
 * tearing (``cascade_iterations`` rounds): an interior edge with both ends separated tears when
-  ``S_e = (T_f1 + T_f2) (1 + kappa tip_e) > B_e``;
+  its load exceeds its bond: the shear-lag law of :mod:`jaxfilm.tearing` (normal stress from
+  the field, tips, joining), or the paper-literal ``S_e = (T_f1 + T_f2) (1 + kappa tip_e)``;
 * flaking: a face whose three edges are torn or boundary falls off; optionally a whole
   separated fragment cut loose by cracks (``region_flaking``);
 * splits: every vertex whose corners fall into several groups (joined through untorn edges)
@@ -24,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import noise, pbd, stains as stainmod
+from . import noise, pbd, stains as stainmod, stress as stressmod, tearing as tearlaw
 from .params import Params
 from .topology import Topology, build_topology, next_half_edge, prev_half_edge
 
@@ -54,6 +57,10 @@ class Forces:
     kappa: Any
     rho: Any
     dt: Any
+    relief_length: Any = 1.0
+    tension_max: Any = 0.0
+    bond_floor: Any = 0.0
+    join_bond: Any = 1.0
 
 
 @jax.tree_util.register_dataclass
@@ -71,7 +78,11 @@ class FilmModel:
     forces: :class:`Forces`.
     bend: :class:`jaxfilm.pbd.BendModel` (its rest arrays are taken from the state).
     stains: :class:`jaxfilm.stains.StainParams`, or None when the run has no stains.
-    cascade_iterations, region_flaking, with_pbd: static settings.
+    stress: :class:`jaxfilm.stress.StressModel` (shear-lag law), else None.
+    edge_v: (2, E) int32 mesh vertices at the ends of each edge.
+    bond_scale: (E,) bond scatter of each edge (1 under the paper law).
+    cascade_iterations, region_flaking, with_pbd, tearing, stress_sweeps, round_sweeps,
+    n_mesh_vertices: static settings.
     """
 
     twin0: Any
@@ -86,9 +97,16 @@ class FilmModel:
     forces: Forces
     bend: pbd.BendModel
     stains: Any = None
+    stress: Any = None
+    edge_v: Any = None
+    bond_scale: Any = None
     cascade_iterations: int = _static(default=1)
     region_flaking: bool = _static(default=False)
     with_pbd: bool = _static(default=True)
+    tearing: str = _static(default="shear_lag")
+    stress_sweeps: int = _static(default=2)
+    round_sweeps: int = _static(default=1)
+    n_mesh_vertices: int = _static(default=0)
 
 
 @jax.tree_util.register_dataclass
@@ -109,6 +127,8 @@ class FilmState:
     t_separated: (S,), t_torn: (E,), t_removed: (F,) int32 step it happened, -1 never.
     overflow: () bool the split budget ran out (results after it are invalid).
     rust, dust: (S,) stain amounts, or None when the run has no stains.
+    stress: (F, 3) in-plane stress (xx, yy, xy) of each face in its tangent frame, in units of
+      the far-field stress (shear-lag law; None under the paper law).
     """
 
     step: Any
@@ -130,6 +150,7 @@ class FilmState:
     overflow: Any
     rust: Any = None
     dust: Any = None
+    stress: Any = None
 
     @property
     def n_slots(self) -> int:
@@ -164,16 +185,18 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
     V = topo.n_verts
     twin0 = np.asarray(topo.twin)
     interior = ~np.asarray(topo.edge_boundary)
-    rng = np.random.default_rng([seed, 0])
-    defect = (rng.random(E) < params.defect_rate) & interior
+    defect, bond_scale = tearlaw.seed_fields(vertices, topo.faces, topo.he_edge, topo.edge_he,
+                                             interior, params, seed)
     bend, bstate = pbd.make_bend(topo, vertices, phi0=params.phi0,
                                  stiffness_length=params.stiffness_length,
                                  stiffness_bend=params.stiffness_bend, settings=settings,
                                  free=np.zeros(V, bool), dt=params.dt, dtype=dtype)
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
-    forces = Forces(**{k: f(getattr(params, k)) for k in (
-        "lift", "lift_rate", "adhesion_decay", "tension", "tension_growth", "bond",
-        "bond_decay", "defect_bond", "kappa", "rho", "dt")})
+    forces = Forces(**{k: f(getattr(params, k)) for k in FORCE_NAMES})
+    shear_lag = params.tearing == "shear_lag"
+    faces0 = np.asarray(topo.faces)[:F]
+    he = np.asarray(topo.edge_he)
+    edge_v = np.asarray(topo.edges).T
     model = FilmModel(
         twin0=jnp.asarray(twin0, jnp.int32), he_edge=jnp.asarray(topo.he_edge),
         edge_he=jnp.asarray(topo.edge_he), interior=jnp.asarray(interior),
@@ -182,8 +205,12 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         face_area=f(np.asarray(topo.rest_face_area) / topo.mean_face_area),
         edge_length_world=f(topo.rest_edge_length), face_area_world=f(topo.rest_face_area),
         forces=forces, bend=bend, stains=stains,
+        stress=stressmod.make(vertices, faces0, twin0, dtype) if shear_lag else None,
+        edge_v=jnp.asarray(edge_v, jnp.int32), bond_scale=f(bond_scale),
         cascade_iterations=int(params.cascade_iterations),
-        region_flaking=bool(params.region_flaking), with_pbd=with_pbd)
+        region_flaking=bool(params.region_flaking), with_pbd=with_pbd,
+        tearing=params.tearing, stress_sweeps=int(params.stress_sweeps),
+        round_sweeps=int(params.stress_round_sweeps), n_mesh_vertices=int(V))
     a0 = np.zeros(S)
     a0[:V] = adhesion_field(vertices, params, seed)
     vertex = np.full(S, -1, np.int32)
@@ -197,8 +224,36 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         t_separated=jnp.full(S, NEVER, jnp.int32), t_torn=jnp.full(E, NEVER, jnp.int32),
         t_removed=jnp.full(F, NEVER, jnp.int32), overflow=jnp.asarray(False),
         rust=None if stains is None else jnp.zeros(S, dtype),
-        dust=None if stains is None else jnp.zeros(S, dtype))
+        dust=None if stains is None else jnp.zeros(S, dtype),
+        stress=settle_stress(model, stressmod.identity(F, dtype)) if shear_lag else None)
     return model, state
+
+
+FORCE_NAMES = ("lift", "lift_rate", "adhesion_decay", "tension", "tension_growth", "bond",
+               "bond_decay", "defect_bond", "kappa", "rho", "dt", "relief_length",
+               "tension_max", "bond_floor", "join_bond")
+
+
+@jax.jit
+def settle_stress(model: FilmModel, stress, torn=None, removed=None, tolerance=1e-5,
+                  max_sweeps=20_000):
+    """The stress field relaxed until a sweep changes it by less than ``tolerance`` (the
+    intact film's field, with the relief along its boundary, at the start of a run)."""
+    E, F = model.edge_he.shape[0], stress.shape[0]
+    dt = stress.dtype
+    torn = jnp.zeros(E, dt) if torn is None else torn.astype(dt)
+    removed = jnp.zeros(F, dt) if removed is None else removed.astype(dt)
+    free = tearlaw.free_half_edges(model, torn, removed)
+    relief = tearlaw.relief_edges(model)
+
+    def body(c):
+        s, _, n = c
+        new = stressmod.relax(model.stress, s, free, relief, 16)
+        return new, jnp.abs(new - s).max(), n + 16
+
+    s, _, _ = jax.lax.while_loop(lambda c: (c[1] > tolerance) & (c[2] < max_sweeps), body,
+                                 (stress, jnp.asarray(jnp.inf, dt), 0))
+    return s
 
 
 # FilmState's per-slot fields and what an unused slot holds in each
@@ -326,16 +381,36 @@ def _separate(model, state, t):
                                t_separated=jnp.where(new, state.step, state.t_separated))
 
 
+def _relieve(model, state, sweeps):
+    """``sweeps`` Jacobi sweeps of the stress field with the current cracks and flakes."""
+    if model.stress is None or sweeps <= 0:
+        return state
+    dt = state.x.dtype
+    free = tearlaw.free_half_edges(model, state.torn.astype(dt), state.removed.astype(dt))
+    return dataclasses.replace(state, stress=stressmod.relax(
+        model.stress, state.stress, free, tearlaw.relief_edges(model), sweeps))
+
+
 def _tear(model, state, t):
     dt = state.x.dtype
-    for _ in range(model.cascade_iterations):
-        load, bond, (o, tt) = edge_load(model, state.torn.astype(dt), state.removed.astype(dt),
-                                        state.faces, state.n_slots, t)
+
+    def round_(_, state):
+        if model.stress is None:
+            load, bond, (o, tt) = edge_load(model, state.torn.astype(dt),
+                                            state.removed.astype(dt), state.faces,
+                                            state.n_slots, t)
+        else:
+            load, bond, (o, tt) = tearlaw.load(model, state.stress, state.torn.astype(dt),
+                                               state.removed.astype(dt), state.faces, t)
         both = state.separated[o] & state.separated[tt]
         new = model.interior & ~state.torn & both & (load > bond)
+        if model.stress is not None:
+            new = new & (tearlaw.lead(model, jnp.where(new, load - bond, -jnp.inf)) > 0)
         state = dataclasses.replace(state, torn=state.torn | new,
                                     t_torn=jnp.where(new, state.step, state.t_torn))
-    return state
+        return _relieve(model, state, model.round_sweeps)
+
+    return jax.lax.fori_loop(0, model.cascade_iterations, round_, state)
 
 
 def _fragments(model, state):
@@ -459,6 +534,7 @@ def step(model: FilmModel, state: FilmState) -> FilmState:
     t = state.step.astype(state.x.dtype) * model.forces.dt
     torn_before = state.torn
     state = _separate(model, state, t)
+    state = _relieve(model, state, model.stress_sweeps)
     state = _tear(model, state, t)
     state = _flake(model, state)
     state = jax.lax.cond(jnp.any(state.torn != torn_before), _split, lambda m, s: s,

@@ -30,7 +30,7 @@ class Params:
 
     # adhesion A_v(t) = adhesion * (1 + noise_amplitude * N(x_v)) - adhesion_decay * t
     adhesion: float = _p(1.0, 0.0, 1e6, "mean adhesion a0 (force)", lo_open=True)
-    adhesion_decay: float = _p(0.0025, 0.0, 1e3, "adhesion loss r_A per unit time")
+    adhesion_decay: float = _p(0.0005, 0.0, 1e3, "adhesion loss r_A per unit time")
     noise_amplitude: float = _p(1.5, 0.0, 100.0, "relative adhesion variation a_amp")
     noise_size: float = _p(1 / 3, 0.0, 1e3, "noise feature size, fraction of the mesh extent",
                            lo_open=True)
@@ -40,18 +40,45 @@ class Params:
     # lift per face around a vertex: L(t) = lift + lift_rate * t
     lift: float = _p(0.15, 0.0, 1e6, "lift L per half-edge on its opposite vertex (force)")
     lift_rate: float = _p(0.0, -1e3, 1e3, "lift growth r_L per unit time")
-    # face tension T_f(t) = (tension + tension_growth * t) * area_f / mean area * relief_f
-    tension: float = _p(0.3, 0.0, 1e6, "tension tau0 per mean face area")
-    tension_growth: float = _p(0.0011, 0.0, 1e3, "tension growth r_T per unit time")
-    # edge bond B_e(t) = max(0, bond - bond_decay * t) * 2 * len_e / mean edge length
-    bond: float = _p(1.0, 0.0, 1e6, "bond strength beta0 per mean edge length")
-    bond_decay: float = _p(0.0003, 0.0, 1e3, "bond loss r_B per unit time")
-    defect_rate: float = _p(0.01, 0.0, 1.0, "fraction of edges that are material defects")
+    # tearing law: "shear_lag" (default) or "paper" (the paper-literal law, docs/model.md)
+    tearing: str = dataclasses.field(default="shear_lag", metadata={
+        "doc": "tearing law: shear_lag (stress field) or paper (paper-literal, v1)",
+        "kind": str, "choices": ("shear_lag", "paper")})
+    # shear lag: far-field stress sigma_inf(t) from `tension` at rate `tension_growth` up to
+    # `tension_max`; bond B(t) from `bond` at rate `bond_decay` down to `bond_floor`
+    # paper: face tension T_f(t) = (tension + tension_growth * t) * area_f / mean area *
+    # relief_f, edge bond B_e(t) = max(0, bond - bond_decay * t) * 2 * len_e / mean edge length
+    tension: float = _p(0.3, 0.0, 1e6, "initial tension (shear lag: far-field stress; paper: "
+                        "tau0 per mean face area)")
+    tension_growth: float = _p(0.003, 0.0, 1e3, "tension growth r_T per unit time (shear "
+                               "lag: initial rate)")
+    tension_max: float = _p(1.5, 0.0, 1e6, "shear lag: ceiling of the far-field stress")
+    bond: float = _p(1.0, 0.0, 1e6, "bond strength beta0 (paper: per mean edge length)")
+    bond_decay: float = _p(0.0003, 0.0, 1e3, "bond loss r_B per unit time (shear lag: initial "
+                           "rate)")
+    bond_floor: float = _p(0.9, 0.0, 1e6, "shear lag: the bond strength it decays to")
+    relief_length: float = _p(0.07, 0.0, 10.0, "shear lag: shear-lag length l, a fraction of "
+                              "the mesh's largest extent (sets the crack spacing)",
+                              lo_open=True)
+    bond_scatter: float = _p(0.1, 0.0, 10.0, "shear lag: relative bond variation (noise)")
+    bond_noise_size: float = _p(0.05, 0.0, 1e3, "shear lag: bond noise feature size, fraction "
+                                "of the mesh extent", lo_open=True)
+    defect_density: float = _p(10.0, 0.0, 1e6, "shear lag: material defects per unit area "
+                               "(area in units of the mesh extent squared)")
+    join_bond: float = _p(0.5, 0.0, 1.0, "shear lag: bond factor of the last ligament between "
+                          "a crack tip and another crack")
+    stress_sweeps: int = _p(4, 0, 1000, "shear lag: stress relaxation sweeps per step",
+                            kind=int)
+    stress_round_sweeps: int = _p(2, 0, 1000, "shear lag: stress sweeps after each tearing "
+                                  "round", kind=int)
+    defect_rate: float = _p(0.01, 0.0, 1.0, "paper: fraction of edges that are material "
+                            "defects")
     defect_bond: float = _p(0.05, 0.0, 1e6, "bond strength of a defect edge")
-    kappa: float = _p(0.8, 0.0, 100.0, "stress concentration at crack tips")
-    rho: float = _p(1.0, 0.0, 3.0, "tension relief per torn half-edge of a face (x 1/3)")
+    kappa: float = _p(2.0, 0.0, 100.0, "stress concentration at crack tips")
+    rho: float = _p(1.0, 0.0, 3.0, "paper: tension relief per torn half-edge of a face "
+                    "(x 1/3)")
     cascade_iterations: int = _p(1, 1, 1000, "tearing rounds per step", kind=int)
-    region_flaking: bool = dataclasses.field(default=False, metadata={
+    region_flaking: bool = dataclasses.field(default=True, metadata={
         "doc": "remove whole separated fragments cut loose by cracks", "kind": bool})
     # bend simulation
     phi0: float = _p(0.8 * math.pi, 0.0, 2 * math.pi, "target dihedral angle (rad); < pi "
@@ -68,6 +95,11 @@ class Params:
                 if not isinstance(v, bool):
                     raise ParameterError(f"{f.name} must be true or false, got {v!r}")
                 continue
+            if kind is str:
+                if v not in f.metadata["choices"]:
+                    raise ParameterError(f"{f.name} must be one of "
+                                         f"{', '.join(f.metadata['choices'])}, got {v!r}")
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ParameterError(f"{f.name} must be a number, got {v!r}")
             if kind is int and int(v) != v:
@@ -79,6 +111,14 @@ class Params:
                 lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
                 raise ParameterError(
                     f"{f.name} = {v!r} is out of range {lb}{lo}, {hi}{rb}: {f.metadata['doc']}")
+
+    @classmethod
+    def paper_literal(cls, **changes) -> "Params":
+        """The paper-literal (v1) model with its original defaults: the tearing law of the
+        source paper, per-face flaking only (for comparison with the shear-lag default)."""
+        return cls(tearing="paper", adhesion_decay=0.0025, tension=0.3, tension_growth=0.0011,
+                   bond=1.0, bond_decay=0.0003, kappa=0.8, defect_bond=0.05,
+                   region_flaking=False).replace(**changes)
 
     def replace(self, **changes) -> "Params":
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
@@ -110,6 +150,8 @@ class Params:
         rows = []
         for f in dataclasses.fields(cls):
             rng = f.metadata.get("range")
-            r = "true/false" if rng is None else f"{rng[0]} .. {rng[1]}"
+            r = ("true/false" if f.metadata["kind"] is bool else
+                 " | ".join(f.metadata["choices"]) if f.metadata["kind"] is str else
+                 f"{rng[0]} .. {rng[1]}")
             rows.append(f"{f.name:20s} {str(f.default):>22s}  {r:>18s}  {f.metadata['doc']}")
         return "\n".join(rows)

@@ -133,3 +133,24 @@ def strip(n_quads=8, w=0.5, width=1.0):
     target = f[:, [1, 2, 0]].reshape(-1)
     rung = (origin % n) == (target % n)
     return v, f, rung
+
+
+def cut_plate(n_faces: int = 3000, seed: int = 0):
+    """Two square plates ``[0, 0.5]^2`` side by side: a ``1 x 0.5`` random triangulation whose
+    edges include the straight line ``x = 0.5`` (the shared side, where both squares put the
+    same boundary points). Returns the mesh and (H,) bool the half-edges on that line."""
+    import numpy as np
+
+    from jaxfilm import mesh as meshmod
+    from jaxfilm.topology import build_topology
+
+    left = meshmod.scene("plate", n_faces=n_faces // 2, size=0.5, seed=seed)
+    right = meshmod.scene("plate", n_faces=n_faces // 2, size=0.5, seed=seed + 1)
+    v = np.vstack([left.vertices, right.vertices + [0.5, 0.0, 0.0]])
+    f = np.vstack([left.faces, right.faces + left.n_vertices])
+    m = meshmod.prepare(v, f, name="cut plate")
+    twin = np.asarray(build_topology(m.vertices, m.faces, split_budget=0).twin)
+    a = m.vertices[m.faces.reshape(-1), 0]
+    b = m.vertices[m.faces[:, [1, 2, 0]].reshape(-1), 0]
+    on_line = (twin >= 0) & (np.abs(a - 0.5) < 1e-9) & (np.abs(b - 0.5) < 1e-9)
+    return m, on_line

@@ -1,0 +1,216 @@
+"""In-plane film stress on the face graph: the shear-lag field that sets the crack spacing.
+
+A brittle film on a compliant bond is a membrane on a shear foundation: its in-plane stress
+obeys ``(1 - l^2 lap) sigma = sigma_inf`` with traction-free crack faces, where the shear-lag
+length ``l`` is a physical length (it grows with the film's thickness). Beside one straight crack
+the normal stress recovers as ``sigma_inf (1 - exp(-d / l))``, so a new crack can only open far
+enough from the others, and the cell size follows ``l``, not the mesh (docs/model.md).
+
+Discretisation: one symmetric tensor per face, components ``(xx, yy, xy)`` in the face's own
+tangent frame (``e1`` along its first edge, ``e2 = n x e1``), in units of the far-field stress
+(the far field is isotropic and uniform, so the field is ``sigma_inf(t)`` times the solution for
+``sigma_inf = 1``, which changes only when cracks do). A Jacobi sweep is the finite-volume
+update
+
+    sigma_f <- (A_f I + sum_h w_h G_h) / (A_f + sum_h w_h),     w_h = l^2 L_h / d_h
+
+over the face's three half-edges h (L_h edge length, d_h distance between the centroids across
+it), where ``G_h`` is the neighbour's tensor carried into f's frame (rotation about the hinge)
+for an intact edge, and the reflection of ``sigma_f`` about the edge (normal and shear
+components negated) for a free one: torn, on the boundary or beside a flaked face. Free degrees
+in [0, 1] mix the two, so the relaxed model uses the same sweep. The update is a contraction
+(each ``G_h`` is an isometry and ``A_f > 0``), so sweeps never blow up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["StressModel", "make", "identity", "sweep", "relax", "residual", "normal_stress",
+           "world", "spectral_bound"]
+
+_TINY = 1e-12
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class StressModel:
+    """What the stress field holds fixed for a mesh. Per half-edge arrays are (3, F), entry
+    ``[k, f]`` for half-edge ``3 f + k`` (so that the sums over a face's edges are sums of
+    contiguous rows).
+
+    neighbour: (3, F) int32 face across each half-edge in the intact mesh (its own face on the
+      boundary).
+    turn: (2, 3, F) ``cos, sin`` of twice the angle that turns the neighbour's frame onto the
+      face's across the hinge.
+    edge: (2, 3, F) ``cos, sin`` of twice the angle of the edge's in-plane normal in the face's
+      frame.
+    coupling: (3, F) ``L_h / d_h``, edge length over the distance between the centroids across
+      it along the edge normal (on the boundary: to the face's mirror image in the edge).
+    area: (F,) face area in mean edge lengths squared.
+    boundary: (3, F) bool the half-edge has no twin.
+    extent_edges: () the mesh's largest extent in mean edge lengths (``relief_length`` is a
+      fraction of it).
+    frame: (F, 2, 3) each face's tangent frame ``e1, e2`` in world coordinates.
+    """
+
+    neighbour: Any
+    turn: Any
+    edge: Any
+    coupling: Any
+    area: Any
+    boundary: Any
+    extent_edges: Any
+    frame: Any
+
+
+def make(vertices, faces, twin, dtype=jnp.float32) -> StressModel:
+    """Frames, hinge turns, edge normals and couplings of a mesh (host side, NumPy).
+
+    vertices: (V, 3) rest positions; faces: (F, 3); twin: (H,) intact twin, -1 on the boundary.
+    Degenerate faces get an arbitrary frame and a tiny positive area; nothing is NaN."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    twin = np.asarray(twin, np.int64)
+    F, H = len(f), 3 * len(f)
+    p = v[f]                                                         # (F, 3, 3)
+    d = np.roll(p, -1, axis=1) - p                                   # (F, 3, 3) edge k: k->k+1
+    length = np.linalg.norm(d, axis=2).reshape(H)
+    ell = float(length.mean()) or 1.0
+    cross = np.cross(d[:, 0], -d[:, 2])
+    area2 = np.linalg.norm(cross, axis=1)
+    n = cross / np.maximum(area2, _TINY * ell * ell)[:, None]
+    e1 = d[:, 0] / np.maximum(np.linalg.norm(d[:, 0], axis=1), _TINY * ell)[:, None]
+    bad = (area2 <= _TINY * ell * ell) | (np.linalg.norm(d[:, 0], axis=1) <= _TINY * ell)
+    e1[bad], n[bad] = [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]
+    e2 = np.cross(n, e1)
+    # angle of each half-edge's direction in its face's frame, (H,)
+    a = np.arctan2(np.einsum("fkc,fc->fk", d, e2), np.einsum("fkc,fc->fk", d, e1)).reshape(H)
+    phi = a - np.pi / 2                                  # its outward in-plane normal
+    boundary = twin < 0
+    tw = np.where(boundary, np.arange(H), twin)
+    # the neighbour's frame turned onto this face's: its copy of the edge runs the other way
+    theta = np.where(boundary, 0.0, a - (a[tw] + np.pi))
+    centroid = p.mean(axis=1)                                        # (F, 3)
+    normal_world = (np.cos(phi)[:, None] * np.repeat(e1, 3, axis=0)
+                    + np.sin(phi)[:, None] * np.repeat(e2, 3, axis=0))
+    across = np.abs(np.einsum("hc,hc->h", centroid[tw // 3] - np.repeat(centroid, 3, axis=0),
+                              normal_world))
+    # across the boundary the ghost is the face mirrored in the edge: twice the centroid height
+    mirror = 4.0 * np.repeat(0.5 * area2, 3) / (3.0 * np.maximum(length, _TINY * ell))
+    coupling = length / np.maximum(np.where(boundary, mirror, across), 0.05 * ell)
+    area = np.maximum(0.5 * area2, 1e-6 * ell * ell) / (ell * ell)
+    extent = float(np.ptp(v, axis=0).max()) or ell
+    km = lambda x: np.asarray(x).reshape(F, 3).T                     # noqa: E731  (3, F)
+    cast = lambda x: jnp.asarray(x, dtype)                           # noqa: E731
+    return StressModel(
+        neighbour=jnp.asarray(km(tw // 3), jnp.int32),
+        turn=cast(np.stack([km(np.cos(2 * theta)), km(np.sin(2 * theta))])),
+        edge=cast(np.stack([km(np.cos(2 * phi)), km(np.sin(2 * phi))])),
+        coupling=cast(km(coupling)), area=cast(area), boundary=jnp.asarray(km(boundary)),
+        extent_edges=cast(extent / ell), frame=cast(np.stack([e1, e2], 1)))
+
+
+def identity(n_faces: int, dtype=jnp.float32):
+    """(F, 3) the far field itself: the isotropic unit tensor in every frame."""
+    return jnp.tile(jnp.asarray([1.0, 1.0, 0.0], dtype), (n_faces, 1))
+
+
+# Sweeps work on (p, q1, q2) = ((xx + yy) / 2, (xx - yy) / 2, xy), (3, F): a change of frame by
+# an angle a keeps p and turns (q1, q2) by 2a, and the reflection about an edge whose normal is
+# at angle phi maps, in the edge's frame, (p, q1', q2') to (-q1', -p, -q2').
+
+def _to_pq(stress):
+    xx, yy, xy = stress[:, 0], stress[:, 1], stress[:, 2]
+    return jnp.stack([(xx + yy) / 2, (xx - yy) / 2, xy])
+
+
+def _from_pq(pq):
+    return jnp.stack([pq[0] + pq[1], pq[0] - pq[1], pq[2]], axis=1)
+
+
+def _free(sm: StressModel, free):
+    """(3, F) traction-free degrees of the half-edges, 1 on the boundary."""
+    free = free.reshape(-1, 3).T
+    return jnp.where(sm.boundary, 1.0, free)
+
+
+def _sweep(sm: StressModel, pq, free, relief):
+    p, q1, q2 = pq[0], pq[1], pq[2]                                  # (F,) each
+    # intact: the neighbour's tensor turned into this frame, (3, F) each
+    c, s = sm.turn[0], sm.turn[1]
+    np_, nq1, nq2 = pq[:, sm.neighbour]                              # one gather, (3, 3, F)
+    ia, ib, ic = np_, c * nq1 - s * nq2, s * nq1 + c * nq2
+    # free: this face's tensor reflected about the edge
+    c, s = sm.edge[0], sm.edge[1]
+    e1 = c * q1 + s * q2                                             # q1 in the edge frame
+    e2 = c * q2 - s * q1                                             # q2 in the edge frame
+    ra, rb, rc = -e1, -c * p - s * e2, -s * p + c * e2
+    w = (relief * relief) * sm.coupling
+    wi, wf = w * (1.0 - free), w * free
+    den = sm.area + w.sum(0)
+    return jnp.stack([(sm.area + (wi * ia + wf * ra).sum(0)) / den,
+                      (wi * ib + wf * rb).sum(0) / den,
+                      (wi * ic + wf * rc).sum(0) / den])
+
+
+def sweep(sm: StressModel, stress, free, relief):
+    """One Jacobi sweep. stress: (F, 3) ``(xx, yy, xy)``; free: (H,) traction-free degree of
+    each half-edge in [0, 1] (1 on the boundary whatever is passed); relief: () shear-lag length
+    in mean edge lengths. Returns (F, 3)."""
+    return _from_pq(_sweep(sm, _to_pq(stress), _free(sm, free), relief))
+
+
+def spectral_bound(sm: StressModel, relief):
+    """() an upper bound of the Jacobi iteration's spectral radius: the largest share of a
+    face's weight held by its edges (each ghost is an isometry, so no mode grows faster)."""
+    w = (relief * relief) * sm.coupling.sum(0)
+    return (w / (sm.area + w)).max()
+
+
+def relax(sm: StressModel, stress, free, relief, sweeps: int, chebyshev: bool = True):
+    """``sweeps`` Jacobi sweeps (a ``lax.fori_loop``; sweeps is static), by default with
+    Chebyshev semi-iterative acceleration (Golub & Varga 1961; as in Wang 2015 for PBD): the
+    sweep matrix is symmetric in the faces' weights, so its eigenvalues are real and within
+    :func:`spectral_bound`, and ``x_k+1 = w_k+1 (J x_k - x_k-1) + x_k-1`` with the classical
+    weights damps every mode at least as fast as plain sweeps would."""
+    if sweeps <= 0:
+        return stress
+    fr = _free(sm, free)
+    x0 = _to_pq(stress)
+    if not chebyshev:
+        return _from_pq(jax.lax.fori_loop(0, sweeps, lambda _, x: _sweep(sm, x, fr, relief), x0))
+    rho2 = spectral_bound(sm, relief) ** 2
+
+    def body(k, c):
+        prev, x, omega = c
+        omega = jnp.where(k == 1, 2.0 / (2.0 - rho2), 1.0 / (1.0 - 0.25 * rho2 * omega))
+        return x, prev + omega * (_sweep(sm, x, fr, relief) - prev), omega
+
+    x1 = _sweep(sm, x0, fr, relief)
+    _, x, _ = jax.lax.fori_loop(1, sweeps, body, (x0, x1, jnp.ones((), x0.dtype)))
+    return _from_pq(x)
+
+
+def residual(sm: StressModel, stress, free, relief):
+    """() largest change one more sweep would make (far-field units)."""
+    return jnp.abs(sweep(sm, stress, free, relief) - stress).max()
+
+
+def normal_stress(sm: StressModel, stress):
+    """(H,) normal stress ``n.sigma.n`` across each half-edge's edge, from its own face."""
+    pq = _to_pq(stress)
+    sn = pq[0] + sm.edge[0] * pq[1] + sm.edge[1] * pq[2]             # (3, F)
+    return sn.T.reshape(-1)
+
+
+def world(sm: StressModel, stress):
+    """(F, 3, 3) each face's tensor in world coordinates, ``E sigma E^T`` (E its frame)."""
+    xx, yy, xy = stress[:, 0], stress[:, 1], stress[:, 2]
+    s = jnp.stack([jnp.stack([xx, xy], -1), jnp.stack([xy, yy], -1)], -2)   # (F, 2, 2)
+    return jnp.einsum("fia,fij,fjb->fab", sm.frame, s, sm.frame)

@@ -1,0 +1,159 @@
+"""The shear-lag tearing law: loads from the film's stress field, tips, joining, a saturating
+drive, and bond scatter and defects drawn per unit area (docs/model.md, "Tearing").
+
+Functions take degrees in [0, 1] for torn edges and removed faces (the hard model passes 0/1,
+the relaxed model of :mod:`jaxfilm.relaxed` soft values), so both models share them.
+
+* far field ``sigma_inf(t)``: rises from ``tension`` at rate ``tension_growth`` and saturates at
+  ``tension_max``; bond ``B(t)``: falls from ``bond`` at rate ``bond_decay`` and saturates at
+  ``bond_floor`` (both exponential approaches with those initial slopes);
+* load of an interior edge: ``sigma_inf(t) n.sigma.n (1 + kappa sqrt(l / L_e) tip_e)``, with
+  ``n.sigma.n`` the mean normal stress of its two faces (:mod:`jaxfilm.stress`) and ``tip_e``
+  set where an endpoint is a crack tip (a vertex with exactly one free edge: torn, boundary or
+  beside a flaked face);
+* bond: ``B(t) scatter_e``, or ``defect_bond`` on a defect, times ``join_bond`` on the last
+  ligament between a tip and another crack (the edge from the tip to a vertex on a free edge,
+  unless it closes a triangle onto the tip's own crack).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import noise, stress as stressmod
+from .topology import next_half_edge, prev_half_edge
+
+__all__ = ["far_field", "bond_strength", "free_half_edges", "load", "lead", "relief_edges",
+           "seed_fields"]
+
+
+def _approach(start, rate, limit, t):
+    """``limit + (start - limit) exp(-rate t / |start - limit|)``: leaves ``start`` with slope
+    ``rate`` towards ``limit`` and never passes it (``start`` itself where they are equal)."""
+    gap = limit - start
+    span = jnp.maximum(jnp.abs(gap), 1e-6)
+    return limit - gap * jnp.exp(-rate * t / span)
+
+
+def far_field(forces, t):
+    """() far-field stress sigma_inf(t)."""
+    return _approach(forces.tension, forces.tension_growth, forces.tension_max, t)
+
+
+def bond_strength(forces, t):
+    """() bond B(t) of an ordinary edge (before its scatter)."""
+    return _approach(forces.bond, forces.bond_decay, forces.bond_floor, t)
+
+
+def relief_edges(model):
+    """() shear-lag length in mean edge lengths."""
+    return model.forces.relief_length * model.stress.extent_edges
+
+
+def free_half_edges(model, torn, removed):
+    """(H,) traction-free degree of each half-edge for its face: torn, on the boundary, or the
+    face across it flaked off."""
+    H = model.twin0.shape[0]
+    across = removed[jnp.maximum(model.twin0, 0) // 3]
+    intact = (1.0 - torn[model.he_edge]) * (1.0 - across)
+    return jnp.where(model.twin0 < 0, 1.0, 1.0 - intact) + jnp.zeros(H, torn.dtype)
+
+
+def load(model, stress, torn, removed, faces, t):
+    """Per edge: tearing load and bond at time t, and the corner slots ``(o, tt)`` of its
+    canonical half-edge (whose separation the tear needs).
+
+    stress: (F, 3) in far-field units; torn: (E,) and removed: (F,) degrees in [0, 1]."""
+    F = model.forces
+    he = model.edge_he
+    tw = jnp.maximum(model.twin0[he], 0)
+    sn = stressmod.normal_stress(model.stress, stress)
+    sigma_nn = 0.5 * (sn[he] + sn[tw])
+    # free edges per mesh vertex: torn, boundary, or beside a flaked face
+    f1, f2 = he // 3, tw // 3
+    gone = 1.0 - (1.0 - removed[f1]) * (1.0 - jnp.where(model.interior, removed[f2], 0.0))
+    cut = jnp.where(model.interior, 1.0 - (1.0 - torn) * (1.0 - gone), 1.0)
+    a, b = model.edge_v[0], model.edge_v[1]
+    V = model.n_mesh_vertices
+    count = jnp.zeros(V, cut.dtype).at[a].add(cut).at[b].add(cut)
+    tip = jnp.clip(count, 0.0, 1.0) * jnp.clip(2.0 - count, 0.0, 1.0)
+    on = jnp.clip(count, 0.0, 1.0)
+    # the tip's own crack in one of the edge's faces (then joining would cut off a triangle)
+    own_a = jnp.maximum(torn[model.he_edge[prev_half_edge(he)]],
+                        torn[model.he_edge[next_half_edge(tw)]])
+    own_b = jnp.maximum(torn[model.he_edge[next_half_edge(he)]],
+                        torn[model.he_edge[prev_half_edge(tw)]])
+    join = jnp.maximum(tip[a] * on[b] * (1.0 - own_a), tip[b] * on[a] * (1.0 - own_b))
+    at_tip = jnp.maximum(tip[a], tip[b])
+    concentration = 1.0 + F.kappa * jnp.sqrt(relief_edges(model) / model.edge_length) * at_tip
+    s = far_field(F, t) * sigma_nn * concentration
+    base = jnp.where(model.defect, F.defect_bond, bond_strength(F, t) * model.bond_scale)
+    bond = base * (1.0 - (1.0 - F.join_bond) * join)
+    flat = faces.reshape(-1)
+    return (jnp.where(model.interior, s, 0.0), bond,
+            (flat[he], flat[next_half_edge(he)]))
+
+
+def lead(model, drive):
+    """(E,) how far each edge's tear drive leads every other edge that shares an endpoint:
+    ``drive_e - max(drive_e')`` (``+inf`` where it has no neighbour with a finite drive). An
+    edge tears only where this is positive too, so a tip advances by one edge per round, in
+    the direction of the largest drive, and no two touching edges open at once.
+
+    drive: (E,) with ``-inf`` for edges that cannot tear."""
+    a, b = model.edge_v[0], model.edge_v[1]
+    V = model.n_mesh_vertices
+    lo = jnp.asarray(-jnp.inf, drive.dtype)
+    first = jnp.full(V, lo).at[a].max(drive).at[b].max(drive)
+    # the runner-up at each vertex: the best drive but the first (ties count as runner-up)
+    is_a, is_b = drive >= first[a], drive >= first[b]
+    top = jnp.zeros(V, jnp.int32).at[a].add(is_a.astype(jnp.int32)).at[b].add(
+        is_b.astype(jnp.int32))
+    second = jnp.full(V, lo).at[a].max(jnp.where(is_a, lo, drive)).at[b].max(
+        jnp.where(is_b, lo, drive))
+    second = jnp.where(top > 1, first, second)
+    other_a = jnp.where(is_a, second[a], first[a])
+    other_b = jnp.where(is_b, second[b], first[b])
+    return drive - jnp.maximum(other_a, other_b)
+
+
+def seed_fields(vertices, faces, he_edge, edge_he, interior, params, seed: int):
+    """Per-edge fields a seed draws (host side): ``defect`` (E,) bool and ``bond_scale`` (E,).
+
+    Shear-lag law: defects are a Poisson number ``defect_density x area / extent^2`` of points
+    spread uniformly over the surface, each weakening an interior edge of the face it falls in;
+    ``bond_scale = max(0.05, 1 + bond_scatter N(midpoint))`` with N fractal Perlin noise of
+    feature size ``bond_noise_size x extent``. Both are per unit area, whatever the mesh
+    resolution. Paper law: a fraction ``defect_rate`` of the edges, and no scatter."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    interior = np.asarray(interior)
+    he_edge = np.asarray(he_edge)
+    E = interior.shape[0]
+    if params.tearing == "paper":
+        rng = np.random.default_rng([seed, 0])
+        return (rng.random(E) < params.defect_rate) & interior, np.ones(E)
+    rng = np.random.default_rng([seed, 2])
+    extent = float(np.ptp(v, axis=0).max()) or 1.0
+    p = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    n = rng.poisson(params.defect_density * area.sum() / extent ** 2)
+    defect = np.zeros(E, bool)
+    if n:
+        # each point lands in a face (by area) and weakens its first interior edge counted from
+        # a random corner
+        face = rng.choice(len(f), size=n, p=area / area.sum())
+        k = (rng.integers(0, 3, size=n)[:, None] + np.arange(3)) % 3
+        edges = he_edge[3 * face[:, None] + k]                        # (n, 3)
+        inner = interior[edges]
+        first = np.argmax(inner, axis=1)
+        has = inner.any(axis=1)
+        defect[edges[np.arange(n), first][has]] = True
+    he = np.asarray(edge_he)
+    mid = 0.5 * (v[f.reshape(-1)[he]] + v[f[:, [1, 2, 0]].reshape(-1)[he]])
+    offset = rng.uniform(0.0, 256.0, 3)
+    nz = noise.fractal(jnp.asarray(mid / (params.bond_noise_size * extent)), octaves=2,
+                       persistence=0.5, lacunarity=2.0, offset=tuple(offset))
+    scale = np.maximum(0.05, 1.0 + params.bond_scatter * np.asarray(nz, np.float64))
+    return defect & interior, scale
