@@ -28,6 +28,7 @@ from _common import RESULTS, ROOT, machine_line, markdown_table  # noqa: E402
 # name: (script, result file, arguments of a full run, arguments of a quick run)
 BENCHMARKS = {
     "stages": ("bench_stages.py", "stages.md", [], ["--steps", "400"]),
+    "stress": ("bench_stress.py", "stress.md", [], ["--quick"]),
     "table1": ("bench_table1.py", "table1.md", [], ["--quick"]),
     "pbd": ("bench_pbd.py", "pbd.md", [], ["--quick"]),
     "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),
