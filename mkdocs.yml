@@ -83,6 +83,8 @@ nav:
       - jaxfilm.params: api/params.md
       - jaxfilm.simulate: api/simulate.md
       - jaxfilm.fracture: api/fracture.md
+      - jaxfilm.stress: api/stress.md
+      - jaxfilm.tearing: api/tearing.md
       - jaxfilm.pbd: api/pbd.md
       - jaxfilm.stains: api/stains.md
       - jaxfilm.noise: api/noise.md

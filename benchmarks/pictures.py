@@ -2,6 +2,7 @@
 the paper's Figures 1 and 6), rendered from the default 1,000-step runs.
 
     python benchmarks/pictures.py [--out docs/images] [--steps 1000]
+    python benchmarks/pictures.py --paper-literal     # the v1 law, into docs/images/v1
 """
 
 from __future__ import annotations
@@ -22,10 +23,15 @@ VIEWS = {"plate": dict(elev=40, azim=-60), "curved_plate": dict(elev=30, azim=-3
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(ROOT / "docs" / "images"))
+    ap.add_argument("--out", help="folder (default docs/images, or docs/images/v1 with "
+                    "--paper-literal)")
+    ap.add_argument("--paper-literal", action="store_true",
+                    help="the paper-literal (v1) law, jaxfilm.Params.paper_literal()")
     ap.add_argument("--steps", type=int, default=1000)
     args = ap.parse_args(argv)
-    out = pathlib.Path(args.out)
+    out = pathlib.Path(args.out or ROOT / "docs" / "images" / ("v1" if args.paper_literal
+                                                                else ""))
+    params = jaxfilm.Params.paper_literal() if args.paper_literal else jaxfilm.Params()
     out.mkdir(parents=True, exist_ok=True)
     films = [("plate", meshmod.scene("plate")), ("curved_plate", meshmod.scene("curved_plate"))]
     films.append(("bunny", meshmod.scene("bunny")))
@@ -37,7 +43,7 @@ def main(argv=None):
             if step in stages:
                 shots[step] = state
 
-        result = jaxfilm.simulate(film, jaxfilm.Params(), steps=args.steps, seed=0,
+        result = jaxfilm.simulate(film, params, steps=args.steps, seed=0,
                                   save_every=args.steps // 10, on_chunk=keep,
                                   stains=stains.make_params())
         for step, state in sorted(shots.items()):

@@ -23,23 +23,31 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import fracture, relaxed
+from . import fracture, relaxed, tearing as tearlaw
 from . import mesh as meshmod
 from .errors import JaxfilmError
 from .params import Params
 
-__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "fit", "random_search", "hard_check"]
+__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "fittable", "fit", "random_search",
+           "hard_check"]
 
 # fitting bounds (narrower than the validity ranges: where the look changes)
 BOUNDS = {
     "noise_amplitude": (0.0, 3.0), "noise_size": (0.05, 2.0), "noise_persistence": (0.1, 0.9),
     "adhesion": (0.2, 3.0), "adhesion_decay": (0.0, 0.02), "lift": (0.02, 0.5),
     "tension": (0.05, 1.0), "tension_growth": (1e-4, 0.01), "bond_decay": (0.0, 0.004),
-    "kappa": (0.0, 3.0), "rho": (0.0, 3.0),
+    "kappa": (0.0, 4.0), "rho": (0.0, 3.0), "relief_length": (0.02, 0.2),
+    "tension_max": (0.5, 3.0), "bond_floor": (0.3, 1.0), "bond": (0.5, 2.0),
 }
+# parameters each tearing law ignores (fitting them would move nothing)
+_UNUSED = {"shear_lag": ("rho",), "paper": ("relief_length", "tension_max", "bond_floor")}
 QUANTITIES = ("crack_density_per_edge", "separated_fraction", "flaked_fraction")
-FORCE_NAMES = ("lift", "lift_rate", "adhesion_decay", "tension", "tension_growth", "bond",
-               "bond_decay", "defect_bond", "kappa", "rho", "dt")
+
+
+def fittable(params: Params = Params()) -> tuple[str, ...]:
+    """The parameters a fit can move under ``params``' tearing law."""
+    return tuple(n for n in BOUNDS if n not in _UNUSED[params.tearing])
+FORCE_NAMES = fracture.FORCE_NAMES
 
 
 class FitError(JaxfilmError, ValueError):
@@ -105,14 +113,16 @@ class _Problem:
     def __init__(self, film, base: Params, names, targets, steps, seeds, weights=None,
                  dtype=jnp.float32, coupled_gradient=True):
         self.coupled_gradient = bool(coupled_gradient)
-        unknown = [n for n in names if n not in BOUNDS]
+        unknown = [n for n in names if n not in fittable(base)]
         if unknown:
-            raise FitError(f"cannot fit {unknown}; fittable: {', '.join(BOUNDS)}")
+            raise FitError(f"cannot fit {unknown} under the {base.tearing} law; fittable: "
+                           f"{', '.join(fittable(base))}")
         self.names, self.base, self.steps = tuple(names), base, int(steps)
         self.targets = list(targets)
         topo, model, state = fracture.build(film.vertices, film.faces, base, seed=0,
                                             split_budget=0, with_pbd=False, dtype=dtype)
         self.model, self.su = model, relaxed.setup(model, state)
+        self.film, self.topo = film, topo
         interior = np.asarray(model.interior)
         area = np.asarray(topo.rest_face_area)
         self.max_density = float(np.asarray(topo.rest_edge_length)[interior].sum()
@@ -127,13 +137,13 @@ class _Problem:
 
     def set_seeds(self, seeds):
         seeds = list(seeds)
-        E = np.asarray(self.model.interior).shape[0]
         interior = np.asarray(self.model.interior)
-        defects = np.stack([(np.random.default_rng([s, 0]).random(E) < self.base.defect_rate)
-                            & interior for s in seeds])
+        fields = [tearlaw.seed_fields(self.film.vertices, self.topo.faces, self.topo.he_edge,
+                                      self.topo.edge_he, interior, self.base, s) for s in seeds]
         offsets = np.stack([np.random.default_rng([s, 1]).uniform(0.0, 256.0, 3) for s in seeds])
-        self.defects, self.offsets = _shard(jnp.asarray(defects)), _shard(
-            jnp.asarray(offsets, self.dtype))
+        self.defects = _shard(jnp.asarray(np.stack([d for d, _ in fields])))
+        self.bond_scales = _shard(jnp.asarray(np.stack([b for _, b in fields]), self.dtype))
+        self.offsets = _shard(jnp.asarray(offsets, self.dtype))
 
     # parameters <-> unconstrained vector
     def to_u(self, params: Params):
@@ -154,8 +164,8 @@ class _Problem:
         get = lambda n: p.get(n, jnp.asarray(getattr(self.base, n), self.dtype))  # noqa: E731
         forces = fracture.Forces(**{n: get(n) for n in FORCE_NAMES})
 
-        def one(defect, offset):
-            model = dataclasses.replace(self.model, defect=defect)
+        def one(defect, bond_scale, offset):
+            model = dataclasses.replace(self.model, defect=defect, bond_scale=bond_scale)
             su = dataclasses.replace(self.su, model=model)
             a0 = relaxed.adhesion(su.points, su.live, adhesion=get("adhesion"),
                                   noise_amplitude=get("noise_amplitude"),
@@ -167,7 +177,7 @@ class _Problem:
                                  int(self.base.cascade_iterations), self.coupled_gradient)
             return obs
 
-        obs = jax.vmap(one)(self.defects, self.offsets)
+        obs = jax.vmap(one)(self.defects, self.bond_scales, self.offsets)
         return {k: v.mean(axis=0) for k, v in obs.items()}
 
     def loss(self, u, temperature):

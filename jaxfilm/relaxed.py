@@ -5,14 +5,23 @@ smooth one with a temperature ``T``. Every element keeps a *drive*, the running 
 past steps of the margin by which its event's condition held:
 
 * separation drive of a vertex: ``max_s (L(s) n_alive - A_v(s))``;
-* tear drive of an edge: ``max_s min(sep drive of both ends, S_e(s) - B_e(s))``;
-* flake drive of a face: ``max_s min(tear drives of its edges)`` (boundary edges count as torn),
+* tear drive of an edge: ``max_s min(sep drive of both ends, S_e(s) - B_e(s))`` (shear-lag
+  law: also the lead of ``S_e - B_e`` over the other candidate edges at its ends, as the hard
+  model's one advance per tip);
+* flake drive of a face: ``max_s min(tear drives of its edges)`` (boundary edges count as torn);
+  with ``region_flaking`` also the drive that its fragment is cut loose: no attached vertex is
+  reachable through intact edges and some face of it has a torn edge (max-min propagation over
+  the face graph, as many rounds as the graph is wide, so that at T -> 0 it is the hard
+  model's fragment rule),
 
-and its degree is ``sigmoid(drive / T)``. Loads use the expected (soft) tear and flake states.
+and its degree is ``sigmoid(drive / T)``. Loads use the expected (soft) tear and flake states;
+under the shear-lag law the stress field relaxes with soft free degrees on its edges (a torn
+degree mixes the neighbour's tensor and the reflected one), which is linear in the stress, so
+gradients flow through it (to ``relief_length`` among others).
 As ``T -> 0`` the degrees are exactly the hard model's 0/1 states (an event happened once its
 margin was ever positive); at finite T no probability is accumulated step after step, so the
-smoothing does not pull events earlier. No vertex splits and no bending are needed: crack
-density and area fractions do not depend on them.
+smoothing does not pull events earlier. No vertex splits and no bending are
+needed: crack density and area fractions do not depend on them.
 """
 
 from __future__ import annotations
@@ -24,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import noise
+from . import noise, stress as stressmod, tearing as tearlaw
 from .fracture import FilmModel, Forces, _corner_sum, edge_load, separation_margin
 
 __all__ = ["RelaxedState", "Setup", "setup", "adhesion", "run", "observables"]
@@ -33,11 +42,13 @@ __all__ = ["RelaxedState", "Setup", "setup", "adhesion", "run", "observables"]
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RelaxedState:
-    """Drives (running-max margins): separate (S,), tear (E,), flake (F,)."""
+    """Drives (running-max margins): separate (S,), tear (E,), flake (F,); and the stress
+    field (F, 3) under the shear-lag law (None under the paper law)."""
 
     separate: Any
     tear: Any
     flake: Any
+    stress: Any = None
 
     def degrees(self, temperature):
         """Soft separated (S,), torn (E,), removed (F,) degrees in [0, 1]."""
@@ -49,12 +60,15 @@ class RelaxedState:
 @dataclasses.dataclass(frozen=True)
 class Setup:
     """What the relaxed model needs of a mesh: rest positions scaled to noise space
-    ``(S, 3)`` (unused slots zero), face corners, and the fracture model."""
+    ``(S, 3)`` (unused slots zero), face corners, the fracture model, and the intact film's
+    stress field (F, 3) it starts from (shear-lag law; as the hard model's initial state)."""
 
     points: Any
     live: Any
     faces: Any
     model: FilmModel
+    stress: Any = None
+    rounds: int = dataclasses.field(default=0, metadata={"static": True})
 
 
 def setup(model: FilmModel, state) -> Setup:
@@ -63,7 +77,24 @@ def setup(model: FilmModel, state) -> Setup:
     live = np.asarray(state.live)
     extent = float(np.ptp(x[live], axis=0).max()) or 1.0
     return Setup(points=jnp.asarray(x / extent, state.x.dtype), live=state.live,
-                 faces=state.faces, model=model)
+                 faces=state.faces, model=model, stress=state.stress,
+                 rounds=_graph_width(np.asarray(model.twin0)) if model.region_flaking else 0)
+
+
+def _graph_width(twin0) -> int:
+    """An upper bound of the face graph's diameter (twice the largest eccentricity of one face
+    per component): rounds that carry a value across any fragment."""
+    import scipy.sparse
+    import scipy.sparse.csgraph
+
+    H = twin0.shape[0]
+    h = np.flatnonzero(twin0 >= 0)
+    F = H // 3
+    g = scipy.sparse.coo_matrix((np.ones(h.size), (h // 3, twin0[h] // 3)), shape=(F, F)).tocsr()
+    n, label = scipy.sparse.csgraph.connected_components(g, directed=False)
+    first = np.unique(label, return_index=True)[1]
+    d = scipy.sparse.csgraph.shortest_path(g, unweighted=True, indices=first)
+    return int(2 * np.nanmax(np.where(np.isinf(d), np.nan, d))) + 1
 
 
 def adhesion(points, live, *, adhesion, noise_amplitude, noise_size, persistence, offset,
@@ -92,17 +123,63 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
     n_alive = _corner_sum(su.faces, alive_corner, S)
     separate = jnp.maximum(rs.separate, separation_margin(forces, adhesion0, n_alive, t))
     model = dataclasses.replace(m, forces=forces)
-    tear = rs.tear
+    tear, stress = rs.tear, rs.stress
+    if m.stress is not None:
+        stress = _relieve(model, stress, torn, removed, m.stress_sweeps)
     for _ in range(cascade):
-        load, bond, (o, tt) = edge_load(model, torn, removed, su.faces, S, t)
-        drive = jnp.minimum(jnp.minimum(separate[o], separate[tt]), load - bond)
+        if m.stress is None:
+            load, bond, (o, tt) = edge_load(model, torn, removed, su.faces, S, t)
+        else:
+            load, bond, (o, tt) = tearlaw.load(model, stress, torn, removed, su.faces, t)
+        ends = jnp.minimum(separate[o], separate[tt])
+        drive = jnp.minimum(ends, load - bond)
+        if m.stress is not None:
+            # the hard model's candidates (intact, both ends separated, loaded past the bond)
+            # compete by load - bond
+            candidate = (tear <= 0) & (ends > 0) & (load > bond) & m.interior
+            lead = tearlaw.lead(model, jnp.where(candidate, load - bond, -jnp.inf))
+            drive = jnp.minimum(drive, lead)
         tear = jnp.where(m.interior, jnp.maximum(tear, drive), -jnp.inf)
         torn = jax.nn.sigmoid(tear / temperature)
         if not coupled_gradient:
             torn = jax.lax.stop_gradient(torn)
+        if m.stress is not None:
+            stress = _relieve(model, stress, torn, removed, m.round_sweeps)
     cut = jnp.where(m.twin0 < 0, jnp.inf, tear[m.he_edge]).reshape(-1, 3)
     flake = jnp.maximum(rs.flake, cut.min(axis=1))
-    return RelaxedState(separate=separate, tear=tear, flake=flake)
+    if m.region_flaking:
+        flake = jnp.maximum(flake, _loose(su, separate, tear, flake))
+    return RelaxedState(separate=separate, tear=tear, flake=flake, stress=stress)
+
+
+def _loose(su: Setup, separate, tear, flake):
+    """(F,) drive that a face's fragment is cut loose: ``min(-hold, cracked)``, with ``hold``
+    the best attachment drive reachable through intact edges and alive faces, and ``cracked``
+    the best tear drive of the fragment's faces (max-min propagation, ``su.rounds`` rounds)."""
+    m = su.model
+    H = m.twin0.shape[0]
+    F = H // 3
+    face = jnp.arange(H) // 3
+    nb = jnp.maximum(m.twin0, 0) // 3
+    gone = jnp.inf
+    passable = jnp.where(m.twin0 < 0, -gone, jnp.minimum(-tear[m.he_edge],
+                                                         jnp.minimum(-flake[face], -flake[nb])))
+    hold = (-separate[su.faces]).max(axis=1)
+    cracked = jnp.where(m.interior[m.he_edge], tear[m.he_edge], -gone).reshape(F, 3).max(axis=1)
+
+    def spread(_, c):
+        hold, cracked = c
+        hold = jnp.maximum(hold, jnp.minimum(passable, hold[nb]).reshape(F, 3).max(axis=1))
+        cracked = jnp.maximum(cracked, jnp.minimum(passable, cracked[nb]).reshape(F, 3).max(1))
+        return hold, cracked
+
+    hold, cracked = jax.lax.fori_loop(0, su.rounds, spread, (hold, cracked))
+    return jnp.minimum(-hold, cracked)
+
+
+def _relieve(model, stress, torn, removed, sweeps):
+    free = tearlaw.free_half_edges(model, torn, removed)
+    return stressmod.relax(model.stress, stress, free, tearlaw.relief_edges(model), sweeps)
 
 
 def observables(su: Setup, rs: RelaxedState, temperature) -> dict:
@@ -131,7 +208,7 @@ def run(su: Setup, forces: Forces, adhesion0, steps: int, temperature, record=No
     S, E, F = su.live.shape[0], su.model.edge_he.shape[0], su.faces.shape[0]
     dtype = adhesion0.dtype
     never = lambda n: jnp.full(n, -jnp.inf, dtype)  # noqa: E731
-    rs = RelaxedState(never(S), never(E), never(F))
+    rs = RelaxedState(never(S), never(E), never(F), su.stress)
 
     def body(rs, i):
         t = i.astype(dtype) * forces.dt

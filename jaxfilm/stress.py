@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["StressModel", "make", "identity", "sweep", "relax", "residual", "normal_stress",
-           "world", "spectral_bound"]
+           "world", "spectral_radius"]
 
 _TINY = 1e-12
 
@@ -51,7 +51,8 @@ class StressModel:
     edge: (2, 3, F) ``cos, sin`` of twice the angle of the edge's in-plane normal in the face's
       frame.
     coupling: (3, F) ``L_h / d_h``, edge length over the distance between the centroids across
-      it along the edge normal (on the boundary: to the face's mirror image in the edge).
+      it along the edge normal, the mean of both sides' (on the boundary: to the face's mirror
+      image in the edge).
     area: (F,) face area in mean edge lengths squared.
     boundary: (3, F) bool the half-edge has no twin.
     extent_edges: () the mesh's largest extent in mean edge lengths (``relief_length`` is a
@@ -104,6 +105,7 @@ def make(vertices, faces, twin, dtype=jnp.float32) -> StressModel:
     # across the boundary the ghost is the face mirrored in the edge: twice the centroid height
     mirror = 4.0 * np.repeat(0.5 * area2, 3) / (3.0 * np.maximum(length, _TINY * ell))
     coupling = length / np.maximum(np.where(boundary, mirror, across), 0.05 * ell)
+    coupling = np.where(boundary, coupling, 0.5 * (coupling + coupling[tw]))  # symmetric
     area = np.maximum(0.5 * area2, 1e-6 * ell * ell) / (ell * ell)
     extent = float(np.ptp(v, axis=0).max()) or ell
     km = lambda x: np.asarray(x).reshape(F, 3).T                     # noqa: E731  (3, F)
@@ -161,31 +163,37 @@ def _sweep(sm: StressModel, pq, free, relief):
 
 def sweep(sm: StressModel, stress, free, relief):
     """One Jacobi sweep. stress: (F, 3) ``(xx, yy, xy)``; free: (H,) traction-free degree of
-    each half-edge in [0, 1] (1 on the boundary whatever is passed); relief: () shear-lag length
-    in mean edge lengths. Returns (F, 3)."""
+    each half-edge in [0, 1], the same for both half-edges of an edge (1 on the boundary
+    whatever is passed); relief: () shear-lag length in mean edge lengths. Returns (F, 3)."""
     return _from_pq(_sweep(sm, _to_pq(stress), _free(sm, free), relief))
 
 
-def spectral_bound(sm: StressModel, relief):
-    """() an upper bound of the Jacobi iteration's spectral radius: the largest share of a
-    face's weight held by its edges (each ghost is an isometry, so no mode grows faster)."""
-    w = (relief * relief) * sm.coupling.sum(0)
-    return (w / (sm.area + w)).max()
+def spectral_radius(sm: StressModel, relief):
+    """() the Chebyshev acceleration's estimate of the sweep's spectral radius: the share of a
+    typical face's weight held by its edges, ``w / (A + w)`` with the mean area and coupling.
+
+    Every mode's factor per sweep lies in (-1, 1) (each face's edges hold less than all of its
+    weight, and every ghost is an isometry), and the Chebyshev error polynomial
+    ``T_k(x / rho) / T_k(1 / rho)`` stays below 1 on all of (-1, 1) for any ``rho`` in (0, 1): an
+    estimate only sets which modes are damped fastest, it cannot make a sweep diverge. The mean
+    face keeps a sliver (whose own factor is near 1) from slowing every other mode."""
+    w = (relief * relief) * sm.coupling.sum(0).mean()
+    return w / (sm.area.mean() + w)
 
 
 def relax(sm: StressModel, stress, free, relief, sweeps: int, chebyshev: bool = True):
     """``sweeps`` Jacobi sweeps (a ``lax.fori_loop``; sweeps is static), by default with
     Chebyshev semi-iterative acceleration (Golub & Varga 1961; as in Wang 2015 for PBD): the
     sweep matrix is symmetric in the faces' weights, so its eigenvalues are real and within
-    :func:`spectral_bound`, and ``x_k+1 = w_k+1 (J x_k - x_k-1) + x_k-1`` with the classical
-    weights damps every mode at least as fast as plain sweeps would."""
+    (-1, 1), and ``x_k+1 = w_k+1 (J x_k - x_k-1) + x_k-1`` with the classical weights for
+    :func:`spectral_radius` damps the modes within it much faster than plain sweeps."""
     if sweeps <= 0:
         return stress
     fr = _free(sm, free)
     x0 = _to_pq(stress)
     if not chebyshev:
         return _from_pq(jax.lax.fori_loop(0, sweeps, lambda _, x: _sweep(sm, x, fr, relief), x0))
-    rho2 = spectral_bound(sm, relief) ** 2
+    rho2 = spectral_radius(sm, relief) ** 2
 
     def body(k, c):
         prev, x, omega = c

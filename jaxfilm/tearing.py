@@ -52,12 +52,14 @@ def relief_edges(model):
 
 
 def free_half_edges(model, torn, removed):
-    """(H,) traction-free degree of each half-edge for its face: torn, on the boundary, or the
-    face across it flaked off."""
+    """(H,) traction-free degree of each half-edge: its edge is torn, on the boundary, or has a
+    flaked face on either side. Both half-edges of an edge get the same degree, which keeps the
+    sweep symmetric (what its Chebyshev acceleration needs)."""
     H = model.twin0.shape[0]
+    here = removed[jnp.arange(H) // 3]
     across = removed[jnp.maximum(model.twin0, 0) // 3]
-    intact = (1.0 - torn[model.he_edge]) * (1.0 - across)
-    return jnp.where(model.twin0 < 0, 1.0, 1.0 - intact) + jnp.zeros(H, torn.dtype)
+    intact = (1.0 - torn[model.he_edge]) * (1.0 - here) * (1.0 - across)
+    return jnp.where(model.twin0 < 0, 1.0, 1.0 - intact)
 
 
 def load(model, stress, torn, removed, faces, t):
@@ -84,7 +86,12 @@ def load(model, stress, torn, removed, faces, t):
                         torn[model.he_edge[next_half_edge(tw)]])
     own_b = jnp.maximum(torn[model.he_edge[next_half_edge(he)]],
                         torn[model.he_edge[prev_half_edge(tw)]])
-    join = jnp.maximum(tip[a] * on[b] * (1.0 - own_a), tip[b] * on[a] * (1.0 - own_b))
+    # within about one edge of another crack: on a free edge, or next to a vertex on one (not
+    # counting the tip itself)
+    around = jnp.zeros(V, cut.dtype).at[a].add(on[b]).at[b].add(on[a])
+    reach_a = jnp.maximum(on[a], jnp.clip(around[a] - on[b], 0.0, 1.0))
+    reach_b = jnp.maximum(on[b], jnp.clip(around[b] - on[a], 0.0, 1.0))
+    join = jnp.maximum(tip[a] * reach_b * (1.0 - own_a), tip[b] * reach_a * (1.0 - own_b))
     at_tip = jnp.maximum(tip[a], tip[b])
     concentration = 1.0 + F.kappa * jnp.sqrt(relief_edges(model) / model.edge_length) * at_tip
     s = far_field(F, t) * sigma_nn * concentration
@@ -115,7 +122,8 @@ def lead(model, drive):
     second = jnp.where(top > 1, first, second)
     other_a = jnp.where(is_a, second[a], first[a])
     other_b = jnp.where(is_b, second[b], first[b])
-    return drive - jnp.maximum(other_a, other_b)
+    others = jnp.maximum(other_a, other_b)
+    return jnp.where(drive == lo, lo, jnp.where(others == lo, jnp.inf, drive - others))
 
 
 def seed_fields(vertices, faces, he_edge, edge_he, interior, params, seed: int):
@@ -138,12 +146,19 @@ def seed_fields(vertices, faces, he_edge, edge_he, interior, params, seed: int):
     extent = float(np.ptp(v, axis=0).max()) or 1.0
     p = v[f]
     area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
-    n = rng.poisson(params.defect_density * area.sum() / extent ** 2)
+    # the count by inverting the Poisson distribution at one uniform draw: continuous in the
+    # mean (numpy's sampler switches algorithm at a mean of 10, so a plate and the same plate
+    # scaled would draw different counts)
+    import scipy.stats
+
+    n = int(scipy.stats.poisson.ppf(rng.random(), params.defect_density * area.sum()
+                                    / extent ** 2))
     defect = np.zeros(E, bool)
     if n:
         # each point lands in a face (by area) and weakens its first interior edge counted from
         # a random corner
-        face = rng.choice(len(f), size=n, p=area / area.sum())
+        cdf = np.cumsum(area / area.sum())
+        face = np.minimum(np.searchsorted(cdf, rng.random(n), side="right"), len(f) - 1)
         k = (rng.integers(0, 3, size=n)[:, None] + np.arange(3)) % 3
         edges = he_edge[3 * face[:, None] + k]                        # (n, 3)
         inner = interior[edges]
@@ -152,7 +167,7 @@ def seed_fields(vertices, faces, he_edge, edge_he, interior, params, seed: int):
         defect[edges[np.arange(n), first][has]] = True
     he = np.asarray(edge_he)
     mid = 0.5 * (v[f.reshape(-1)[he]] + v[f[:, [1, 2, 0]].reshape(-1)[he]])
-    offset = rng.uniform(0.0, 256.0, 3)
+    offset = np.random.default_rng([seed, 3]).uniform(0.0, 256.0, 3)  # a stream of its own
     nz = noise.fractal(jnp.asarray(mid / (params.bond_noise_size * extent)), octaves=2,
                        persistence=0.5, lacunarity=2.0, offset=tuple(offset))
     scale = np.maximum(0.05, 1.0 + params.bond_scatter * np.asarray(nz, np.float64))

@@ -135,22 +135,26 @@ def strip(n_quads=8, w=0.5, width=1.0):
     return v, f, rung
 
 
-def cut_plate(n_faces: int = 3000, seed: int = 0):
-    """Two square plates ``[0, 0.5]^2`` side by side: a ``1 x 0.5`` random triangulation whose
-    edges include the straight line ``x = 0.5`` (the shared side, where both squares put the
-    same boundary points). Returns the mesh and (H,) bool the half-edges on that line."""
+def cut_plate(columns: int = 2, size: float = 0.5, n_faces: int = 1500, seed: int = 0):
+    """``columns`` square plates ``[0, size]^2`` side by side: a ``columns size x size`` random
+    triangulation whose edges include the straight lines ``x = k size`` between the squares
+    (neighbouring squares put the same boundary points there). Returns the mesh and (H,) bool
+    the half-edges on those lines."""
     import numpy as np
 
     from jaxfilm import mesh as meshmod
     from jaxfilm.topology import build_topology
 
-    left = meshmod.scene("plate", n_faces=n_faces // 2, size=0.5, seed=seed)
-    right = meshmod.scene("plate", n_faces=n_faces // 2, size=0.5, seed=seed + 1)
-    v = np.vstack([left.vertices, right.vertices + [0.5, 0.0, 0.0]])
-    f = np.vstack([left.faces, right.faces + left.n_vertices])
-    m = meshmod.prepare(v, f, name="cut plate")
+    vs, fs, n = [], [], 0
+    for k in range(columns):
+        sq = meshmod.scene("plate", n_faces=n_faces, size=size, seed=seed + k)
+        vs.append(sq.vertices + [k * size, 0.0, 0.0])
+        fs.append(sq.faces + n)
+        n += sq.n_vertices
+    m = meshmod.prepare(np.vstack(vs), np.vstack(fs), name="cut plate")
     twin = np.asarray(build_topology(m.vertices, m.faces, split_budget=0).twin)
-    a = m.vertices[m.faces.reshape(-1), 0]
-    b = m.vertices[m.faces[:, [1, 2, 0]].reshape(-1), 0]
-    on_line = (twin >= 0) & (np.abs(a - 0.5) < 1e-9) & (np.abs(b - 0.5) < 1e-9)
+    a = m.vertices[m.faces.reshape(-1), 0] / size
+    b = m.vertices[m.faces[:, [1, 2, 0]].reshape(-1), 0] / size
+    inner = (np.abs(a - np.round(a)) < 1e-9) & (np.abs(b - np.round(b)) < 1e-9)
+    on_line = (twin >= 0) & inner & (np.round(a) == np.round(b))
     return m, on_line

@@ -82,6 +82,10 @@ def test_every_parameter_in_model_doc():
         if f.metadata["kind"] is bool:
             assert default == str(f.default).lower(), (f.name, default)
             continue
+        if f.metadata["kind"] is str:
+            assert default.strip('`"') == f.default, (f.name, default)
+            assert all(f'"{c}"' in rng for c in f.metadata["choices"]), (f.name, rng)
+            continue
         assert any(abs(x - f.default) <= 1e-3 * max(abs(f.default), 1e-12)
                    for x in _numbers(default)), f"{f.name}: default {f.default} != {default!r}"
         lo, hi, lo_open, hi_open = f.metadata["range"]

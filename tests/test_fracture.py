@@ -269,7 +269,8 @@ def test_parameter_errors_are_clear(tmp_path):
 
 
 def test_region_flaking_removes_loose_fragments():
-    base = jaxfilm.simulate("plate", FAST, steps=200, seed=2, save_every=100, with_pbd=False)
+    base = jaxfilm.simulate("plate", FAST.replace(region_flaking=False), steps=200, seed=2,
+                            save_every=100, with_pbd=False)
     region = jaxfilm.simulate("plate", FAST.replace(region_flaking=True), steps=200, seed=2,
                               save_every=100, with_pbd=False)
     assert region.observables["flaked_fraction"][-1] > base.observables["flaked_fraction"][-1]

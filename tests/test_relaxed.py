@@ -47,7 +47,7 @@ def test_gradients_match_finite_differences_for_every_fittable_parameter():
     steps = 20
     targets = [fit.Target(steps, crack_density_per_edge=0.3, separated_fraction=0.6,
                           flaked_fraction=0.01)]
-    prob = fit._Problem(film, FAST, tuple(fit.BOUNDS), targets, steps, range(2),
+    prob = fit._Problem(film, FAST, fit.fittable(FAST), targets, steps, range(2),
                         dtype=jnp.float64)
     u = prob.to_u(FAST)
     temperature = 0.3

@@ -1,0 +1,148 @@
+"""The shear-lag tearing law: crack spacing set by the relief length (not the mesh), a
+connected network of T-junctions, the default look, and the paper-literal law still runnable.
+
+Fracture only (the bend simulation does not change which edges tear)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxfilm
+from jaxfilm import analysis, fracture, tearing
+from jaxfilm import mesh as meshmod
+from jaxfilm.reader import FilmGeometry, Frame
+
+SPACING_SCALE_TOL = 0.10    # s / l constant within +-10 % over relief lengths
+RESOLUTION_TOL = 0.15       # s changes at most 15 % from 3k to 12k faces
+
+
+def _run(film, params, steps=1000, seed=0, keep=(600, 1000)):
+    shots = {}
+    r = jaxfilm.simulate(film, params, steps=steps, seed=seed, save_every=100, with_pbd=False,
+                         on_chunk=lambda s, st: shots.__setitem__(s, st) if s in keep else None)
+    g = FilmGeometry.from_mesh(film.vertices, film.faces)
+    return r, {s: Frame.from_state(g, st) for s, st in shots.items()}
+
+
+@pytest.fixture(scope="module")
+def plate():
+    return meshmod.scene("plate")
+
+
+@pytest.fixture(scope="module")
+def default_run(plate):
+    return _run(plate, jaxfilm.Params())
+
+
+def _spacing(result, step=1000):
+    """Crack spacing 2 / crack density, world units."""
+    return 2.0 / float(result.observables["crack_density"][step - 1])
+
+
+def test_crack_spacing_is_proportional_to_the_relief_length(plate, default_run):
+    l0 = jaxfilm.Params().relief_length
+    ratios = {l0: _spacing(default_run[0]) / l0}
+    for l in (0.05, 0.1):
+        r, _ = _run(plate, jaxfilm.Params(relief_length=l), keep=())
+        ratios[l] = _spacing(r) / l
+    mean = np.mean(list(ratios.values()))
+    for l, ratio in ratios.items():
+        assert abs(ratio / mean - 1) <= SPACING_SCALE_TOL, ratios
+
+
+def test_crack_spacing_does_not_depend_on_the_mesh(default_run):
+    fine = meshmod.scene("plate", n_faces=12_000)
+    r, _ = _run(fine, jaxfilm.Params(), keep=())
+    coarse = _spacing(default_run[0])
+    assert abs(_spacing(r) / coarse - 1) <= RESOLUTION_TOL, (coarse, _spacing(r))
+
+
+def test_the_late_network_is_connected_by_t_junctions(default_run):
+    _, frames = default_run
+    late = frames[1000]
+    # branch directions over three crack edges (about one relief length): over two, the zig-zag
+    # of cracks that follow a random mesh's edges turns some straight branches into Y's
+    j = analysis.junctions(late, reach=3)
+    assert j.T + j.Y >= 10
+    assert j.T / (j.T + j.Y) >= 0.7
+    assert analysis.dangling_ends(late) / (j.T + j.Y + j.X) < 0.5
+
+
+def test_the_default_run_looks_like_aged_paint(default_run, plate):
+    """Separation first; cells tens of faces; cracks away from flakes; film still there."""
+    r, frames = default_run
+    obs = r.observables
+    # separation leads: a fifth of the film is off before the network has a fifth of its
+    # final length (only defects, which tear at once, crack earlier)
+    sep = int(np.argmax(obs["separated_fraction"] >= 0.2))
+    net = int(np.argmax(obs["crack_density"] >= 0.2 * obs["crack_density"][999]))
+    assert sep + 100 < net
+    ell = float(np.mean(FilmGeometry.from_mesh(plate.vertices, plate.faces).edge_length))
+    assert 2.0 / float(obs["crack_density_per_edge"][599]) >= 6       # spacing in mean edges
+    assert analysis.median_piece(frames[1000]) >= 20
+    assert analysis.torn_beside_flakes(frames[600]) < 0.5
+    assert 0.05 <= float(obs["flaked_fraction"][999]) <= 0.70
+    assert ell > 0
+
+
+def test_runs_are_deterministic_and_finite(plate):
+    p = jaxfilm.Params(tension_growth=0.01, adhesion_decay=0.003)
+    a, _ = _run(plate, p, steps=300, seed=5, keep=())
+    b, _ = _run(plate, p, steps=300, seed=5, keep=())
+    c, _ = _run(plate, p, steps=300, seed=6, keep=())
+    assert np.array_equal(np.asarray(a.state.torn), np.asarray(b.state.torn))
+    assert np.array_equal(np.asarray(a.state.stress), np.asarray(b.state.stress))
+    assert not np.array_equal(np.asarray(a.state.torn), np.asarray(c.state.torn))
+    for r in (a, c):
+        assert np.isfinite(np.asarray(r.state.stress)).all()
+        assert all(np.isfinite(v).all() for v in r.observables.values())
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e6])
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_no_nan_at_any_scale_or_dtype(scale, dtype):
+    """The law works in units of the mesh (relief length a fraction of the extent, lengths in
+    mean edges), so a plate scaled by 1e-6 or 1e6 gives the same cracks."""
+    m = meshmod.scene("plate", n_faces=400, seed=2)
+    p = jaxfilm.Params(tension_growth=0.02, adhesion_decay=0.005)
+    ref = jaxfilm.simulate(m, p, steps=150, seed=1, with_pbd=False, dtype=dtype)
+    scaled = meshmod.Mesh(m.vertices * scale, m.faces)  # as is (prepare's repairs are not
+    # scale-free yet: a known issue of the mesh checks, not of the law)
+    r = jaxfilm.simulate(scaled, p, steps=150, seed=1, with_pbd=False, dtype=dtype)
+    assert np.isfinite(np.asarray(r.state.stress)).all()
+    assert np.asarray(ref.state.torn).any()
+    # float roundoff may move a marginal tear; the network is the same to a few edges
+    assert np.mean(np.asarray(r.state.torn) != np.asarray(ref.state.torn)) < 0.01
+
+
+def test_defects_are_drawn_per_unit_area():
+    """The expected number of defects is density x area / extent^2, whatever the resolution."""
+    p = jaxfilm.Params(defect_density=100.0)
+    counts = []
+    for n in (1000, 4000):
+        m = meshmod.scene("plate", n_faces=n, seed=0)
+        topo, model, _ = fracture.build(m.vertices, m.faces, p, seed=0, split_budget=0)
+        counts.append(int(np.asarray(model.defect).sum()))
+    # Poisson(100) each: within 4 standard deviations of 100 (a few points may share an edge)
+    for c in counts:
+        assert abs(c - 100) < 4 * 10, counts
+
+
+def test_paper_literal_law_still_runs_and_shatters(plate):
+    """The v1 law, kept for comparison: cracks one or two triangles apart."""
+    r = jaxfilm.simulate(plate, jaxfilm.Params.paper_literal(), steps=600, with_pbd=False)
+    assert r.state.stress is None
+    assert 2.0 / float(r.observables["crack_density_per_edge"][-1]) < 2.0
+
+
+def test_saturating_drive_has_the_given_initial_slope_and_limit():
+    f = jaxfilm.Params()
+    forces = fracture.Forces(**{k: jnp.asarray(getattr(f, k), jnp.float64)
+                                for k in fracture.FORCE_NAMES})
+    t = jnp.asarray([0.0, 1e-4, 1e6])
+    s = np.asarray(tearing.far_field(forces, t))
+    b = np.asarray(tearing.bond_strength(forces, t))
+    assert s[0] == pytest.approx(f.tension) and s[2] == pytest.approx(f.tension_max)
+    assert (s[1] - s[0]) / 1e-4 == pytest.approx(f.tension_growth, rel=1e-3)
+    assert b[0] == pytest.approx(f.bond) and b[2] == pytest.approx(f.bond_floor)
+    assert (b[1] - b[0]) / 1e-4 == pytest.approx(-f.bond_decay, rel=1e-3)
