@@ -5,7 +5,7 @@ those files, so every number there comes from this run.
 
     python benchmarks/run_all.py                  # everything, full sizes (about 35 minutes)
     python benchmarks/run_all.py --only table1 dt # some of them
-    python benchmarks/run_all.py --quick          # small sizes into /tmp, docs untouched
+    python benchmarks/run_all.py --quick          # small sizes into the temp folder; docs kept
     python benchmarks/run_all.py --no-docs        # full sizes, docs untouched
 
 The blocks are delimited by ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->``.
@@ -17,6 +17,7 @@ import argparse
 import pathlib
 import re
 import subprocess
+import tempfile
 import sys
 import time
 
@@ -82,13 +83,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="+", choices=list(BENCHMARKS), help="run only these")
     ap.add_argument("--quick", action="store_true",
-                    help="small sizes, results into --results (default /tmp/jaxfilm-bench)")
+                    help="small sizes, results into --results (default: jaxfilm-bench in "
+                    "the temp folder)")
     ap.add_argument("--results", help="folder for the result files (default "
-                    "benchmarks/results, or /tmp/jaxfilm-bench with --quick)")
+                    "benchmarks/results, or jaxfilm-bench in the temp folder with --quick)")
     ap.add_argument("--no-docs", "--no-readme", dest="no_docs", action="store_true",
                     help="leave docs/benchmarks.md as it is (--no-readme: the old name)")
     args = ap.parse_args(argv)
-    results = pathlib.Path(args.results or ("/tmp/jaxfilm-bench" if args.quick else RESULTS))
+    quick_results = pathlib.Path(tempfile.gettempdir()) / "jaxfilm-bench"
+    results = pathlib.Path(args.results or (quick_results if args.quick else RESULTS))
     results.mkdir(parents=True, exist_ok=True)
     names = args.only or list(BENCHMARKS)
     rows = []

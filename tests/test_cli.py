@@ -37,3 +37,33 @@ def test_errors_are_one_clear_line(tmp_path):
                            text=True, cwd=tmp_path)
         assert r.returncode == 2, r.stderr
         assert expected in r.stderr and "Traceback" not in r.stderr
+
+
+def test_version_comes_from_the_package_metadata():
+    from importlib.metadata import version
+
+    import jaxfilm
+
+    r = subprocess.run([sys.executable, "-m", "jaxfilm", "--version"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0 and r.stdout.strip() == f"jaxfilm {version('jaxfilm')}"
+    assert jaxfilm.__version__ == version("jaxfilm")
+
+
+def test_the_repository_reads_nothing_outside_itself():
+    """No library, test, benchmark, notebook or fitting file names a path beside the clone or
+    on this machine (data ships inside the package)."""
+    import pathlib
+    import re
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    bad = re.compile(r"\.\./shared|/work/|/tmp/|/home/|/root/")
+    hits = []
+    for folder in ("jaxfilm", "tests", "benchmarks", "notebooks", "fitting", "tools"):
+        for path in (root / folder).rglob("*"):
+            if path.suffix in (".py", ".ipynb", ".toml", ".sh") and path.name not in ("test_cli.py",
+                                                                           "test_docs.py"):
+                for n, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+                    if bad.search(line):
+                        hits.append(f"{path.relative_to(root)}:{n}: {line.strip()}")
+    assert not hits, "\n".join(hits)
