@@ -30,6 +30,7 @@ from _common import RESULTS, ROOT, machine_line, markdown_table  # noqa: E402
 BENCHMARKS = {
     "stages": ("bench_stages.py", "stages.md", [], ["--steps", "400"]),
     "stress": ("bench_stress.py", "stress.md", [], ["--quick"]),
+    "spacing": ("bench_spacing.py", "spacing.md", [], ["--quick"]),
     "table1": ("bench_table1.py", "table1.md", [], ["--quick"]),
     "pbd": ("bench_pbd.py", "pbd.md", [], ["--quick"]),
     "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),

@@ -176,7 +176,8 @@ def median_piece(frame: Frame) -> float:
         return 0.0
     order = np.argsort(fr.faces, kind="stable")
     cum = np.cumsum(fr.area[order])
-    return float(fr.faces[order][np.searchsorted(cum, 0.5 * cum[-1])])
+    i = min(int(np.searchsorted(cum, 0.5 * cum[-1], side="right")), fr.count - 1)
+    return float(fr.faces[order][i])
 
 
 def dangling_ends(frame: Frame) -> int:

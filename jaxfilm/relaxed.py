@@ -11,8 +11,8 @@ past steps of the margin by which its event's condition held:
 * flake drive of a face: ``max_s min(tear drives of its edges)`` (boundary edges count as torn);
   with ``region_flaking`` also the drive that its fragment is cut loose: no attached vertex is
   reachable through intact edges and some face of it has a torn edge (max-min propagation over
-  the face graph, as many rounds as the graph is wide, so that at T -> 0 it is the hard
-  model's fragment rule),
+  the face graph until it settles, so that at T -> 0 it is the hard model's fragment rule; its
+  gradient is truncated),
 
 and its degree is ``sigmoid(drive / T)``. Loads use the expected (soft) tear and flake states;
 under the shear-lag law the stress field relaxes with soft free degrees on its edges (a torn
@@ -68,7 +68,6 @@ class Setup:
     faces: Any
     model: FilmModel
     stress: Any = None
-    rounds: int = dataclasses.field(default=0, metadata={"static": True})
 
 
 def setup(model: FilmModel, state) -> Setup:
@@ -77,24 +76,7 @@ def setup(model: FilmModel, state) -> Setup:
     live = np.asarray(state.live)
     extent = float(np.ptp(x[live], axis=0).max()) or 1.0
     return Setup(points=jnp.asarray(x / extent, state.x.dtype), live=state.live,
-                 faces=state.faces, model=model, stress=state.stress,
-                 rounds=_graph_width(np.asarray(model.twin0)) if model.region_flaking else 0)
-
-
-def _graph_width(twin0) -> int:
-    """An upper bound of the face graph's diameter (twice the largest eccentricity of one face
-    per component): rounds that carry a value across any fragment."""
-    import scipy.sparse
-    import scipy.sparse.csgraph
-
-    H = twin0.shape[0]
-    h = np.flatnonzero(twin0 >= 0)
-    F = H // 3
-    g = scipy.sparse.coo_matrix((np.ones(h.size), (h // 3, twin0[h] // 3)), shape=(F, F)).tocsr()
-    n, label = scipy.sparse.csgraph.connected_components(g, directed=False)
-    first = np.unique(label, return_index=True)[1]
-    d = scipy.sparse.csgraph.shortest_path(g, unweighted=True, indices=first)
-    return int(2 * np.nanmax(np.where(np.isinf(d), np.nan, d))) + 1
+                 faces=state.faces, model=model, stress=state.stress)
 
 
 def adhesion(points, live, *, adhesion, noise_amplitude, noise_size, persistence, offset,
@@ -155,10 +137,16 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
 def _loose(su: Setup, separate, tear, flake):
     """(F,) drive that a face's fragment is cut loose: ``min(-hold, cracked)``, with ``hold``
     the best attachment drive reachable through intact edges and alive faces, and ``cracked``
-    the best tear drive of the fragment's faces (max-min propagation, ``su.rounds`` rounds)."""
+    the best tear drive of the fragment's faces: max-min propagation over the face graph until
+    nothing changes, as the hard model's fragment labels.
+
+    Forward only (its inputs are held constant for the gradient): differentiating through as
+    many rounds as a fragment is wide, every step, costs far more than the rest of a step, so
+    the fit's gradient of a region flake is truncated here, as the tear coupling's is."""
     m = su.model
     H = m.twin0.shape[0]
     F = H // 3
+    separate, tear, flake = (jax.lax.stop_gradient(a) for a in (separate, tear, flake))
     face = jnp.arange(H) // 3
     nb = jnp.maximum(m.twin0, 0) // 3
     gone = jnp.inf
@@ -167,13 +155,16 @@ def _loose(su: Setup, separate, tear, flake):
     hold = (-separate[su.faces]).max(axis=1)
     cracked = jnp.where(m.interior[m.he_edge], tear[m.he_edge], -gone).reshape(F, 3).max(axis=1)
 
-    def spread(_, c):
-        hold, cracked = c
-        hold = jnp.maximum(hold, jnp.minimum(passable, hold[nb]).reshape(F, 3).max(axis=1))
-        cracked = jnp.maximum(cracked, jnp.minimum(passable, cracked[nb]).reshape(F, 3).max(1))
-        return hold, cracked
+    def spread(c):
+        hold, cracked, _ = c
+        new_hold = jnp.maximum(hold, jnp.minimum(passable, hold[nb]).reshape(F, 3).max(axis=1))
+        new_cracked = jnp.maximum(cracked, jnp.minimum(passable, cracked[nb]).reshape(F, 3)
+                                  .max(axis=1))
+        changed = jnp.any(new_hold != hold) | jnp.any(new_cracked != cracked)
+        return new_hold, new_cracked, changed
 
-    hold, cracked = jax.lax.fori_loop(0, su.rounds, spread, (hold, cracked))
+    hold, cracked, _ = jax.lax.while_loop(lambda c: c[2], spread,
+                                          (hold, cracked, jnp.asarray(True)))
     return jnp.minimum(-hold, cracked)
 
 

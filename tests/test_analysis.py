@@ -182,3 +182,34 @@ def test_junction_on_a_closed_crack_loop_stays_finite():
         j = analysis.junctions(fr, reach=reach)
         assert j.T + j.Y == 1 and np.isfinite(j.gaps).all()
         assert j.gaps.sum() == pytest.approx(360.0)
+
+
+def test_median_piece_is_area_weighted():
+    v, f = strip()
+    # pieces of 2, 6 and 4 faces (areas 1, 3, 2): half the film lies in pieces of >= 6 faces
+    fr = analysis.build_frame(v, f, torn=[rung(1), rung(4)])
+    assert analysis.median_piece(fr) == 6
+    assert analysis.median_piece(analysis.build_frame(v, f)) == 12
+    everything = analysis.build_frame(v, f, removed=list(range(12)))
+    assert analysis.median_piece(everything) == 0.0
+
+
+def test_dangling_ends_skip_cracks_that_reach_a_boundary_or_a_hole():
+    v, f = fan()
+    # a spoke from the centre to the rim: its rim end is on the boundary, the centre dangles
+    one = analysis.build_frame(v, f, torn=spokes(0))
+    assert analysis.dangling_ends(one) == 1
+    # two spokes in line through the centre: a crack from rim to rim, no dangling end
+    assert analysis.dangling_ends(analysis.build_frame(v, f, torn=spokes(0, 180))) == 0
+    # one spoke beside a flaked face: its centre end touches the hole
+    holed = analysis.build_frame(v, f, torn=spokes(0), removed=[6])
+    assert analysis.dangling_ends(holed) == 0
+
+
+def test_torn_beside_flakes_counts_edges_of_flaked_faces():
+    v, f = fan()
+    # spokes at 0 and 30 degrees bound face 0; with it flaked both border a flake, the spoke
+    # at 180 does not
+    fr = analysis.build_frame(v, f, torn=spokes(0, 30, 180), removed=[0])
+    assert analysis.torn_beside_flakes(fr) == pytest.approx(2 / 3)
+    assert analysis.torn_beside_flakes(analysis.build_frame(v, f)) == 0.0
