@@ -15,6 +15,10 @@ from jaxfilm import fit, fracture, relaxed
 from jaxfilm import mesh as meshmod
 
 FAST = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+# the same fast film under the paper-literal law: its relaxed model is cheap (no stress field,
+# per-face flaking), so the fitting machinery's slow end-to-end tests run on it
+FAST_V1 = jaxfilm.Params.paper_literal(adhesion_decay=0.01, tension_growth=0.006,
+                                       bond_decay=0.0012)
 
 
 def test_zero_temperature_reproduces_the_hard_model():
@@ -47,9 +51,12 @@ def test_gradients_match_finite_differences_for_every_fittable_parameter():
     steps = 20
     targets = [fit.Target(steps, crack_density_per_edge=0.3, separated_fraction=0.6,
                           flaked_fraction=0.01)]
-    prob = fit._Problem(film, FAST, fit.fittable(FAST), targets, steps, range(2),
+    # region flaking's gradient is truncated by design (jaxfilm.relaxed._loose), so the exact
+    # gradient is checked on per-face flaking
+    base = FAST.replace(region_flaking=False)
+    prob = fit._Problem(film, base, fit.fittable(base), targets, steps, range(2),
                         dtype=jnp.float64)
-    u = prob.to_u(FAST)
+    u = prob.to_u(base)
     temperature = 0.3
     g = np.asarray(jax.jit(jax.grad(prob.loss))(u, temperature))
     loss = jax.jit(prob.loss)
@@ -112,7 +119,10 @@ def test_two_device_sharded_batch_equals_one_device():
 
 def test_fit_recovers_targets_made_by_hidden_parameters():
     film = meshmod.scene("plate", n_faces=600, seed=1)
-    hidden = jaxfilm.Params(noise_amplitude=1.0, tension_growth=0.002, bond_decay=0.0006)
+    # the paper-literal law (a shear-lag fit of this size takes about 7 minutes here; the
+    # fitting/plate_look.toml request is the shear-lag example)
+    base = jaxfilm.Params.paper_literal()
+    hidden = base.replace(noise_amplitude=1.0, tension_growth=0.002, bond_decay=0.0006)
     steps = 300
     runs = [jaxfilm.simulate(film, hidden, steps=steps, seed=s, save_every=steps,
                              with_pbd=False) for s in range(4)]
@@ -121,7 +131,7 @@ def test_fit_recovers_targets_made_by_hidden_parameters():
                           flaked_fraction=mean("flaked_fraction", -1)),
                fit.Target(200, crack_density_per_edge=mean("crack_density_per_edge", 199))]
     result = fit.fit(film, targets, ("noise_amplitude", "tension_growth", "bond_decay"),
-                     seeds=range(4), iterations=80, check_seeds=range(100, 104))
+                     base=base, seeds=range(4), iterations=80, check_seeds=range(100, 104))
     assert result.loss_history[-1] < 0.1 * result.loss_history[0]
     for key, row in result.check.items():  # the hard model on fresh seeds
         assert row["relative_error"] < 0.10, (key, row)
@@ -129,7 +139,7 @@ def test_fit_recovers_targets_made_by_hidden_parameters():
 
 def test_bend_gradient_and_phi0_fit_on_a_fixed_fracture_history():
     film = meshmod.scene("plate", n_faces=500, seed=0)
-    run = jaxfilm.simulate(film, FAST.replace(phi0=0.8 * np.pi), steps=120, seed=0,
+    run = jaxfilm.simulate(film, FAST_V1.replace(phi0=0.8 * np.pi), steps=120, seed=0,
                            save_every=60, with_pbd=False, dtype=jnp.float64)
     peel, _ = fit.bend_problem(run, rollout_steps=10)
     g = jax.jit(jax.grad(peel))(0.8 * np.pi, 0.5)
