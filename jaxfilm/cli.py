@@ -192,7 +192,7 @@ def _fit_command(args: argparse.Namespace) -> int:
                 "flaked_fraction": args.flaked_fraction}
         step = args.step or args.steps
         req = {"scene": "plate", "steps": args.steps, "seeds": 4, "iterations": 80,
-               "names": ("noise_amplitude", "tension_growth", "bond_decay"),
+               "names": ("relief_length", "tension_growth", "adhesion_decay"),
                "targets": [fit.Target(step, **vals)]}
     if args.scene:
         req["scene"] = args.scene
@@ -371,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--crack-density", type=float, help="crack density per mean edge length")
     f.add_argument("--separated-fraction", type=float)
     f.add_argument("--flaked-fraction", type=float)
-    f.add_argument("--steps", type=int, default=300, help="run length")
+    f.add_argument("--steps", type=int, default=600, help="run length")
     f.add_argument("--step", type=int, help="step of the target (default: the last)")
     f.add_argument("--scene", help="built-in scene (default: plate)")
     f.add_argument("--fit", help="comma-separated parameter names")
