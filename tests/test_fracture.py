@@ -19,6 +19,11 @@ from jaxfilm.topology import next_half_edge
 
 # fast-cracking parameters so short runs on small meshes reach every stage
 FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+# the paper-literal law on the same clock: it shatters a 600-face plate into many chips, so the
+# split bookkeeping (copies, chunks, slot order) gets exercised hard; the shear-lag law's cells
+# are a physical length and tear such a small plate only a few times
+SHATTER = Params.paper_literal().replace(adhesion_decay=0.01, tension_growth=0.006,
+                                         bond_decay=0.0012)
 
 
 def check_invariants(model, state, original_area):
@@ -201,7 +206,8 @@ def test_default_stages_and_connected_cracks():
     assert reach("separated_fraction", 0.1) < reach("crack_density_per_edge", 0.1) \
         < reach("flaked_fraction", 0.01) < 1000
     o = r.observables
-    assert 0 < o["flaked_fraction"][299] < 0.05 and o["flaked_fraction"][-1] > 0.5
+    # shear-lag cells let go whole, late: a few per cent by step 300, a sizeable share by 1000
+    assert 0 < o["flaked_fraction"][299] < 0.05 and o["flaked_fraction"][-1] > 0.1
     # connected crack network on the way: at step 300 cracks form clusters of many edges
     mid = jaxfilm.simulate("plate", Params(), steps=300, seed=0, save_every=100,
                            with_pbd=False)
@@ -291,7 +297,8 @@ def test_split_copies_in_chunks_equal_one_chunk(monkeypatch):
     from jaxfilm import stains as stainmod
 
     m = meshmod.scene("plate", n_faces=600, seed=2)
-    _, model, state0 = fracture.build(m.vertices, m.faces, FAST, 3, split_budget=4 * len(m.faces),
+    _, model, state0 = fracture.build(m.vertices, m.faces, SHATTER, 3,
+                                      split_budget=4 * len(m.faces),
                                       with_pbd=False, stains=stainmod.make_params())
 
     def run(capacity):
@@ -319,8 +326,8 @@ def _split_state(solver="jacobi", steps=60, **kw):
 
     m = meshmod.scene("plate", n_faces=600, seed=2)
     settings = pbd.SolverSettings(solver=solver, inertia=True, substrate=True)
-    _, model, state = fracture.build(m.vertices, m.faces, FAST, 3, split_budget=3 * len(m.faces),
-                                     settings=settings, stains=stainmod.make_params(), **kw)
+    _, model, state = fracture.build(m.vertices, m.faces, SHATTER, 3,
+                                     split_budget=3 * len(m.faces), settings=settings, stains=stainmod.make_params(), **kw)
     state = jax.jit(lambda s: jax.lax.scan(lambda s, _: (fracture.step(model, s), None), s,
                                            None, length=steps)[0])(state)
     assert int(state.n_live) > m.n_vertices + 50, "the film must have split"
@@ -391,3 +398,16 @@ def test_simulate_in_slot_order_gives_the_same_result(monkeypatch):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for k in a.observables:
         np.testing.assert_array_equal(a.observables[k], b.observables[k])
+
+
+def test_tearing_rounds_are_a_loop_not_unrolled():
+    """cascade_iterations runs as a lax loop: the traced step is the same size at 1 and 1000
+    rounds (an unrolled Python loop made 256 rounds take minutes to compile)."""
+    m = meshmod.scene("plate", n_faces=200)
+    sizes = []
+    for rounds in (1, 1000):
+        _, model, state = fracture.build(m.vertices, m.faces, Params(cascade_iterations=rounds),
+                                         0, split_budget=600, with_pbd=False)
+        jaxpr = jax.make_jaxpr(lambda s: fracture.step(model, s))(state)
+        sizes.append(len(jaxpr.jaxpr.eqns))
+    assert sizes[0] == sizes[1]
