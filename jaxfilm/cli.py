@@ -14,6 +14,9 @@ def _mesh_command(args: argparse.Namespace) -> int:
     from . import mesh as meshmod
 
     t0 = time.perf_counter()
+    _check_faces(args.faces, "--faces")
+    _check_faces(args.remesh, "--remesh")
+    _check_seed(args.seed)
     if args.file is not None:
         if args.scene is not None:
             raise JaxfilmError("give either a mesh FILE or --scene, not both")
@@ -24,7 +27,7 @@ def _mesh_command(args: argparse.Namespace) -> int:
             settings["n_faces"] = args.faces
         if args.size is not None:
             settings["size" if (args.scene or "plate") != "sphere" else "radius"] = args.size
-        m = meshmod.scene(args.scene or "plate", **settings)
+        m = _scene(args.scene or "plate", **settings)
     print(meshmod.check(m).format())
     if args.remesh is not None:
         print(f"\nremeshing to about {args.remesh} faces ...")
@@ -63,6 +66,82 @@ def _threads(spec: str) -> int:
 
 _RUN_DEFAULTS = {"steps": 1000, "seed": 0, "save_every": 50, "solver": "jacobi",
                  "iterations": 10}
+# the largest film the command line generates or remeshes: the plate takes about a minute per
+# million faces to generate on one core (and a gigabyte at five million); larger meshes come
+# from a file (--mesh) or from jaxfilm.mesh in Python
+MAX_FACES = 1_000_000
+_SHOW_GENERATION = 100_000  # above this, say that a scene is being generated
+_OUTPUTS = ("jaxfilm_run.json", "jaxfilm_run.png", "jaxfilm_run_final.ply",
+            "jaxfilm_run_final_render.png")
+
+
+def _check_faces(n, option):
+    if n is not None and n > MAX_FACES:
+        raise JaxfilmError(f"{option} {n:,} is above the command line's limit of {MAX_FACES:,} "
+                           "faces (generating the plate takes about a minute per million "
+                           "faces); load a larger mesh with --mesh, or build it with "
+                           "jaxfilm.mesh in Python")
+
+
+def _check_seed(seed):
+    if seed is not None and not 0 <= seed < 2 ** 63:
+        raise JaxfilmError(f"--seed must lie in 0 .. 2**63 - 1 (it is stored as a 64-bit "
+                           f"integer), got {seed}")
+
+
+def _scene(name, **settings):
+    from . import mesh as meshmod
+
+    n = settings.get("n_faces")
+    if n is not None and n > _SHOW_GENERATION:
+        print(f"generating the {name} scene with {n:,} faces (about a minute per million) ...",
+              flush=True)
+    return meshmod.scene(name, **settings)
+
+
+def _check_outputs(out: pathlib.Path, overwrite: bool, resume=None) -> None:
+    """Refuse to write the run's summary files over an earlier run's (unless ``overwrite``);
+    a resumed run may replace those its own trajectory's earlier run wrote."""
+    import json
+
+    if out.exists() and not out.is_dir():
+        raise JaxfilmError(f"--out {out}: is a file, not a folder")
+    there = [out / n for n in _OUTPUTS if (out / n).exists()]
+    if not there or overwrite:
+        return
+    if resume is not None:
+        try:
+            recorded = json.loads((out / _OUTPUTS[0]).read_text()).get("trajectory")
+        except (OSError, ValueError, AttributeError):
+            recorded = None
+        if recorded:
+            rec = pathlib.Path(recorded)
+            for cand in (rec, out / rec.name):
+                try:
+                    if cand.exists() and cand.samefile(resume):
+                        return
+                except OSError:
+                    pass
+    raise JaxfilmError(f"{out} already holds the outputs of another run "
+                       f"({', '.join(p.name for p in there)}); pass --overwrite to replace "
+                       "them, or choose another --out folder")
+
+
+def _remove(path):
+    """Remove a file this command left half-written, if it can (not on a read-only disk)."""
+    try:
+        pathlib.Path(path).unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def _write_output(path, write):
+    """Run ``write(path)``; a file it leaves half-written (disk full, ...) is removed."""
+    try:
+        write(path)
+    except OSError as exc:
+        _remove(path)
+        raise JaxfilmError(f"{path}: cannot write it ({exc.strerror or exc})") from None
 
 
 def _run_command(args: argparse.Namespace) -> int:
@@ -86,32 +165,57 @@ def _run_command(args: argparse.Namespace) -> int:
         if given:
             raise JaxfilmError(f"--resume takes the mesh, parameters and settings from "
                                f"{args.resume}; drop {', '.join(given)}")
+        if args.steps is not None and args.steps < 0:
+            raise JaxfilmError(f"--steps must not be negative, got {args.steps}")
+        from .trajectory import open_trajectory
+
+        with open_trajectory(args.resume):  # refuses a bad file before anything runs
+            pass
         out = pathlib.Path(args.out) if args.out else pathlib.Path(args.resume).parent
+        _check_outputs(out, args.overwrite, resume=args.resume)
+        out.mkdir(parents=True, exist_ok=True)
         print(f"jaxfilm run: resuming {args.resume} ({n_threads} CPU "
               f"thread{'s' if n_threads > 1 else ''})")
+        args._trajectory = args.resume
         result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet)
         film, params, seed = result.mesh, result.params, result.seed
     else:
         for k, v in _RUN_DEFAULTS.items():
             if getattr(args, k) is None:
                 setattr(args, k, v)
-        params = Params.from_toml(args.params) if args.params else Params()
+        if args.steps < 1:
+            raise JaxfilmError(f"--steps must be at least 1, got {args.steps}")
+        if args.save_every < 1:
+            raise JaxfilmError(f"--save-every must be at least 1, got {args.save_every}")
+        _check_seed(args.seed)
+        _check_faces(args.faces, "--faces")
+        _check_faces(args.remesh, "--remesh")
         if args.mesh and args.scene:
             raise JaxfilmError("give either --mesh FILE or --scene, not both")
-        if args.mesh and args.faces:
+        if args.mesh and args.faces is not None:
             raise JaxfilmError("--faces sets the size of a built-in scene; use --remesh with "
                                "--mesh")
-        scene_kw = {"seed": args.seed} | ({"n_faces": args.faces} if args.faces else {})
-        film = (meshmod.load(args.mesh) if args.mesh
-                else meshmod.scene(args.scene or "plate", **scene_kw))
-        if args.remesh:
-            film = meshmod.remesh(film, args.remesh)
-        settings = SolverSettings(iterations=args.iterations, solver=args.solver)
-        out = pathlib.Path(args.out or ".")
-        out.mkdir(parents=True, exist_ok=True)
         if args.no_trajectory and args.trajectory:
             raise JaxfilmError("give either --trajectory FILE or --no-trajectory, not both")
+        try:
+            settings = SolverSettings(iterations=args.iterations, solver=args.solver)
+        except ValueError as exc:
+            raise JaxfilmError(f"--iterations/--solver: {exc}") from None
+        out = pathlib.Path(args.out or ".")
+        _check_outputs(out, args.overwrite)
         traj = None if args.no_trajectory else (args.trajectory or out / "jaxfilm_run.h5")
+        if traj is not None:
+            from .trajectory import check_new
+
+            check_new(traj, args.overwrite)
+        params = Params.from_toml(args.params) if args.params else Params()
+        scene_kw = {"seed": args.seed} | ({"n_faces": args.faces} if args.faces is not None
+                                          else {})
+        film = (meshmod.load(args.mesh) if args.mesh
+                else _scene(args.scene or "plate", **scene_kw))
+        if args.remesh is not None:
+            film = meshmod.remesh(film, args.remesh)
+        out.mkdir(parents=True, exist_ok=True)
         stains = None
         if args.stains:
             from .stains import make_params
@@ -121,10 +225,12 @@ def _run_command(args: argparse.Namespace) -> int:
         print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed "
               f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}, "
               f"{n_threads} CPU thread{'s' if n_threads > 1 else ''}")
+        args._trajectory = traj
         result = simulate(film, params, steps=args.steps, seed=seed,
                           save_every=args.save_every, settings=settings,
                           with_pbd=not args.no_pbd, stains=stains, progress=not args.quiet,
                           trajectory=traj, overwrite=args.overwrite)
+    args._trajectory = None  # the run is done: an interrupt from here on loses no steps
     summary = result.summary()
     summary.update({k: round(v, 3) for k, v in result.timings.items()})
     width = max(map(len, summary))
@@ -132,13 +238,18 @@ def _run_command(args: argparse.Namespace) -> int:
                     for k, v in summary.items()))
     obs = result.observables
     stem = out / "jaxfilm_run"
-    with open(f"{stem}.json", "w") as fh:
-        json.dump({"mesh": film.name, "seed": seed, "params": params.to_dict(),
-                   "summary": summary, "trajectory": result.trajectory,
-                   "observables": {k: np.asarray(v).tolist() for k, v in obs.items()}}, fh)
-    _write_plot(obs, f"{stem}.png")
-    _write_final_mesh(result, f"{stem}_final.ply")
-    _write_render(result, f"{stem}_final_render.png")
+    record = {"mesh": film.name, "seed": seed, "params": params.to_dict(), "summary": summary,
+              "trajectory": result.trajectory,
+              "observables": {k: np.asarray(v).tolist() for k, v in obs.items()}}
+
+    def write_json(path):
+        with open(path, "w") as fh:
+            json.dump(record, fh)
+
+    _write_output(f"{stem}.json", write_json)
+    _write_output(f"{stem}.png", lambda p: _write_plot(obs, p))
+    _write_output(f"{stem}_final.ply", lambda p: _write_final_mesh(result, p))
+    _write_output(f"{stem}_final_render.png", lambda p: _write_render(result, p))
     wrote = [f"{stem}.json", f"{stem}.png", f"{stem}_final.ply", f"{stem}_final_render.png"]
     if result.trajectory:
         wrote.append(result.trajectory)
@@ -158,7 +269,12 @@ def _analyze_command(args: argparse.Namespace) -> int:
         print(analysis.format_table(rows))
         out = pathlib.Path(args.out) if args.out else t.path.with_name(t.path.stem +
                                                                          "_analysis.png")
-        analysis.plot(t, rows, out)
+        try:
+            analysis.plot(t, rows, out)
+        except OSError as exc:
+            _remove(out)
+            raise JaxfilmError(f"{out}: cannot write the plot ({exc.strerror or exc}); pass "
+                               "--out PATH to write it elsewhere") from None
     print(f"wrote {out}")
     return 0
 
@@ -201,6 +317,12 @@ def _fit_command(args: argparse.Namespace) -> int:
     for key in ("seeds", "iterations"):
         if getattr(args, key) is not None:
             req[key] = getattr(args, key)
+    for key in ("seeds", "iterations"):
+        v = req[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise JaxfilmError(f"--{key} must be at least 1, got {v!r}")
+    if req["steps"] is not None and (not isinstance(req["steps"], int) or req["steps"] < 1):
+        raise JaxfilmError(f"--steps must be at least 1, got {req['steps']!r}")
     print(f"jaxfilm fit: {req['scene']}, fitting {', '.join(req['names'])} "
           f"({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
     result = fit.fit(req["scene"], req["targets"], req["names"], steps=req["steps"],
@@ -225,10 +347,11 @@ def _render_command(args: argparse.Namespace) -> int:
     from . import render
     from .trajectory import open_trajectory
 
+    render.check_size(args.size)
     with open_trajectory(args.file) as t:
         frame = t.frame(args.frame)
-    render.render_frame(frame, args.output, size=tuple(args.size), elev=args.elev,
-                        azim=args.azim)
+    _write_output(args.output, lambda p: render.render_frame(
+        frame, p, size=tuple(args.size), elev=args.elev, azim=args.azim))
     print(f"wrote {args.output}: frame {frame.index} (step {frame.step})")
     return 0
 
@@ -301,7 +424,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("file", nargs="?", help="mesh file to load (OBJ, PLY, STL, OFF, GLB, ...)")
     p.add_argument("--scene", help="built-in scene: plate, curved_plate, sphere, ...")
-    p.add_argument("--faces", type=int, help="face count of a generated scene")
+    p.add_argument("--faces", type=int, help="face count of a generated scene (at most "
+                   f"{MAX_FACES:,})")
     p.add_argument("--size", type=float, help="size (plate side, sphere radius) of a scene")
     p.add_argument("--seed", type=int, default=0, help="random seed of a generated scene")
     p.add_argument("--remesh", type=int, metavar="N", help="remesh to about N faces")
@@ -314,12 +438,13 @@ def build_parser() -> argparse.ArgumentParser:
         "summary (JSON), a plot of the observables (PNG), the final film (PLY) and an HDF5 "
         "trajectory (H5MD layout, one frame per chunk, crash-safe; --resume continues it).")
     r.add_argument("--scene", help="built-in scene (default: plate)")
-    r.add_argument("--faces", type=int, help="face count of the built-in scene")
+    r.add_argument("--faces", type=int, help="face count of the built-in scene (at most "
+                   f"{MAX_FACES:,})")
     r.add_argument("--mesh", help="mesh file to weather instead of a scene")
     r.add_argument("--remesh", type=int, metavar="N", help="remesh the input to about N faces")
     r.add_argument("--steps", type=int, help="steps to run (default 1000; with --resume: the "
                    "file's target)")
-    r.add_argument("--seed", type=int, help="random seed (default 0)")
+    r.add_argument("--seed", type=int, help="random seed, 0 .. 2**63 - 1 (default 0)")
     r.add_argument("--params", help="TOML file of parameters (see `jaxfilm params`)")
     r.add_argument("--save-every", type=int, help="steps per compiled chunk and saved frame "
                    "(default 50)")
@@ -331,7 +456,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--trajectory", help="HDF5 trajectory to write (default: "
                    "OUT/jaxfilm_run.h5)")
     r.add_argument("--no-trajectory", action="store_true", help="write no trajectory")
-    r.add_argument("--overwrite", action="store_true", help="replace an existing trajectory")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing trajectory "
+                   "and an earlier run's outputs in OUT (a trajectory another run is writing "
+                   "is never replaced)")
     r.add_argument("--resume", metavar="FILE", help="continue the run a trajectory holds (e.g. "
                    "after a crash) to its target, or to --steps")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -375,8 +502,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--step", type=int, help="step of the target (default: the last)")
     f.add_argument("--scene", help="built-in scene (default: plate)")
     f.add_argument("--fit", help="comma-separated parameter names")
-    f.add_argument("--seeds", type=int)
-    f.add_argument("--iterations", type=int)
+    f.add_argument("--seeds", type=int, help="seeds per fitting batch (at least 1)")
+    f.add_argument("--iterations", type=int, help="optimiser iterations (at least 1)")
     f.add_argument("--out", help="write the fitted parameters as TOML")
     f.add_argument("--quiet", action="store_true")
     f.add_argument("--threads", default="1", help="CPU threads for XLA: a count or 'all' "
@@ -388,7 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("file", help="trajectory (.h5) written by jaxfilm run")
     g.add_argument("output", metavar="OUT.png")
     g.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
-    g.add_argument("--size", type=int, nargs=2, default=(800, 600), metavar=("W", "H"))
+    g.add_argument("--size", type=int, nargs=2, default=(800, 600), metavar=("W", "H"),
+                   help="image size in pixels, each 16 .. 8192 (default 800 600)")
     g.add_argument("--elev", type=float, default=35.0, help="camera elevation, degrees")
     g.add_argument("--azim", type=float, default=-60.0, help="camera azimuth, degrees")
     g.set_defaults(func=_render_command)
@@ -399,6 +527,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupted(args) -> str:
+    """The line Ctrl-C ends a command with: for a run, the step its trajectory reached and how
+    to go on."""
+    path = getattr(args, "_trajectory", None)
+    if path is not None and pathlib.Path(path).exists():
+        from .trajectory import TrajectoryError, open_trajectory
+
+        try:
+            with open_trajectory(path) as t:
+                step = t.last_step
+        except TrajectoryError:
+            pass
+        else:
+            return (f"jaxfilm: interrupted at step {step}; resume with: jaxfilm run --resume "
+                    f"{path}")
+    if path is not None:
+        return "jaxfilm: interrupted before the first frame was saved; nothing to resume"
+    return "jaxfilm: interrupted"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv if argv is not None else (sys.argv[1:] or ["run"]))
@@ -407,6 +555,14 @@ def main(argv: list[str] | None = None) -> int:
     except JaxfilmError as exc:
         print(f"jaxfilm: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the machine's refusal (no space, permission, ...) as one line
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"jaxfilm: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        sys.stdout.flush()
+        print(_interrupted(args), file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -204,7 +204,57 @@ def _shard(batch):
 def _as_mesh(scene):
     if isinstance(scene, meshmod.Mesh):
         return scene
+    if not isinstance(scene, str):
+        raise FitError(f"scene must be a scene name or a jaxfilm.mesh.Mesh, got {scene!r}")
     return meshmod.scene(scene)
+
+
+def _positive_int(name, v):
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 1:
+        raise FitError(f"{name} must be a positive integer, got {v!r}")
+    return int(v)
+
+
+def _check_request(targets, names, base, steps, seeds, iterations=None, check_seeds=()):
+    """A fitting request's arguments, checked before anything is built: the targets (a list of
+    :class:`Target`), names, steps, seeds (a non-empty list of non-negative integers) and
+    iterations. Returns (targets, seeds) as lists."""
+    if isinstance(targets, Target):
+        targets = [targets]
+    try:
+        targets = list(targets)
+    except TypeError:
+        raise FitError(f"targets must be a list of jaxfilm.fit.Target, got {targets!r}") \
+            from None
+    if not targets:
+        raise FitError("give at least one target (a jaxfilm.fit.Target)")
+    bad = [t for t in targets if not isinstance(t, Target)]
+    if bad:
+        raise FitError(f"targets must be jaxfilm.fit.Target, got {bad[0]!r}")
+    for t in targets:
+        _positive_int("target step", t.step)
+    if not isinstance(base, Params):
+        raise FitError(f"base must be a jaxfilm.Params, got {base!r}")
+    if isinstance(names, str) or not names or not all(isinstance(n, str) for n in names):
+        raise FitError(f"names must be a non-empty list of parameter names, got {names!r}")
+    if steps is not None:
+        _positive_int("steps", steps)
+    for label, ss in (("seeds", seeds), ("check_seeds", check_seeds)):
+        try:
+            ss = list(ss)
+        except TypeError:
+            raise FitError(f"{label} must be a list of seeds, got {ss!r}") from None
+        if label == "seeds":
+            seeds = ss
+        if label == "seeds" and not ss:
+            raise FitError("seeds must hold at least one seed (the fit averages over them)")
+        for x in ss:
+            if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) \
+                    or not 0 <= x < 2 ** 63:
+                raise FitError(f"{label} must be integers in 0 .. 2**63 - 1, got {x!r}")
+    if iterations is not None:
+        _positive_int("iterations", iterations)
+    return targets, seeds
 
 
 def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"), *,
@@ -219,8 +269,9 @@ def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"
     model is the hard one: the fit then matches what the hard model produces.
     ``trace_every=k`` records ``(iteration, seconds, loss at the final temperature)`` every k
     iterations (for benchmarks; the extra evaluations are not counted as simulations)."""
+    targets, seeds = _check_request(targets, names, base, steps, seeds, iterations,
+                                    check_seeds)
     film = _as_mesh(scene)
-    targets = list(targets)
     steps = steps or max(t.step for t in targets)
     prob = _Problem(film, base, names, targets, steps, seeds, weights, dtype, coupled_gradient)
     u = prob.to_u(base)
@@ -287,8 +338,10 @@ def random_search(scene, targets, names=("noise_amplitude", "tension_growth", "b
                   temperature=0.01, seed=0, dtype=jnp.float32):
     """Gradient-free baseline on the same loss: uniform samples in the bounds, evaluated in
     vmapped batches. Returns (best params, best-loss history per batch, simulations, seconds)."""
+    targets, seeds = _check_request(targets, names, base, steps, seeds)
+    _positive_int("samples", samples)
+    _positive_int("batch", batch)
     film = _as_mesh(scene)
-    targets = list(targets)
     steps = steps or max(t.step for t in targets)
     prob = _Problem(film, base, names, targets, steps, seeds, None, dtype)
     rng = np.random.default_rng(seed)

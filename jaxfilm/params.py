@@ -12,6 +12,8 @@ import math
 import os
 import tomllib
 
+import numpy as np
+
 from .errors import JaxfilmError
 
 
@@ -92,6 +94,9 @@ class Params:
             v = getattr(self, f.name)
             kind = f.metadata["kind"]
             if kind is bool:
+                if isinstance(v, np.bool_):
+                    v = bool(v)
+                    object.__setattr__(self, f.name, v)
                 if not isinstance(v, bool):
                     raise ParameterError(f"{f.name} must be true or false, got {v!r}")
                 continue
@@ -100,6 +105,9 @@ class Params:
                     raise ParameterError(f"{f.name} must be one of "
                                          f"{', '.join(f.metadata['choices'])}, got {v!r}")
                 continue
+            if isinstance(v, (np.integer, np.floating)):  # NumPy scalars, of any width
+                v = int(v) if isinstance(v, np.integer) else float(v)
+                object.__setattr__(self, f.name, v)
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ParameterError(f"{f.name} must be a number, got {v!r}")
             if kind is int and int(v) != v:
@@ -132,16 +140,40 @@ class Params:
 
     @classmethod
     def from_toml(cls, path: str | os.PathLike) -> "Params":
-        """Parameters from a TOML file: top-level keys (or a ``[params]`` table) override the
-        defaults."""
+        """Parameters from a TOML file, overriding the defaults, in one of two layouts: every
+        parameter as a top-level key, or every parameter in a ``[params]`` table. A file with
+        both (which one would win?), a ``params`` that is not a table, or a key that is not a
+        parameter is refused with a :class:`ParameterError`."""
         try:
             with open(path, "rb") as fh:
-                data = tomllib.load(fh)
+                raw = fh.read()
         except FileNotFoundError:
             raise ParameterError(f"{path}: no such parameters file") from None
+        except IsADirectoryError:
+            raise ParameterError(f"{path}: is a directory, not a parameters file") from None
+        except OSError as exc:
+            raise ParameterError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+        try:
+            data = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            raise ParameterError(f"{path}: not a TOML file (not UTF-8 text)") from None
         except tomllib.TOMLDecodeError as exc:
             raise ParameterError(f"{path}: not valid TOML ({exc})") from None
-        data = data.get("params", data)
+        if "params" in data:
+            table = data["params"]
+            if not isinstance(table, dict):
+                raise ParameterError(f"{path}: params must be a [params] table of parameters, "
+                                     f"got params = {table!r}")
+            rest = sorted(k for k in data if k != "params")
+            if rest:
+                raise ParameterError(f"{path}: has a [params] table and top-level keys "
+                                     f"({', '.join(rest)}); put every parameter in one "
+                                     "place: all in [params], or all at the top level")
+            data = table
+        nested = sorted(k for k, v in data.items() if isinstance(v, dict))
+        if nested:
+            raise ParameterError(f"{path}: tables are not parameters ({', '.join(nested)}); "
+                                 "write parameters as top-level keys or in one [params] table")
         return cls().replace(**data)
 
     @classmethod

@@ -216,6 +216,13 @@ def _open_h5(path: pathlib.Path):
     raise TrajectoryError(f"{path}: damaged HDF5 file, cannot open it ({msg})")
 
 
+def _shown(v) -> str:
+    """An attribute's value as a message shows it: text quoted, NumPy scalars as numbers."""
+    if isinstance(v, (str, bytes)):
+        return repr(v.decode(errors="replace") if isinstance(v, bytes) else v)
+    return str(v.item() if isinstance(v, np.generic) else v)
+
+
 class Trajectory:
     """A trajectory opened for reading: ``len``, indexing and iteration give :class:`Frame`\\ s.
 
@@ -232,21 +239,32 @@ class Trajectory:
         try:
             self._check()
             p = self.f["parameters"]
-            self.params = Params(**json.loads(p.attrs["params"]))
-            self.seed = int(p.attrs["seed"])
+            try:
+                self.params = Params(**json.loads(p.attrs["params"]))
+            except JaxfilmError as exc:
+                raise TrajectoryError(f"{self.path}: its stored parameters are invalid "
+                                      f"({exc})") from None
+            self.seed = self._int_attr(p, "seed", 0)
             self.library_version = str(p.attrs["library_version"])
-            self.run = {k: (json.loads(p.attrs[k]) if k == "solver_settings" else
-                            p.attrs[k].item() if hasattr(p.attrs[k], "item") else p.attrs[k])
-                        for k in ("steps", "save_every", "with_pbd", "split_budget", "dtype",
-                                  "solver_settings")}
+            self.run = {"steps": self._int_attr(p, "steps", 0),
+                        "save_every": self._int_attr(p, "save_every", 1),
+                        "with_pbd": self._bool_attr(p, "with_pbd"),
+                        "split_budget": self._int_attr(p, "split_budget", 0),
+                        "dtype": self._dtype_attr(p),
+                        "solver_settings": json.loads(p.attrs["solver_settings"])}
+            if not isinstance(self.run["solver_settings"], dict):
+                raise TrajectoryError(f"{self.path}: damaged jaxfilm trajectory (/parameters "
+                                      "attribute solver_settings is not a JSON object)")
             m = self.f["parameters/mesh"]
             self.geometry = FilmGeometry(m["vertices"][:], m["faces"][:],
                                          m["edges"][:].astype(np.int64),
                                          m["edge_faces"][:].astype(np.int64),
                                          str(m.attrs.get("name", "mesh")))
+            self._check_shapes()
             n = self.n_frames
             self.steps = self.f["particles/film/position/step"][:n]
             self.times = self.f["particles/film/position/time"][:n]
+            self._check_steps()
         except TrajectoryError:
             self.f.close()
             raise
@@ -278,6 +296,110 @@ class Trajectory:
                                   f"{len(self._commit)} numbers, not 6")
         if self._commit[0] < 1:
             raise TrajectoryError(f"{path}: holds no completed frame")
+
+    def _bad(self, what) -> TrajectoryError:
+        return TrajectoryError(f"{self.path}: damaged jaxfilm trajectory ({what})")
+
+    def _int_attr(self, group, key, lo):
+        v = group.attrs[key]
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise self._bad(f"/{group.name.strip('/')} attribute {key} = {_shown(v)}, not an "
+                            f"integer >= {lo}")
+        return int(v)
+
+    def _bool_attr(self, group, key):
+        v = group.attrs[key]
+        if not isinstance(v, (bool, np.bool_)):
+            raise self._bad(f"/{group.name.strip('/')} attribute {key} = {_shown(v)}, not true "
+                            "or false")
+        return bool(v)
+
+    def _dtype_attr(self, group):
+        v = group.attrs["dtype"]
+        v = v.decode() if isinstance(v, bytes) else v
+        if v not in ("float32", "float64"):
+            raise self._bad(f"/parameters attribute dtype = {_shown(v)}, not float32 or "
+                            "float64")
+        return str(v)
+
+    def _check_shapes(self):
+        """Every dataset's shape against the rest mesh and the commit record, and the rest
+        mesh's indices against its counts, so that a hand-edited or forged file is refused when
+        it is opened rather than failing somewhere inside a read."""
+        g, f = self.geometry, self.f
+        V, F, E = len(g.vertices), len(g.faces), len(g.edges)
+        for name, a, shape in (("vertices", g.vertices, (V, 3)), ("faces", g.faces, (F, 3)),
+                               ("edges", g.edges, (E, 2)), ("edge_faces", g.edge_faces, (E, 2))):
+            if a.shape != shape or (a.dtype.kind not in "iu" and name != "vertices"):
+                raise self._bad(f"/parameters/mesh/{name} has shape {a.shape}, not {shape}")
+        if V == 0 or F == 0:
+            raise self._bad("the rest mesh holds no faces")
+        if not np.isfinite(g.vertices).all():
+            raise self._bad("/parameters/mesh/vertices holds NaN or infinite coordinates")
+        for name, a, lo, hi in (("faces", g.faces, 0, V), ("edges", g.edges, 0, V),
+                                ("edge_faces", g.edge_faces, -1, F)):
+            if a.min() < lo or a.max() >= hi:
+                raise self._bad(f"/parameters/mesh/{name} holds indices outside {lo} .. "
+                                f"{hi - 1}")
+        N, last, copy, M, S, K = self._commit
+        if last < 0 or copy not in (0, 1) or M < 0 or S < V or K < 1:
+            raise self._bad(f"/jaxfilm/commit = {self._commit} (frames, step, checkpoint copy "
+                            f"0/1, events, slots >= {V} vertices, xdmf rows >= 1)")
+
+        def rows(key, n, tail=None, at_least=()):
+            d = f[key]
+            if d.ndim == 0 or d.shape[0] < n:
+                raise self._bad(f"/{key} holds {d.shape[0] if d.ndim else 0} rows; the commit "
+                                f"record names {n}")
+            if tail is not None:
+                got = d.shape[1:]
+                ok = len(got) == len(tail) and all(
+                    (g_ >= t_) if i in at_least else (g_ == t_)
+                    for i, (g_, t_) in enumerate(zip(got, tail)))
+                if not ok:
+                    raise self._bad(f"/{key} has rows of shape {got}, not {tail}")
+
+        per_frame = {"particles/film/position": ((S, 3), (0,)),
+                     "particles/film/vertex": ((S,), (0,)),
+                     "particles/film/separated": ((S,), (0,)),
+                     "particles/film/n_live": ((), ()),
+                     "connectivity/film/faces": ((F, 3), ()),
+                     "connectivity/film/torn": ((E,), ()),
+                     "connectivity/film/removed": ((F,), ())}
+        per_frame.update({f"particles/film/{k}": ((S,), (0,)) for k in STAINS
+                          if k in f["particles/film"]})
+        per_frame.update({f"observables/{k}": ((), ()) for k in
+                          FLOAT_OBSERVABLES + ("fragments",)})
+        for key, (tail, at_least) in per_frame.items():
+            for part in ("step", "time"):
+                rows(f"{key}/{part}", N, ())
+            rows(f"{key}/value", N, tail, at_least)
+        for k in FLOAT_OBSERVABLES:
+            for part in ("step", "time", "value"):
+                rows(f"observables/per_step/{k}/{part}", last, ())
+        for k in ("element", "kind", "step"):
+            rows(f"events/{k}", M, ())
+        rows("jaxfilm/xdmf_faces/step", K, ())
+        rows("jaxfilm/xdmf_faces/value", K, (F, 3))
+        self._width = min(f[f"{k}/value"].shape[1] for k, (t, _) in per_frame.items()
+                          if len(t) and t[0] == S)
+        for k, d in f["jaxfilm/checkpoint"].items():
+            if "slotted" not in d.attrs:
+                raise self._bad(f"/jaxfilm/checkpoint/{k} has no slotted attribute")
+            slotted = bool(d.attrs["slotted"])
+            if d.ndim == 0 or d.shape[0] != 2 or (slotted and (d.ndim < 2 or d.shape[1] < S)):
+                raise self._bad(f"/jaxfilm/checkpoint/{k} has shape {d.shape}")
+            try:
+                np.dtype(d.attrs["dtype"])
+            except (KeyError, TypeError, ValueError):
+                raise self._bad(f"/jaxfilm/checkpoint/{k} has no valid dtype attribute") \
+                    from None
+
+    def _check_steps(self):
+        s = self.steps
+        if s[0] != 0 or (np.diff(s) <= 0).any() or s[-1] != self.last_step:
+            raise self._bad(f"frame steps {s[:3].tolist()} .. {s[-1]} do not rise from 0 to the "
+                            f"committed step {self.last_step}")
 
     @property
     def n_frames(self) -> int:
@@ -312,13 +434,20 @@ class Trajectory:
         i = int(i) % n
         r = lambda k: self._read(k + "/value", i)  # noqa: E731
         live = int(r("particles/film/n_live"))
+        V = len(self.geometry.vertices)
+        if not V <= live <= self._width:
+            raise self._bad(f"frame {i} has {live} live slots, outside {V} .. {self._width}")
         faces = r("connectivity/film/faces").astype(np.int64)
+        if faces.min() < FACE_FILL or faces.max() >= live:
+            raise self._bad(f"frame {i} has face corners outside its {live} live slots")
+        vertex = r("particles/film/vertex")[:live].astype(np.int64)
+        if vertex.min() < 0 or vertex.max() >= V:
+            raise self._bad(f"frame {i} has slot vertices outside 0 .. {V - 1}")
         stains = {k: r(f"particles/film/{k}")[:live] for k in STAINS if k in
                   self.f["particles/film"]}
         obs = {k: r(f"observables/{k}").item() for k in FLOAT_OBSERVABLES + ("fragments",)}
         return Frame(i, int(self.steps[i]), float(self.times[i]),
-                     r("particles/film/position")[:live].astype(np.float64),
-                     r("particles/film/vertex")[:live].astype(np.int64), faces,
+                     r("particles/film/position")[:live].astype(np.float64), vertex, faces,
                      r("particles/film/separated")[:live].astype(bool),
                      r("connectivity/film/torn").astype(bool),
                      r("connectivity/film/removed").astype(bool), self.geometry, stains, obs)
@@ -359,13 +488,61 @@ class Trajectory:
                 "step": self._read("events/step", slice(0, m))}
 
     def checkpoint(self) -> dict:
-        """Every FilmState field at the last committed frame, with its original dtype."""
+        """Every FilmState field at the last committed frame, with its original dtype;
+        validated (shapes, index ranges, finite values, the committed step) so that a damaged
+        or forged checkpoint is refused rather than resumed."""
         copy, slots = self._commit[2], self._commit[4]
         out = {}
         for k, d in self.f["jaxfilm/checkpoint"].items():
             sel = (copy, slice(0, slots)) if d.attrs["slotted"] else copy
             out[k] = self._read(f"jaxfilm/checkpoint/{k}", sel).astype(np.dtype(d.attrs["dtype"]))
+        self._check_checkpoint(out)
         return out
+
+    def _check_checkpoint(self, a: dict) -> None:
+        S, step = self._commit[4], self._commit[1]
+        V, F, E = (len(self.geometry.vertices), len(self.geometry.faces),
+                   len(self.geometry.edges))
+        shapes = {"step": (), "n_live": (), "overflow": (), "x": (S, 3), "v": (S, 3),
+                  "rest_x": (S, 3), "rest_normal": (S, 3), "adhesion0": (S,), "vertex": (S,),
+                  "live": (S,), "separated": (S,), "t_separated": (S,), "rust": (S,),
+                  "dust": (S,), "faces": (F, 3), "removed": (F,), "t_removed": (F,),
+                  "stress": (F, 3), "torn": (E,), "t_torn": (E,)}
+
+        def bad(what):
+            return TrajectoryError(f"{self.path}: damaged checkpoint ({what}); it cannot be "
+                                   "resumed")
+
+        for k, v in a.items():
+            if k in shapes and v.shape != shapes[k]:
+                raise bad(f"{k} has shape {v.shape}, not {shapes[k]}")
+            if v.dtype.kind == "f" and not np.isfinite(v).all():
+                raise bad(f"{k} holds NaN or infinite values")
+        want = self.run["dtype"]
+        floats = [k for k, v in a.items() if v.dtype.kind == "f"]
+        if any(a[k].dtype != np.dtype(want) for k in floats):
+            raise bad(f"its floats are not the run's {want}")
+        missing = [k for k in shapes if k not in a and k not in ("rust", "dust", "stress")]
+        if missing:
+            raise bad(f"lacks {', '.join(missing)}")
+        if int(a["step"]) != step:
+            raise bad(f"step {int(a['step'])}, the commit record says {step}")
+        n = int(a["n_live"])
+        if not V <= n <= S:
+            raise bad(f"n_live {n} outside {V} .. {S}")
+        if bool(a["overflow"]):
+            raise bad("it records an exhausted split budget")
+        live = np.arange(S) < n
+        if not np.array_equal(a["live"].astype(bool), live):
+            raise bad("live slots are not the first n_live")
+        vertex = a["vertex"]
+        if (vertex[:n] < 0).any() or (vertex[:n] >= V).any() or (vertex[n:] != -1).any():
+            raise bad(f"slot vertices outside 0 .. {V - 1}")
+        if a["faces"].min() < 0 or a["faces"].max() >= n:
+            raise bad(f"face corners outside the {n} live slots")
+        for k in ("t_separated", "t_torn", "t_removed"):
+            if a[k].min(initial=-1) < -1 or a[k].max(initial=-1) >= step:
+                raise bad(f"{k} holds steps outside -1 .. {step - 1}")
 
     def state(self):
         """The :class:`jaxfilm.fracture.FilmState` at the last committed frame."""
@@ -389,11 +566,15 @@ class Trajectory:
         from .stains import StainParams
 
         raw = self.f["parameters"].attrs.get("stains", "null")
-        d = json.loads(raw)
-        if d is None:
-            return None
-        dt = jnp.dtype(d.pop("dtype", self.run["dtype"]))
-        return StainParams(**{k: jnp.asarray(np.asarray(v), dt) for k, v in d.items()})
+        try:
+            d = json.loads(raw)
+            if d is None:
+                return None
+            dt = jnp.dtype(d.pop("dtype", self.run["dtype"]))
+            return StainParams(**{k: jnp.asarray(np.asarray(v), dt)
+                                  for k, v in d.items()})
+        except (ValueError, TypeError, AttributeError) as exc:
+            raise self._bad(f"/parameters attribute stains ({exc})") from None
 
     def close(self):
         if self.f is not None:

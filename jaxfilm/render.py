@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["render_state", "render_frame", "render_mesh", "PAINT", "METAL", "UNDERSIDE"]
+__all__ = ["render_state", "render_frame", "render_mesh", "check_size", "PAINT", "METAL",
+           "UNDERSIDE", "MIN_SIZE", "MAX_SIZE"]
+
+MIN_SIZE, MAX_SIZE = 16, 8192  # pixels per side (8192 x 8192 RGBA is a 256 MB canvas)
 
 PAINT = np.array([0.25, 0.42, 0.62])      # blue-grey paint
 UNDERSIDE = np.array([0.86, 0.83, 0.74])  # primer on the back of the film
@@ -29,6 +32,22 @@ def _view_dir(elev, azim):
     return np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
 
 
+def check_size(size) -> tuple[int, int]:
+    """``size`` as (width, height) in pixels, each an integer in MIN_SIZE .. MAX_SIZE."""
+    from .errors import JaxfilmError
+
+    try:
+        w, h = size
+    except (TypeError, ValueError):
+        raise JaxfilmError(f"size must be (width, height) in pixels, got {size!r}") from None
+    for v in (w, h):
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) \
+                or not MIN_SIZE <= v <= MAX_SIZE:
+            raise JaxfilmError(f"image size {w} x {h}: width and height must be whole numbers "
+                               f"of pixels in {MIN_SIZE} .. {MAX_SIZE}")
+    return int(w), int(h)
+
+
 def render_mesh(layers, path=None, *, size=(800, 600), elev=35.0, azim=-60.0,
                 light=(0.3, -0.5, 1.0), ortho=False, background="white", zoom=1.05):
     """Render triangle layers to a PNG (returns the RGB image as an (h, w, 3) uint8 array).
@@ -38,7 +57,7 @@ def render_mesh(layers, path=None, *, size=(800, 600), elev=35.0, azim=-60.0,
     """
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    w, h = size
+    w, h = check_size(size)
     fig = _figure(figsize=(w / 100, h / 100), dpi=100)
     fig.patch.set_facecolor(background)
     ax = fig.add_axes([0, 0, 1, 1], projection="3d")

@@ -22,7 +22,7 @@ import numpy as np
 from . import fracture, pbd
 from . import trajectory as trajmod
 from . import mesh as meshmod
-from .errors import JaxfilmError
+from .errors import JaxfilmError, MeshError
 from .params import Params
 
 __all__ = ["simulate", "Result"]
@@ -53,6 +53,10 @@ class Result:
 
     def summary(self) -> dict:
         o = self.observables
+        if len(o["crack_density"]) == 0:  # a run of no steps: the state it started from
+            a = trajmod._arrays(self.state)
+            o = {k: [v] for k, v in trajmod._observables(self.model, a).items()}
+            o["fragments"] = [fracture.fragment_count(self.model, self.state)]
         return {
             "steps": int(self.state.step),
             "faces": self.mesh.n_faces,
@@ -112,6 +116,89 @@ def _as_mesh(scene) -> meshmod.Mesh:
     raise JaxfilmError(f"scene must be a scene name, a Mesh or (vertices, faces), got {scene!r}")
 
 
+_SEED_LIMIT = 2 ** 63  # the trajectory stores the seed as a signed 64-bit integer
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_path(v) -> bool:
+    import os
+
+    return isinstance(v, (str, os.PathLike)) and str(v) != ""
+
+
+def _check_seed(seed):
+    if not _is_int(seed) or not 0 <= seed < _SEED_LIMIT:
+        raise JaxfilmError(f"seed must be an integer in 0 .. 2**63 - 1, got {seed!r}")
+
+
+def _check_dtype(dtype, where="dtype"):
+    """float32 or float64 (which needs JAX's 64-bit mode: without it JAX computes in float32
+    whatever it is asked, and the run would record a precision it did not have)."""
+    try:
+        dt = np.dtype(dtype)
+    except TypeError:
+        raise JaxfilmError(f"{where} must be float32 or float64, got {dtype!r}") from None
+    if dt not in (np.float32, np.float64):
+        raise JaxfilmError(f"{where} must be float32 or float64, got {dt.name}")
+    if dt == np.float64 and not jax.config.read("jax_enable_x64"):
+        raise JaxfilmError(f"{where} float64 needs JAX's 64-bit mode, which is off: set "
+                           "JAX_ENABLE_X64=1 before starting Python, or call "
+                           "jax.config.update('jax_enable_x64', True) before anything else")
+    return dt
+
+
+def _check_mesh(m: meshmod.Mesh) -> None:
+    """A Mesh's arrays as simulate needs them (a Mesh can be built, or edited, past
+    :func:`jaxfilm.mesh.prepare`'s checks)."""
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0 or v.dtype.kind not in "fiu":
+        raise MeshError(f"mesh {m.name!r}: vertices must be a (V, 3) array of numbers, "
+                                f"got shape {v.shape}")
+    bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
+    if bad.size:
+        raise MeshError(f"mesh {m.name!r}: {bad.size} vertices have NaN or infinite "
+                                f"coordinates (first: vertex {bad[0]} = {v[bad[0]].tolist()})")
+    if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0 or f.dtype.kind not in "iu":
+        raise MeshError(f"mesh {m.name!r}: faces must be a non-empty (F, 3) array of "
+                                f"vertex indices, got shape {f.shape}, dtype {f.dtype}")
+    out = np.flatnonzero(((f < 0) | (f >= len(v))).any(axis=1))
+    if out.size:
+        raise MeshError(f"mesh {m.name!r}: {out.size} faces name vertices outside "
+                                f"0 .. {len(v) - 1} (first: face {out[0]} = {f[out[0]].tolist()})")
+
+
+def _check_args(steps, seed, save_every, settings, with_pbd, split_budget, stains, progress,
+                on_chunk, trajectory, overwrite, resume):
+    """Types and ranges of simulate's arguments, each refused with a JaxfilmError naming it."""
+    from .stains import StainParams
+
+    if steps is not None and not (_is_int(steps) and steps >= 0):
+        raise JaxfilmError(f"steps must be a non-negative integer, got {steps!r}")
+    _check_seed(seed)
+    if not (_is_int(save_every) and save_every >= 1):
+        raise JaxfilmError(f"save_every must be a positive integer, got {save_every!r}")
+    if not isinstance(settings, pbd.SolverSettings):
+        raise JaxfilmError(f"settings must be a jaxfilm.pbd.SolverSettings, got {settings!r}")
+    if split_budget is not None and not (_is_int(split_budget) and split_budget >= 0):
+        raise JaxfilmError(f"split_budget must be None or a non-negative integer, got "
+                           f"{split_budget!r}")
+    if stains is not None and not isinstance(stains, StainParams):
+        raise JaxfilmError(f"stains must be None or jaxfilm.stains.make_params(), got "
+                           f"{stains!r}")
+    for name, v in (("with_pbd", with_pbd), ("progress", progress), ("overwrite", overwrite)):
+        if not isinstance(v, (bool, np.bool_)):
+            raise JaxfilmError(f"{name} must be True or False, got {v!r}")
+    if on_chunk is not None and not callable(on_chunk):
+        raise JaxfilmError(f"on_chunk must be None or a function (step, state), got "
+                           f"{on_chunk!r}")
+    for name, v in (("trajectory", trajectory), ("resume", resume)):
+        if v is not None and not _is_path(v):
+            raise JaxfilmError(f"{name} must be None or a file path, got {v!r}")
+
+
 def _check_resume_args(resume, **given):
     """With ``resume`` the run's definition comes from the file: refuse conflicting arguments."""
     defaults = {"scene": "plate", "params": Params(), "seed": 0, "save_every": 10,
@@ -129,7 +216,14 @@ def _resume_run(path, steps):
     """Mesh, parameters, settings, state and recorded observables of a trajectory's run."""
     with trajmod.open_trajectory(path) as t:
         run = dict(t.run)
-        run["settings"] = pbd.SolverSettings(**run.pop("solver_settings"))
+        try:
+            run["settings"] = pbd.SolverSettings(**run.pop("solver_settings"))
+        except (TypeError, ValueError) as exc:
+            raise trajmod.TrajectoryError(f"{path}: damaged jaxfilm trajectory (its stored "
+                                          f"solver settings: {exc})") from None
+        _check_dtype(run["dtype"], f"{path}: the run's dtype")
+        g = t.geometry
+        _check_mesh(meshmod.Mesh(g.vertices, g.faces, name=g.name))
         g = t.geometry
         mesh = meshmod.Mesh(g.vertices, g.faces, name=g.name)
         state = t.state()
@@ -170,34 +264,50 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
     to ``steps`` (default: the file's target): mesh, parameters, seed and settings come from the
     file, and the Result equals the one an uninterrupted run would have given.
     """
-    if resume is not None:
-        _check_resume_args(resume, scene=scene, params=params, seed=seed, save_every=save_every,
-                           settings=settings, with_pbd=with_pbd, split_budget=split_budget,
-                           dtype=dtype, trajectory=trajectory, stains=stains)
-        m, params, seed, run, steps, start_state, history, stains = _resume_run(resume, steps)
-        save_every, settings, with_pbd = run["save_every"], run["settings"], run["with_pbd"]
-        split_budget, dtype = run["split_budget"], jnp.dtype(run["dtype"])
-    else:
-        steps = 1000 if steps is None else steps
-        start_state = None
-        history = {k: [] for k in _OBSERVABLES + ("fragments",)}
+    _check_args(steps, seed, save_every, settings, with_pbd, split_budget, stains, progress,
+                on_chunk, trajectory, overwrite, resume)
     if not isinstance(params, Params):
-        raise JaxfilmError("params must be a jaxfilm.Params")
-    if not (isinstance(steps, int) and steps >= 0):
-        raise JaxfilmError(f"steps must be a non-negative integer, got {steps!r}")
-    if not (isinstance(save_every, int) and save_every >= 1):
-        raise JaxfilmError(f"save_every must be a positive integer, got {save_every!r}")
-    m = _as_mesh(scene) if resume is None else m
-    if resume is None and trajectory is not None:
-        trajmod.check_new(trajectory, overwrite)
+        raise JaxfilmError(f"params must be a jaxfilm.Params, got {params!r}")
+    lock = None  # one writer per trajectory: taken before the file is read or created
+    try:
+        if resume is not None:
+            _check_resume_args(resume, scene=scene, params=params, seed=seed,
+                               save_every=save_every, settings=settings, with_pbd=with_pbd,
+                               split_budget=split_budget, dtype=dtype, trajectory=trajectory,
+                               stains=stains)
+            lock = trajmod.WriteLock(resume)
+            m, params, seed, run, steps, start_state, history, stains = _resume_run(resume,
+                                                                                    steps)
+            save_every, settings, with_pbd = run["save_every"], run["settings"], run["with_pbd"]
+            split_budget, dtype = run["split_budget"], jnp.dtype(run["dtype"])
+        else:
+            dtype = _check_dtype(dtype)
+            steps = 1000 if steps is None else int(steps)
+            seed, save_every = int(seed), int(save_every)
+            start_state = None
+            history = {k: [] for k in _OBSERVABLES + ("fragments",)}
+            m = _as_mesh(scene)
+            _check_mesh(m)
+            if trajectory is not None:
+                trajmod.check_new(trajectory, overwrite)
+                lock = trajmod.WriteLock(trajectory)
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
     t0 = time.perf_counter()
-    topo, model, state = fracture.build(m.vertices, m.faces, params, seed,
-                                        split_budget=split_budget, settings=settings,
-                                        with_pbd=with_pbd, stains=stains, dtype=dtype)
+    try:
+        topo, model, state = fracture.build(m.vertices, m.faces, params, seed,
+                                            split_budget=split_budget, settings=settings,
+                                            with_pbd=with_pbd, stains=stains, dtype=dtype)
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
     writer = None
     if resume is not None:
         state = start_state
-        writer = trajmod.TrajectoryWriter.reopen(resume, steps=steps)
+        writer = trajmod.TrajectoryWriter.reopen(resume, steps=steps, lock=lock)
     elif trajectory is not None:
         he = np.asarray(topo.edge_he)
         twin = np.asarray(topo.twin)[he]
@@ -211,7 +321,7 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
         writer = trajmod.TrajectoryWriter.create(
             trajectory, mesh=m, params=params, seed=seed, run=run, model=model, state=state,
             edges=topo.edges, edge_faces=np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)],
-                                                  1), overwrite=overwrite)
+                                                  1), overwrite=overwrite, lock=lock)
     setup_s = time.perf_counter() - t0
     try:
         state, timings = _run_chunks(model, state, m, steps, save_every, history, progress,

@@ -51,13 +51,29 @@ After a SIGKILL plain ``h5py.File(path)`` refuses the file (its "open for writin
 set; use ``swmr=True`` or ``h5clear -s``); :func:`open_trajectory` handles that, and resuming
 rewrites the committed part into a fresh file first. Flushes reach the OS, not the disk: a
 killed process loses nothing committed, a power cut may.
+
+One writer at a time: a writer holds an exclusive lock on ``<file>.lock`` beside the trajectory
+(:class:`WriteLock`, through ``filelock``: ``flock`` on POSIX, which the OS drops when the
+process ends, even on SIGKILL) from before it reads or creates the file until it closes; a
+second run, a resume or an ``--overwrite`` of a file being written is refused instead of
+destroying it (HDF5's own lock is gone once a writer is in SWMR mode, and creating a file
+truncates it before locking). The empty lock file stays behind.
+
+Disk full: while it writes, a writer keeps ``<file>.reserve`` beside the trajectory, space set
+aside (about two states' worth) that it deletes when a write fails for want of space, so that
+HDF5 can still flush and close the file: the frames committed so far stay readable and
+resumable, and the error says so. A file that fails before its first frame is committed is
+removed. A writer killed outright leaves the reserve behind; the next writer replaces it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import pathlib
+import stat
 import time
 
 import numpy as np
@@ -67,8 +83,8 @@ from .reader import (ATTACHED_RGBA, EVENT_KINDS, FACE_FILL, FLOAT_OBSERVABLES,  
                      FilmGeometry, Frame, Trajectory, TrajectoryError, _arrays, _h5py,
                      _open_h5, _stored_eof, open_trajectory)
 
-__all__ = ["TrajectoryError", "TrajectoryWriter", "Trajectory", "Frame", "FilmGeometry",
-           "open_trajectory", "FACE_FILL", "EVENT_KINDS"]
+__all__ = ["TrajectoryError", "TrajectoryWriter", "WriteLock", "Trajectory", "Frame",
+           "FilmGeometry", "open_trajectory", "FACE_FILL", "EVENT_KINDS"]
 
 _LIBVER = ("v110", "v110")
 _GZ = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
@@ -173,6 +189,86 @@ def _append_elements(ds, n, steps, times, rows):
         _append(value, n, v)
 
 
+def _disk_full(exc: BaseException) -> bool:
+    """An error that says the disk (or the user's quota) is full; HDF5's errors carry the errno
+    only in their text."""
+    if getattr(exc, "errno", None) in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    text = str(exc)
+    return any(m in text for m in (f"errno = {errno.ENOSPC}", f"errno = {errno.EDQUOT}",
+                                   "No space left", "Disk quota exceeded"))
+
+
+class WriteLock:
+    """The claim of one writer on a trajectory: an exclusive, non-blocking lock on
+    ``<file>.lock`` beside it, taken on construction. Another run holding it makes this raise
+    :class:`TrajectoryError` at once. :meth:`release` (or :meth:`TrajectoryWriter.close` of the
+    writer it was given to) lets it go; the OS lets it go when the process ends."""
+
+    def __init__(self, path):
+        import filelock
+
+        self.path = pathlib.Path(path)
+        self.file = self.path.with_name(self.path.name + ".lock")
+        if not self.path.parent.is_dir():  # filelock would make the folders
+            raise TrajectoryError(f"{self.path}: no such folder {self.path.parent}")
+        self._lock = filelock.FileLock(self.file, timeout=0, thread_local=False)
+        try:
+            self._lock.acquire()
+        except filelock.Timeout:
+            self._lock = None
+            raise TrajectoryError(f"{self.path}: another run is writing it (it holds "
+                                  f"{self.file}); wait for that run to end, or write "
+                                  "elsewhere") from None
+        except OSError as exc:
+            self._lock = None
+            raise TrajectoryError(f"{self.path}: cannot write in its folder "
+                                  f"({exc.strerror or exc})") from None
+
+    def release(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+
+class _Reserve:
+    """Space set aside beside a trajectory being written (``<file>.reserve``), given back when
+    a write fails for want of space so that HDF5 can flush its metadata and close the file."""
+
+    def __init__(self, path: pathlib.Path, nbytes: int):
+        self.file = path.with_name(path.name + ".reserve")
+        try:
+            with open(self.file, "wb") as fh:
+                try:
+                    os.posix_fallocate(fh.fileno(), 0, nbytes)
+                except (AttributeError, OSError) as exc:
+                    if _disk_full(exc):
+                        raise
+                    for i in range(0, nbytes, 1 << 20):  # no fallocate here: write zeros
+                        fh.write(bytes(min(1 << 20, nbytes - i)))
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                self.file.unlink()
+            if _disk_full(exc):
+                raise TrajectoryError(f"{path}: no space left on device (writing it needs "
+                                      f"well over {nbytes / 1e6:.1f} MB free); nothing was "
+                                      "written") from None
+            raise TrajectoryError(f"{path}: cannot write beside it ({exc})") from None
+
+    def release(self) -> None:
+        if self.file is not None:
+            with contextlib.suppress(OSError):
+                self.file.unlink()
+            self.file = None
+
+
+def _reserve_bytes(nbytes: int) -> int:
+    """The reserve for a file whose state (or checkpoint copy) takes ``nbytes``: two states
+    (a frame's rows and a checkpoint copy, the most one append has in flight) and 256 KiB of
+    metadata, at most 64 MiB."""
+    return int(min(256 * 1024 + 2 * nbytes, 64 << 20))
+
+
 def check_new(path, overwrite: bool = False) -> pathlib.Path:
     """Refuse to write a trajectory over an existing file (unless ``overwrite``)."""
     path = pathlib.Path(path)
@@ -192,8 +288,10 @@ class TrajectoryWriter:
     ``write_s`` accumulates the seconds spent writing, ``write_cpu_s`` the CPU seconds.
     """
 
-    def __init__(self, f, path: pathlib.Path):
+    def __init__(self, f, path: pathlib.Path, lock: WriteLock | None = None,
+                 reserve: _Reserve | None = None):
         self.f, self.path = f, path
+        self._lock, self._reserve = lock, reserve
         c = f["jaxfilm/commit"][:]
         self.frames, self.step, self.copy, self.events, self.slots = (int(i) for i in c[:5])
         self.dt = float(json.loads(f["parameters"].attrs["params"])["dt"])
@@ -220,22 +318,53 @@ class TrajectoryWriter:
 
     @classmethod
     def create(cls, path, *, mesh, params, seed: int, run: dict, model, state, edges,
-               edge_faces, overwrite: bool = False) -> "TrajectoryWriter":
+               edge_faces, overwrite: bool = False,
+               lock: WriteLock | None = None) -> "TrajectoryWriter":
         """A new trajectory holding the run's definition and ``state`` as frame 0.
 
         run: steps, save_every, with_pbd, split_budget, dtype, solver_settings (a dict),
         stains (StainParams fields as lists, or None).
-        edges, edge_faces: (E, 2) of the topology. Refuses an existing file unless ``overwrite``.
+        edges, edge_faces: (E, 2) of the topology. Refuses an existing file unless ``overwrite``,
+        and a file another writer holds (see :class:`WriteLock`; ``lock``: one already taken
+        on ``path``, which the writer then owns). A file that fails before its first frame is
+        committed is removed.
         """
+        path = pathlib.Path(path)
+        lock = lock if lock is not None else WriteLock(path)
+        try:
+            path = check_new(path, overwrite)
+            reserve = _Reserve(path, _reserve_bytes(sum(v.nbytes for v in
+                                                        _arrays(state).values())))
+        except BaseException:
+            lock.release()
+            raise
+        try:
+            f = _h5py().File(path, "w", libver=_LIBVER)
+        except OSError as exc:
+            reserve.release()
+            lock.release()
+            why = "no space left on device" if _disk_full(exc) else f"cannot create it ({exc})"
+            raise TrajectoryError(f"{path}: {why}") from None
+        try:
+            return cls._create(f, path, mesh, params, seed, run, model, state, edges,
+                               edge_faces, lock, reserve)
+        except BaseException as exc:
+            reserve.release()
+            with contextlib.suppress(OSError):
+                path.unlink()
+            lock.release()
+            if isinstance(exc, (OSError, RuntimeError)) and _disk_full(exc):
+                raise TrajectoryError(f"{path}: no space left on device; nothing was "
+                                      "written") from None
+            raise
+
+    @classmethod
+    def _create(cls, f, path, mesh, params, seed, run, model, state, edges, edge_faces, lock,
+                reserve):
         from . import __version__, fracture
 
         h5py = _h5py()
-        path = check_new(path, overwrite)
         t0, c0 = time.perf_counter(), time.thread_time()
-        try:
-            f = h5py.File(path, "w", libver=_LIBVER)
-        except OSError as exc:
-            raise TrajectoryError(f"{path}: cannot create it ({exc})") from None
         try:
             h = f.create_group("h5md")
             h.attrs["version"] = np.array(H5MD_VERSION, np.int32)
@@ -289,7 +418,7 @@ class TrajectoryWriter:
                 d[0] = d[1] = store
                 d.attrs["dtype"], d.attrs["slotted"] = v.dtype.str, slotted
             f.create_dataset("jaxfilm/commit", data=np.zeros(6, np.int64))
-            w = cls(f, path)
+            w = cls(f, path, lock, reserve)
             w._write_frame(a, row)
             w.xdmf_rows = w._xdmf_row(a, int(a["step"]))
             w._written = tuple({k: v.copy() for k, v in a.items()} for _ in range(2))
@@ -297,36 +426,76 @@ class TrajectoryWriter:
             f.swmr_mode = True
             f.flush()
         except BaseException:
-            f.close()
+            reserve.release()         # room for HDF5 to flush what it holds while closing
+            with contextlib.suppress(Exception):
+                f.close()
             raise
         w.frames, w.step, w.copy, w.events, w.slots = 1, int(a["step"]), 0, 0, a["x"].shape[0]
         w.write_s, w.write_cpu_s = time.perf_counter() - t0, time.thread_time() - c0
         return w
 
     @classmethod
-    def reopen(cls, path, steps: int | None = None) -> "TrajectoryWriter":
+    def reopen(cls, path, steps: int | None = None,
+               lock: WriteLock | None = None) -> "TrajectoryWriter":
         """Continue a trajectory (complete, or cut short by a crash): its committed part is
-        rewritten into a fresh file that replaces it, then opened for appending. ``steps``
-        updates the stored target step count."""
-        h5py = _h5py()
+        rewritten into a fresh file that replaces it (keeping its permissions), then opened for
+        appending. ``steps`` updates the stored target step count. Refuses a file another
+        writer holds (``lock``: one already taken on ``path``, which the writer then owns) and
+        a read-only file; on failure the file is left as it was."""
         path = pathlib.Path(path)
+        lock = lock if lock is not None else WriteLock(path)
+        try:
+            return cls._reopen(path, steps, lock)
+        except BaseException:
+            lock.release()
+            raise
+
+    @classmethod
+    def _reopen(cls, path, steps, lock):
+        h5py = _h5py()
         with open_trajectory(path) as t:
             counts = {"frames": t.n_frames, "steps": t.last_step, "events": t._commit[3],
                       "xdmf": t._commit[5]}
+            ck = sum(d.size * d.dtype.itemsize for d in t.f["jaxfilm/checkpoint"].values())
+        mode = stat.S_IMODE(path.stat().st_mode)
+        if not mode & stat.S_IWUSR:
+            raise TrajectoryError(f"{path}: read-only (mode {mode:04o}); make it writable "
+                                  f"(chmod u+w {path}) to resume it")
+        if not os.access(path, os.W_OK):
+            raise TrajectoryError(f"{path}: not writable by this user (its permissions, or an "
+                                  "immutable file); it is left as it was")
+        reserve = _Reserve(path, _reserve_bytes(ck // 2))
         tmp = path.with_name(path.name + ".resume-tmp")
+        dst = None
         try:
-            with h5py.File(path, "r", swmr=True) as src, \
-                    h5py.File(tmp, "w", libver=_LIBVER) as dst:
+            with h5py.File(path, "r", swmr=True) as src:
+                dst = h5py.File(tmp, "w", libver=_LIBVER)
                 _copy_file(src, dst, counts)
                 if steps is not None:
                     dst["parameters"].attrs["steps"] = int(steps)
+            dst.close()
+            dst = None
+            os.chmod(tmp, mode)
+            os.replace(tmp, path)
+        except BaseException as exc:
+            reserve.release()
+            if dst is not None:
+                with contextlib.suppress(Exception):
+                    dst.close()
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            if isinstance(exc, (OSError, RuntimeError)):
+                why = "no space left on device" if _disk_full(exc) else str(exc)
+                raise TrajectoryError(f"{path}: cannot rewrite it for resuming ({why}); it is "
+                                      "left as it was") from None
+            raise
+        try:
+            f = h5py.File(path, "r+", libver=_LIBVER)
+            f.swmr_mode = True
         except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise TrajectoryError(f"{path}: cannot rewrite it for resuming ({exc})") from None
-        os.replace(tmp, path)
-        f = h5py.File(path, "r+", libver=_LIBVER)
-        f.swmr_mode = True
-        return cls(f, path)
+            reserve.release()
+            raise TrajectoryError(f"{path}: cannot open it for writing ({exc})") from None
+        return cls(f, path, lock, reserve)
 
     def _write_frame(self, a, row):
         n, step = self.frames, int(a["step"])
@@ -335,7 +504,48 @@ class TrajectoryWriter:
 
     def append(self, state, chunk_obs: dict, fragments: int) -> None:
         """Add the frame after a chunk: its state, the chunk's per-step observables (each
-        (n,)) and the fragment count; then update the checkpoint and commit."""
+        (n,)) and the fragment count; then update the checkpoint and commit. When a write
+        fails (the disk is full, ...) the file is closed with what it committed and
+        :class:`TrajectoryError` says what it holds."""
+        if self.f is None:
+            raise TrajectoryError(f"{self.path}: the writer is closed")
+        try:
+            self._append(state, chunk_obs, fragments)
+        except (OSError, RuntimeError) as exc:
+            raise self._failed(exc) from None
+
+    def _failed(self, exc) -> TrajectoryError:
+        """Close the file after a failed write (the reserve given back first, so HDF5 can
+        flush) and say what it holds."""
+        self._release_reserve()
+        with contextlib.suppress(Exception):
+            self.f.close()
+        self.f = None
+        self._release_lock()
+        try:
+            with open_trajectory(self.path) as t:
+                held = f"{len(t)} frames, steps 0 .. {t.last_step}"
+        except TrajectoryError as err:
+            return TrajectoryError(f"{self.path}: writing it failed ({exc}); reading it back "
+                                   f"failed too ({err})")
+        if _disk_full(exc):
+            return TrajectoryError(f"{self.path}: no space left on device; it holds {held}, "
+                                   "readable and resumable: free some space, then continue "
+                                   f"with `jaxfilm run --resume {self.path}`")
+        return TrajectoryError(f"{self.path}: cannot write it ({exc}); it holds {held}, "
+                               f"readable and resumable (`jaxfilm run --resume {self.path}`)")
+
+    def _release_reserve(self):
+        if self._reserve is not None:
+            self._reserve.release()
+            self._reserve = None
+
+    def _release_lock(self):
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def _append(self, state, chunk_obs: dict, fragments: int) -> None:
         t0, c0 = time.perf_counter(), time.thread_time()
         a = _arrays(state)
         obs = {k: np.asarray(v) for k, v in chunk_obs.items()}
@@ -404,15 +614,34 @@ class TrajectoryWriter:
         return {"element": el[order], "kind": kd[order], "step": st[order]}
 
     def close(self) -> None:
-        """Close the file and write the XDMF sidecar beside it."""
+        """Close the file, write the XDMF sidecar beside it and let the lock go."""
         if self.f is None:
+            self._release_reserve()
+            self._release_lock()
             return
         t0, c0 = time.perf_counter(), time.thread_time()
-        self.f.close()
-        self.f = None
-        from .analysis import write_xdmf
+        try:
+            try:
+                self.f.flush()
+                self.f.close()
+            except (OSError, RuntimeError) as exc:
+                raise self._failed(exc) from None
+            self.f = None
+            self._release_reserve()
+            from .analysis import write_xdmf
 
-        write_xdmf(self.path)
+            try:
+                write_xdmf(self.path)
+            except TrajectoryError as exc:
+                side = self.path.with_suffix(".xdmf")
+                with contextlib.suppress(OSError):
+                    side.with_name(side.name + ".tmp").unlink()
+                raise TrajectoryError(f"{exc}; the trajectory itself is intact (`jaxfilm "
+                                      f"export {self.path} {side}` writes the sidecar "
+                                      "later)") from None
+        finally:
+            self._release_reserve()
+            self._release_lock()
         self.write_s += time.perf_counter() - t0
         self.write_cpu_s += time.thread_time() - c0
 
