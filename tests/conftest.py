@@ -3,9 +3,15 @@
 Under pytest-xdist (the README's ``pytest`` runs one worker per core) each worker is pinned to
 a core of its own before JAX starts, so XLA gives it a one-thread pool: two single-thread workers
 are faster here than one worker on two threads, whose small operations pay for the hand-offs
-(see :mod:`jaxfilm.threads`)."""
+(see :mod:`jaxfilm.threads`).
+
+The session shares one persistent XLA compilation cache between its workers (a temporary folder
+the controller makes and removes): the same program compiled by two workers, or by two tests
+through different closures, is compiled once."""
 
 import os
+import shutil
+import tempfile
 
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "")
 if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
@@ -17,7 +23,20 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+_CACHE_ENV = "JAXFILM_TEST_XLA_CACHE"
+_own_cache = _CACHE_ENV not in os.environ          # the controller (or a plain run) makes it
+if _own_cache:
+    os.environ[_CACHE_ENV] = tempfile.mkdtemp(prefix="jaxfilm-test-xla-")
+jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
 import pytest
+
+
+def pytest_unconfigure(config):
+    if _own_cache and not _worker:
+        shutil.rmtree(os.environ.pop(_CACHE_ENV), ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

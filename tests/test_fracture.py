@@ -121,7 +121,7 @@ def test_invariants_after_every_update(name):
                                         split_budget=3 * m.n_faces)
     area = float(np.asarray(topo.rest_face_area).sum())
     splits_seen = flakes_seen = False
-    for i in range(260):
+    for i in range(100):                 # by step 100 FAST has split and flaked every scene
         if i % 20 == 0:
             state = _stepwise(model, state)
             state = dataclasses.replace(state, step=state.step + 1)
@@ -161,15 +161,19 @@ def test_random_tear_sequences_keep_invariants(seed, n_rounds, fraction):
     for _ in range(n_rounds):
         tear = (rng.random(interior.shape[0]) < fraction) & interior
         state = dataclasses.replace(state, torn=state.torn | jnp.asarray(tear))
-        state = fracture._flake(model, state)
-        state = fracture._split(model, state)
+        state = _jit_flake(model, state)
+        state = _jit_split(model, state)
         check_invariants(model, state, area)
 
 
+_jit_flake, _jit_split = jax.jit(fracture._flake), jax.jit(fracture._split)   # one per mesh
+
+
 def test_same_seed_is_bit_identical_and_seeds_differ():
-    a = jaxfilm.simulate("plate", FAST, steps=120, seed=3, save_every=40)
-    b = jaxfilm.simulate("plate", FAST, steps=120, seed=3, save_every=40)
-    c = jaxfilm.simulate("plate", FAST, steps=120, seed=4, save_every=40)
+    plate = meshmod.scene("plate", n_faces=1000)
+    a = jaxfilm.simulate(plate, FAST, steps=120, seed=3, save_every=40)
+    b = jaxfilm.simulate(plate, FAST, steps=120, seed=3, save_every=40)
+    c = jaxfilm.simulate(plate, FAST, steps=120, seed=4, save_every=40)
     for k in ("x", "torn", "removed", "faces", "separated"):
         np.testing.assert_array_equal(np.asarray(getattr(a.state, k)),
                                       np.asarray(getattr(b.state, k)))
@@ -223,9 +227,9 @@ def test_paper_literal_variant_runs():
 
 
 def test_tiny_split_budget_regrows_to_the_same_result():
-    big = jaxfilm.simulate("plate", FAST, steps=150, seed=1, save_every=50,
-                           split_budget=9000)
-    tiny = jaxfilm.simulate("plate", FAST, steps=150, seed=1, save_every=50, split_budget=4)
+    plate = meshmod.scene("plate", n_faces=1000)
+    big = jaxfilm.simulate(plate, FAST, steps=150, seed=1, save_every=50, split_budget=3000)
+    tiny = jaxfilm.simulate(plate, FAST, steps=150, seed=1, save_every=50, split_budget=4)
     assert tiny.timings["regrowths"] >= 1 and big.timings["regrowths"] == 0
     n = int(big.state.n_live)
     assert int(tiny.state.n_live) == n

@@ -377,13 +377,18 @@ def test_float32_atan2_matches_arctan2():
 
 def _positions_and_phi0_gradient(model, state, weights, phi=0.7 * PI, steps=3):
     """Final positions of a ``steps``-step rollout with phi0 = ``phi`` everywhere, and the
-    gradient of ``sum(x * weights)`` with respect to that phi0 (float64 checks of variants)."""
+    derivative of ``sum(x * weights)`` with respect to that phi0 (float64 checks of variants).
+
+    phi is one scalar, so forward mode gives the whole gradient, at half the compile time of
+    reverse mode; JAX transposes the same linearisation for reverse mode (no custom rules in
+    pbd), and test_gradients_match_finite_differences checks reverse mode itself."""
     def loss(phi):
         final, _ = pbd.rollout(dataclasses.replace(model, phi0=jnp.full_like(model.phi0, phi)),
                                state, steps, 0)
         return jnp.sum(final.x * weights), final.x
 
-    (_, x), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(phi)
+    _, g, x = jax.jit(lambda p: jax.jvp(loss, (p,), (jnp.ones_like(p),), has_aux=True))(
+        jnp.asarray(phi, jnp.float64))
     return np.asarray(x), float(g)
 
 

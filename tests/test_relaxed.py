@@ -93,7 +93,9 @@ jax.config.update("jax_enable_x64", True)
 import jaxfilm
 from jaxfilm import fit, mesh
 film = mesh.scene("plate", n_faces=200, seed=0)
-p = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+# the paper-literal law: sharding the seeds does not depend on the law, and its relaxed model
+# compiles in a fraction of the shear-lag one's time (two interpreters compile it here)
+p = jaxfilm.Params.paper_literal(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
 prob = fit._Problem(film, p, ("tension_growth", "bond_decay"),
                     [fit.Target(30, crack_density_per_edge=0.2)], 30, range(4), dtype=jnp.float64)
 u = prob.to_u(p)
