@@ -28,8 +28,8 @@ from . import mesh as meshmod
 from .errors import JaxfilmError
 from .params import Params
 
-__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "fittable", "fit", "random_search",
-           "hard_check"]
+__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "fittable", "default_names", "fit",
+           "random_search", "hard_check"]
 
 # fitting bounds (narrower than the validity ranges: where the look changes)
 BOUNDS = {
@@ -47,6 +47,14 @@ QUANTITIES = ("crack_density_per_edge", "separated_fraction", "flaked_fraction")
 def fittable(params: Params = Params()) -> tuple[str, ...]:
     """The parameters a fit can move under ``params``' tearing law."""
     return tuple(n for n in BOUNDS if n not in _UNUSED[params.tearing])
+
+
+def default_names(params: Params = Params()) -> tuple[str, ...]:
+    """What a fit moves unless told: the cell size, the drive and how fast the film lets go
+    under the shear-lag law; noise, drive and bond decay under the paper-literal one."""
+    if params.tearing == "paper":
+        return ("noise_amplitude", "tension_growth", "bond_decay")
+    return ("relief_length", "tension_growth", "adhesion_decay")
 FORCE_NAMES = fracture.FORCE_NAMES
 
 
@@ -257,18 +265,21 @@ def _check_request(targets, names, base, steps, seeds, iterations=None, check_se
     return targets, seeds
 
 
-def fit(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"), *,
-        base: Params = Params(), steps: int | None = None, seeds=range(4), iterations=80,
+def fit(scene, targets, names=None, *,
+        base: Params = Params(), steps: int | None = None, seeds=range(2), iterations=8,
         learning_rate=0.1, temperatures=(0.01, 1e-5), weights=None, check_seeds=range(100, 104),
         coupled_gradient=False, progress=False, trace_every=0,
         dtype=jnp.float32) -> FitResult:
-    """Fit ``names`` so the film reaches ``targets``; then check with the hard model.
+    """Fit ``names`` (default :func:`default_names`) so the film reaches ``targets``; then
+    check with the hard model. The default 2 seeds x 8 iterations take minutes on a 600-step
+    run of the default plate (fitting/plate_look.toml); more of both fit closer.
 
     By default the gradient is truncated at the tear coupling (``coupled_gradient=False``, see
     :func:`jaxfilm.relaxed.step`) and the temperature falls to 1e-5, where the relaxed forward
     model is the hard one: the fit then matches what the hard model produces.
     ``trace_every=k`` records ``(iteration, seconds, loss at the final temperature)`` every k
     iterations (for benchmarks; the extra evaluations are not counted as simulations)."""
+    names = default_names(base) if names is None else names
     targets, seeds = _check_request(targets, names, base, steps, seeds, iterations,
                                     check_seeds)
     film = _as_mesh(scene)
@@ -333,11 +344,12 @@ def hard_check(film, params: Params, targets, steps, seeds) -> dict:
     return report
 
 
-def random_search(scene, targets, names=("noise_amplitude", "tension_growth", "bond_decay"), *,
+def random_search(scene, targets, names=None, *,
                   base: Params = Params(), steps=None, seeds=range(4), samples=64, batch=8,
                   temperature=0.01, seed=0, dtype=jnp.float32):
     """Gradient-free baseline on the same loss: uniform samples in the bounds, evaluated in
     vmapped batches. Returns (best params, best-loss history per batch, simulations, seconds)."""
+    names = default_names(base) if names is None else names
     targets, seeds = _check_request(targets, names, base, steps, seeds)
     _positive_int("samples", samples)
     _positive_int("batch", batch)
@@ -386,8 +398,8 @@ def load_request(path) -> dict:
         raise FitError(f"{path}: bad target ({exc}); keys: step, {', '.join(QUANTITIES)}") \
             from None
     return {"scene": data.get("scene", "plate"), "steps": data.get("steps"),
-            "names": tuple(data.get("fit", ("noise_amplitude", "tension_growth", "bond_decay"))),
-            "seeds": int(data.get("seeds", 4)), "iterations": int(data.get("iterations", 80)),
+            "names": tuple(data.get("fit", default_names())),
+            "seeds": int(data.get("seeds", 2)), "iterations": int(data.get("iterations", 8)),
             "targets": targets}
 
 

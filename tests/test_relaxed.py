@@ -171,3 +171,14 @@ def test_fit_cli_refuses_infeasible_and_writes_params(tmp_path):
                  "--seeds", "1", "--iterations", "3", "--quiet", "--out", str(out)]) == 0
     fitted = jaxfilm.Params.from_toml(out)
     assert isinstance(fitted.tension_growth, float)
+
+
+def test_default_names_are_fittable_under_each_law(tmp_path):
+    """A fit moves parameters its law uses: a request without ``fit`` gets the default law's
+    names, and each law's defaults are among its fittable parameters."""
+    for params in (jaxfilm.Params(), jaxfilm.Params.paper_literal()):
+        assert set(fit.default_names(params)) <= set(fit.fittable(params))
+    assert "relief_length" not in fit.fittable(jaxfilm.Params.paper_literal())
+    req = tmp_path / "look.toml"
+    req.write_text("[[target]]\nstep = 100\nflaked_fraction = 0.1\n")
+    assert fit.load_request(req)["names"] == fit.default_names()
