@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import sys
 import time
@@ -177,7 +178,9 @@ def _run_command(args: argparse.Namespace) -> int:
         print(f"jaxfilm run: resuming {args.resume} ({n_threads} CPU "
               f"thread{'s' if n_threads > 1 else ''})")
         args._trajectory = args.resume
-        result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet)
+        _check_ctrl_c()
+        result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet,
+                          on_chunk=_check_ctrl_c)
         film, params, seed = result.mesh, result.params, result.seed
     else:
         for k, v in _RUN_DEFAULTS.items():
@@ -226,10 +229,12 @@ def _run_command(args: argparse.Namespace) -> int:
               f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}, "
               f"{n_threads} CPU thread{'s' if n_threads > 1 else ''}")
         args._trajectory = traj
+        _check_ctrl_c()
         result = simulate(film, params, steps=args.steps, seed=seed,
                           save_every=args.save_every, settings=settings,
                           with_pbd=not args.no_pbd, stains=stains, progress=not args.quiet,
-                          trajectory=traj, overwrite=args.overwrite)
+                          trajectory=traj, overwrite=args.overwrite, on_chunk=_check_ctrl_c)
+    _check_ctrl_c()
     args._trajectory = None  # the run is done: an interrupt from here on loses no steps
     summary = result.summary()
     summary.update({k: round(v, 3) for k, v in result.timings.items()})
@@ -527,6 +532,52 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_CTRL_C = {"pressed": False}
+
+
+def _on_sigint(signum, frame):
+    _CTRL_C["pressed"] = True
+    raise KeyboardInterrupt
+
+
+def _check_ctrl_c(*_):
+    """Raise KeyboardInterrupt if Ctrl-C was pressed: the exception Python raises for it is
+    lost when it lands in a garbage-collector callback (JAX has one), and the run went on."""
+    if _CTRL_C["pressed"]:
+        raise KeyboardInterrupt
+
+
+class _Interrupts:
+    """For one command: Ctrl-C is remembered as well as raised (see :func:`_check_ctrl_c`), and
+    a KeyboardInterrupt Python cannot raise (in a callback) is not printed as a traceback.
+    Restores the handlers after, so ``main`` can be called in a process of its own."""
+
+    def __enter__(self):
+        import signal
+
+        _CTRL_C["pressed"] = False
+        self.hook, self.handler = sys.unraisablehook, None
+        try:
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                self.handler = signal.signal(signal.SIGINT, _on_sigint)
+        except ValueError:  # not the main thread: leave the signals alone
+            pass
+
+        def unraisable(u, hook=self.hook):
+            if not issubclass(u.exc_type, KeyboardInterrupt):
+                hook(u)
+
+        sys.unraisablehook = unraisable
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        sys.unraisablehook = self.hook
+        if self.handler is not None:
+            signal.signal(signal.SIGINT, self.handler)
+
+
 def _interrupted(args) -> str:
     """The line Ctrl-C ends a command with: for a run, the step its trajectory reached and how
     to go on."""
@@ -551,17 +602,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv if argv is not None else (sys.argv[1:] or ["run"]))
     try:
-        return args.func(args)
-    except JaxfilmError as exc:
-        print(f"jaxfilm: error: {exc}", file=sys.stderr)
+        with _Interrupts():
+            return args.func(args)
+    except JaxfilmError as exc:  # one line, whatever a wrapped HDF5 message held
+        print(f"jaxfilm: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except OSError as exc:  # the machine's refusal (no space, permission, ...) as one line
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        print(f"jaxfilm: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"jaxfilm: error: {where}{' '.join(str(exc.strerror or exc).split())}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         sys.stdout.flush()
         print(_interrupted(args), file=sys.stderr)
+        if argv is None:  # the program itself: end here, files closed; the interpreter's
+            sys.stderr.flush()  # teardown can crash while XLA's compiler threads still run
+            os._exit(130)
         return 130
 
 

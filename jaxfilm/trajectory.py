@@ -331,27 +331,26 @@ class TrajectoryWriter:
         """
         path = pathlib.Path(path)
         lock = lock if lock is not None else WriteLock(path)
+        reserve, made = None, False
         try:
             path = check_new(path, overwrite)
             reserve = _Reserve(path, _reserve_bytes(sum(v.nbytes for v in
                                                         _arrays(state).values())))
-        except BaseException:
-            lock.release()
-            raise
-        try:
-            f = _h5py().File(path, "w", libver=_LIBVER)
-        except OSError as exc:
-            reserve.release()
-            lock.release()
-            why = "no space left on device" if _disk_full(exc) else f"cannot create it ({exc})"
-            raise TrajectoryError(f"{path}: {why}") from None
-        try:
+            try:
+                f = _h5py().File(path, "w", libver=_LIBVER)
+            except OSError as exc:
+                if _disk_full(exc):
+                    raise
+                raise TrajectoryError(f"{path}: cannot create it ({exc})") from None
+            made = True
             return cls._create(f, path, mesh, params, seed, run, model, state, edges,
                                edge_faces, lock, reserve)
         except BaseException as exc:
-            reserve.release()
-            with contextlib.suppress(OSError):
-                path.unlink()
+            if reserve is not None:
+                reserve.release()
+            if made:            # what it wrote holds no committed frame: nothing to keep
+                with contextlib.suppress(OSError):
+                    path.unlink()
             lock.release()
             if isinstance(exc, (OSError, RuntimeError)) and _disk_full(exc):
                 raise TrajectoryError(f"{path}: no space left on device; nothing was "
@@ -464,10 +463,10 @@ class TrajectoryWriter:
         if not os.access(path, os.W_OK):
             raise TrajectoryError(f"{path}: not writable by this user (its permissions, or an "
                                   "immutable file); it is left as it was")
-        reserve = _Reserve(path, _reserve_bytes(ck // 2))
         tmp = path.with_name(path.name + ".resume-tmp")
-        dst = None
+        reserve = dst = None
         try:
+            reserve = _Reserve(path, _reserve_bytes(ck // 2))
             with h5py.File(path, "r", swmr=True) as src:
                 dst = h5py.File(tmp, "w", libver=_LIBVER)
                 _copy_file(src, dst, counts)
@@ -478,7 +477,8 @@ class TrajectoryWriter:
             os.chmod(tmp, mode)
             os.replace(tmp, path)
         except BaseException as exc:
-            reserve.release()
+            if reserve is not None:
+                reserve.release()
             if dst is not None:
                 with contextlib.suppress(Exception):
                     dst.close()

@@ -49,7 +49,12 @@ class Work:
 
     def cli(self, *args, timeout=300):
         p = self.popen(*args)
-        out, err = p.communicate(timeout=timeout)
+        try:
+            out, err = p.communicate(timeout=timeout)
+        finally:
+            if p.poll() is None:      # timed out (or the test was stopped): leave nothing
+                p.kill()
+                p.communicate()
         return subprocess.CompletedProcess(p.args, p.returncode, out, err)
 
     def many(self, cases: dict, workers=3) -> dict:
@@ -71,10 +76,15 @@ def work(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def base(work):
-    """A finished 40-step run (5 frames) on the 200-face plate: its trajectory."""
+    """A finished 40-step run (5 frames) on the 200-face plate: its trajectory. The cases that
+    need it (:func:`followups`) start as soon as it is there, beside the tests that follow."""
     out, err = work.base_proc.communicate(timeout=400)
     assert work.base_proc.returncode == 0, err
-    return work.root / "base" / "jaxfilm_run.h5"
+    path = work.root / "base" / "jaxfilm_run.h5"
+    work.pool = ThreadPoolExecutor(1)
+    work.followups = work.pool.submit(_followups, work, path)
+    yield path
+    work.pool.shutdown(wait=True)
 
 
 def main_error(capsys, argv, *parts):
@@ -139,20 +149,28 @@ def _declare_float64(path):
                 d.attrs["dtype"] = np.dtype(np.float64).str
 
 
+# a fresh process without JAX's 64-bit mode: the library, then the command line (one process
+# for both, to save a start of JAX)
 _F64_CODE = (
     "import jax.numpy as jnp, jaxfilm, sys\n"
+    "from jaxfilm.cli import main\n"
     "for kw in ({'scene': 'plate', 'steps': 1, 'dtype': jnp.float64},"
     " {'resume': sys.argv[1]}):\n"
     "    try:\n"
     "        jaxfilm.simulate(**kw)\n"
     "    except jaxfilm.JaxfilmError as e:\n"
-    "        print('refused:', e)\n")
+    "        print('refused:', e)\n"
+    "sys.exit(main(['run', '--resume', sys.argv[2], '--steps', '50', '--quiet']))\n")
 
 
 @pytest.fixture(scope="module")
 def followups(work, base):
-    """The command-line cases that need the finished run, side by side: name -> (file,
-    CompletedProcess)."""
+    """The command-line cases that need the finished run: name -> (file, CompletedProcess)."""
+    return work.followups.result(timeout=600)
+
+
+def _followups(work, base):
+    """Run those cases side by side."""
     r = work.root
     files = {"resume into a new folder": _copy(base, r / "resume_src"),
              "forged nan": _copy(base, r / "forged", "nan.h5"),
@@ -172,14 +190,17 @@ def followups(work, base):
                                           "--steps", "60", "--out", "resume_new/deeper"],
              "forged nan": ["run", "--resume", files["forged nan"], "--steps", "60", "--quiet"],
              "steps attribute": ["analyze", files["steps attribute"]],
-             "mode 0444": ["run", "--resume", files["mode 0444"], "--steps", "60", "--quiet"],
-             "float64": ["run", "--resume", files["float64"], "--steps", "50", "--quiet"]}
-    lib = subprocess.Popen([sys.executable, "-c", _F64_CODE, str(files["float64 library"])],
-                           env=work.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
-    res = work.many(cases, workers=2)
-    out, err = lib.communicate(timeout=300)
-    res["float64 library"] = subprocess.CompletedProcess(lib.args, lib.returncode, out, err)
+             "mode 0444": ["run", "--resume", files["mode 0444"], "--steps", "60", "--quiet"]}
+    lib = subprocess.Popen([sys.executable, "-c", _F64_CODE, str(files["float64 library"]),
+                            str(files["float64"])], env=work.env, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        res = work.many(cases, workers=2)
+        out, err = lib.communicate(timeout=300)
+    finally:
+        if lib.poll() is None:
+            lib.kill()
+    res["float64"] = subprocess.CompletedProcess(lib.args, lib.returncode, out, err)
     return {k: (files[k], v) for k, v in res.items()}
 
 
@@ -246,6 +267,27 @@ def test_a_second_writer_and_a_resume_of_a_live_run_are_refused_and_ctrl_c_says_
         work, base, capsys):
     live = work.root / "live" / "jaxfilm_run.h5"
     proc = work.popen("run", *RUN, "--steps", "1000000", "--out", "live")
+    # Ctrl-C while a run builds and compiles (it once crashed there): one line, exit 130
+    early = subprocess.Popen([sys.executable, "-m", "jaxfilm", "run", *RUN, "--steps", "100",
+                              "--out", "early"], cwd=work.root,
+                             env=dict(work.env, PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        assert early.stdout.readline().startswith("jaxfilm run: plate")  # simulate is next
+        early.send_signal(signal.SIGINT)
+        _, early_err = early.communicate(timeout=120)
+    finally:
+        if early.poll() is None:
+            early.kill()
+    r = subprocess.CompletedProcess(early.args, early.returncode, "", early_err)
+    err = one_line_error(r, rc=130)
+    if "before the first frame" in err:
+        assert err == ("jaxfilm: interrupted before the first frame was saved; nothing to "
+                       "resume")
+        # no half-built trajectory (the lock file only if the run had got that far)
+        assert {p.name for p in (work.root / "early").iterdir()} <= {"jaxfilm_run.h5.lock"}
+    else:
+        assert err.startswith("jaxfilm: interrupted at step "), err
     try:
         deadline = time.monotonic() + 300
         n = 0
@@ -586,11 +628,10 @@ def test_float64_needs_x64_and_is_never_recorded_falsely(work, followups):
     with open_trajectory(f64) as t:           # a valid file: its checkpoint reads as float64
         assert all(v.dtype == np.float64 for v in t.checkpoint().values()
                    if v.dtype.kind == "f")
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("refused:")]
+    assert len(lines) == 2 and all("64-bit mode" in ln for ln in lines), r.stdout + r.stderr
     one_line_error(r, "float64 needs JAX's 64-bit mode", "JAX_ENABLE_X64=1")
     assert f64.read_bytes() == work.before["float64"]            # left as it was
-    lib = followups["float64 library"][1]
-    lines = [ln for ln in lib.stdout.splitlines() if ln.startswith("refused:")]
-    assert len(lines) == 2 and all("64-bit mode" in ln for ln in lines), lib.stdout + lib.stderr
     for dtype in (np.int32, "float16", "nonsense"):
         with pytest.raises(jaxfilm.JaxfilmError, match="dtype must be float32 or float64"):
             jaxfilm.simulate("plate", steps=1, dtype=dtype)
