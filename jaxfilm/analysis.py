@@ -237,6 +237,8 @@ def metrics(frame: Frame, reach: int = 2, t_angle: float = 150.0) -> dict:
             "largest_fragment": float(fr.area[0] / frame.geometry.face_area.sum())
             if fr.count else 0.0,
             "junctions_T": j.T, "junctions_Y": j.Y, "junctions_X": j.X, "crack_ends": j.ends,
+            "dangling_ends": dangling_ends(frame), "median_piece": median_piece(frame),
+            "torn_beside_flakes": torn_beside_flakes(frame),
             "peel_max": float(hs.max()) if hs.size else 0.0,
             "peel_mean": float(hs.mean()) if hs.size else 0.0}
 
@@ -259,13 +261,14 @@ _COLUMNS = (("frame", "frame", "d"), ("step", "step", "d"), ("time", "time", ".4
             ("sep %", "separated_fraction", ".2f"), ("flaked %", "flaked_fraction", ".3f"),
             ("ISO", "iso_grade", "d"), ("frags", "fragments", "d"),
             ("largest %", "largest_fragment", ".1f"), ("T", "junctions_T", "d"),
-            ("Y", "junctions_Y", "d"), ("X", "junctions_X", "d"), ("peel max", "peel_max",
-                                                                   ".4g"))
+            ("Y", "junctions_Y", "d"), ("X", "junctions_X", "d"),
+            ("median piece", "median_piece", ".0f"), ("by flakes %", "torn_beside_flakes", ".1f"),
+            ("peel max", "peel_max", ".4g"))
 
 
 def format_table(rows: list[dict]) -> str:
     """The rows as a fixed-width text table (fractions in percent)."""
-    pct = {"separated_fraction", "flaked_fraction", "largest_fragment"}
+    pct = {"separated_fraction", "flaked_fraction", "largest_fragment", "torn_beside_flakes"}
     cells = [[h for h, _, _ in _COLUMNS]]
     for r in rows:
         cells.append([format(r[k] * (100 if k in pct else 1), f) for _, k, f in _COLUMNS])

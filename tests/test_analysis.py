@@ -143,6 +143,8 @@ def test_area_fractions_and_peel_height():
     m = analysis.metrics(fr)
     assert m["peel_max"] == pytest.approx(0.25) and m["peel_mean"] == pytest.approx(0.0625)
     assert m["iso_grade"] == 4 and m["fragments"] == 1
+    for k in ("median_piece", "dangling_ends", "torn_beside_flakes"):    # the rows carry them
+        assert m[k] == getattr(analysis, k)(fr), k
 
 
 @pytest.mark.parametrize("fraction, grade", [
