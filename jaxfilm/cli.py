@@ -172,12 +172,12 @@ def _run_command(args: argparse.Namespace) -> int:
 
         with open_trajectory(args.resume):  # refuses a bad file before anything runs
             pass
+        args._trajectory = args.resume  # what a Ctrl-C from here on names
         out = pathlib.Path(args.out) if args.out else pathlib.Path(args.resume).parent
         _check_outputs(out, args.overwrite, resume=args.resume)
         out.mkdir(parents=True, exist_ok=True)
         print(f"jaxfilm run: resuming {args.resume} ({n_threads} CPU "
               f"thread{'s' if n_threads > 1 else ''})")
-        args._trajectory = args.resume
         _check_ctrl_c()
         result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet,
                           on_chunk=_check_ctrl_c)
@@ -207,6 +207,7 @@ def _run_command(args: argparse.Namespace) -> int:
         out = pathlib.Path(args.out or ".")
         _check_outputs(out, args.overwrite)
         traj = None if args.no_trajectory else (args.trajectory or out / "jaxfilm_run.h5")
+        args._trajectory = traj  # what a Ctrl-C from here on names
         if traj is not None:
             from .trajectory import check_new
 
@@ -228,7 +229,6 @@ def _run_command(args: argparse.Namespace) -> int:
         print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed "
               f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}, "
               f"{n_threads} CPU thread{'s' if n_threads > 1 else ''}")
-        args._trajectory = traj
         _check_ctrl_c()
         result = simulate(film, params, steps=args.steps, seed=seed,
                           save_every=args.save_every, settings=settings,

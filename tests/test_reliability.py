@@ -267,6 +267,15 @@ def test_a_second_writer_and_a_resume_of_a_live_run_are_refused_and_ctrl_c_says_
         work, base, capsys):
     live = work.root / "live" / "jaxfilm_run.h5"
     proc = work.popen("run", *RUN, "--steps", "1000000", "--out", "live")
+    try:
+        _live_run(work, proc, live, base, capsys)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def _live_run(work, proc, live, base, capsys):
     # Ctrl-C while a run builds and compiles (it once crashed there): one line, exit 130
     early = subprocess.Popen([sys.executable, "-m", "jaxfilm", "run", *RUN, "--steps", "100",
                               "--out", "early"], cwd=work.root,
@@ -288,39 +297,35 @@ def test_a_second_writer_and_a_resume_of_a_live_run_are_refused_and_ctrl_c_says_
         assert {p.name for p in (work.root / "early").iterdir()} <= {"jaxfilm_run.h5.lock"}
     else:
         assert err.startswith("jaxfilm: interrupted at step "), err
-    try:
-        deadline = time.monotonic() + 300
-        n = 0
-        while n < 3 and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
-            try:
-                with open_trajectory(live) as t:
-                    n = len(t)
-            except TrajectoryError:
-                pass
-        assert n >= 3 and proc.poll() is None, proc.stderr.read() if proc.poll() else n
-        # another run over it (--overwrite), a resume of it, a run naming it as its trajectory
-        res = work.many({
-            "resume": ["run", "--resume", live, "--quiet"],
-            "overwrite": ["run", *RUN, "--steps", "10", "--out", "live", "--overwrite"]})
-        for name, r in res.items():
-            one_line_error(r, "another run is writing it")
-        main_error(capsys, ["run", *RUN, "--steps", "10", "--out", work.root / "elsewhere",
-                            "--trajectory", live, "--overwrite"], "another run is writing it")
-        # the library refuses the same way, before touching the file
-        with pytest.raises(TrajectoryError, match="another run is writing it"):
-            jaxfilm.simulate(resume=live)
-        with pytest.raises(TrajectoryError, match="another run is writing it"):
-            trajmod.TrajectoryWriter.reopen(live)
-        assert proc.poll() is None, "the running run was disturbed"
-        with open_trajectory(live) as t:
-            before = t.last_step
-        assert before >= 20
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    deadline = time.monotonic() + 300
+    n = 0
+    while n < 3 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+        try:
+            with open_trajectory(live) as t:
+                n = len(t)
+        except TrajectoryError:
+            pass
+    assert n >= 3 and proc.poll() is None, proc.stderr.read() if proc.poll() else n
+    # another run over it (--overwrite), a resume of it, a run naming it as its trajectory
+    res = work.many({
+        "resume": ["run", "--resume", live, "--quiet"],
+        "overwrite": ["run", *RUN, "--steps", "10", "--out", "live", "--overwrite"]})
+    for name, r in res.items():
+        one_line_error(r, "another run is writing it")
+    main_error(capsys, ["run", *RUN, "--steps", "10", "--out", work.root / "elsewhere",
+                        "--trajectory", live, "--overwrite"], "another run is writing it")
+    # the library refuses the same way, before touching the file
+    with pytest.raises(TrajectoryError, match="another run is writing it"):
+        jaxfilm.simulate(resume=live)
+    with pytest.raises(TrajectoryError, match="another run is writing it"):
+        trajmod.TrajectoryWriter.reopen(live)
+    assert proc.poll() is None, "the running run was disturbed"
+    with open_trajectory(live) as t:
+        before = t.last_step
+    assert before >= 20
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
     r = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     with open_trajectory(live) as t:
         step = t.last_step
@@ -695,12 +700,22 @@ def test_render_size_is_bounded(refusals, work, capsys):
     assert render.check_size((16, 8192)) == (16, 8192)
 
 
-def test_huge_face_counts_are_refused_at_a_stated_limit(refusals, work, capsys):
+def test_huge_face_counts_are_refused_at_a_stated_limit(refusals, work, capsys,
+                                                       monkeypatch):
     limit = f"is above the command line's limit of {cli.MAX_FACES:,} faces"
     one_line_error(refusals["faces 5e6"], "--faces 5,000,000 " + limit)
     main_error(capsys, ["mesh", "--faces", "5000000", "-o", work.root / "big.obj"], limit)
     main_error(capsys, ["run", "--mesh", work.root / "any.obj", "--remesh", "2000000",
                         "--out", work.root / "big"], "--remesh 2,000,000 " + limit)
     assert not (work.root / "big").exists() and not (work.root / "big.obj").exists()
+    # below the limit, a large scene says it is being generated before the wait
+    made = []
+    monkeypatch.setattr(meshmod, "scene", lambda name, **kw: made.append((name, kw)))
+    capsys.readouterr()
+    cli._scene("plate", n_faces=500_000)
+    cli._scene("plate", n_faces=3_000)
+    assert capsys.readouterr().out == ("generating the plate scene with 500,000 faces (about a "
+                                       "minute per million) ...\n")
+    assert made == [("plate", {"n_faces": 500_000}), ("plate", {"n_faces": 3_000})]
     # every quick refusal came back before anything was built: seconds, not minutes
     assert refusals["seconds"] < 120, refusals["seconds"]
