@@ -246,9 +246,11 @@ class _Reserve:
                         raise
                     for i in range(0, nbytes, 1 << 20):  # no fallocate here: write zeros
                         fh.write(bytes(min(1 << 20, nbytes - i)))
-        except OSError as exc:
+        except BaseException as exc:  # an interrupt too: leave no reserve behind
             with contextlib.suppress(OSError):
                 self.file.unlink()
+            if not isinstance(exc, OSError):
+                raise
             if _disk_full(exc):
                 raise TrajectoryError(f"{path}: no space left on device (writing it needs "
                                       f"well over {nbytes / 1e6:.1f} MB free); nothing was "
@@ -334,8 +336,10 @@ class TrajectoryWriter:
         reserve, made = None, False
         try:
             path = check_new(path, overwrite)
+            existed = path.exists()
             reserve = _Reserve(path, _reserve_bytes(sum(v.nbytes for v in
                                                         _arrays(state).values())))
+            made = not existed  # whatever is there after a failure from here on is ours
             try:
                 f = _h5py().File(path, "w", libver=_LIBVER)
             except OSError as exc:
