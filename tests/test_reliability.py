@@ -127,7 +127,6 @@ def refusals(work):
                           "--out", "i1"],
         "seed 2**70": ["run", *RUN, "--steps", "10", "--seed", str(2 ** 70), "--out", "s70"],
         "toml mixed": ["run", *RUN, "--steps", "10", "--params", "mixed.toml", "--out", "t1"],
-        "toml params=5": ["run", *RUN, "--steps", "10", "--params", "five.toml", "--out", "t2"],
         "out reused": ["run", *RUN, "--steps", "10", "--no-trajectory", "--out", "used"],
         "fit iterations -1": ["fit", "--crack-density", "0.1", "--iterations", "-1",
                               "--quiet"],
@@ -590,7 +589,8 @@ def test_read_only_files_and_folders(work, base, followups, capsys):
 
 def test_toml_layouts_one_or_the_other_and_bad_files(refusals, work, tmp_path, capsys):
     one_line_error(refusals["toml mixed"], "a [params] table and top-level keys (kappa)")
-    one_line_error(refusals["toml params=5"], "params must be a [params] table")
+    main_error(capsys, ["run", *RUN, "--steps", "10", "--params", work.root / "five.toml",
+                        "--out", work.root / "t2"], "params must be a [params] table")
     main_error(capsys, ["run", *RUN, "--steps", "10", "--params", work.root / "binary.toml",
                         "--out", work.root / "t3"], "not a TOML file")
     assert not any((work.root / n).exists() for n in ("t1", "t2", "t3"))
