@@ -312,9 +312,8 @@ def _fit_command(args: argparse.Namespace) -> int:
                 "separated_fraction": args.separated_fraction,
                 "flaked_fraction": args.flaked_fraction}
         step = args.step or args.steps
-        req = {"scene": "plate", "steps": args.steps, "seeds": 4, "iterations": 80,
-               "names": ("relief_length", "tension_growth", "adhesion_decay"),
-               "targets": [fit.Target(step, **vals)]}
+        req = {"scene": "plate", "steps": args.steps, "seeds": 2, "iterations": 8,
+               "names": fit.default_names(), "targets": [fit.Target(step, **vals)]}
     if args.scene:
         req["scene"] = args.scene
     if args.fit:
@@ -328,6 +327,8 @@ def _fit_command(args: argparse.Namespace) -> int:
             raise JaxfilmError(f"--{key} must be at least 1, got {v!r}")
     if req["steps"] is not None and (not isinstance(req["steps"], int) or req["steps"] < 1):
         raise JaxfilmError(f"--steps must be at least 1, got {req['steps']!r}")
+    if args.out and pathlib.Path(args.out).exists() and not args.overwrite:
+        raise JaxfilmError(f"{args.out} exists; pass --overwrite to replace it")
     print(f"jaxfilm fit: {req['scene']}, fitting {', '.join(req['names'])} "
           f"({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
     result = fit.fit(req["scene"], req["targets"], req["names"], steps=req["steps"],
@@ -507,9 +508,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--step", type=int, help="step of the target (default: the last)")
     f.add_argument("--scene", help="built-in scene (default: plate)")
     f.add_argument("--fit", help="comma-separated parameter names")
-    f.add_argument("--seeds", type=int, help="seeds per fitting batch (at least 1)")
-    f.add_argument("--iterations", type=int, help="optimiser iterations (at least 1)")
+    f.add_argument("--seeds", type=int, help="seeds per fitting batch (default 2)")
+    f.add_argument("--iterations", type=int, help="optimiser iterations (default 8)")
     f.add_argument("--out", help="write the fitted parameters as TOML")
+    f.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     f.add_argument("--quiet", action="store_true")
     f.add_argument("--threads", default="1", help="CPU threads for XLA: a count or 'all' "
                    "(default 1, as jaxfilm run)")
@@ -613,12 +615,22 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        sys.stdout.flush()
-        print(_interrupted(args), file=sys.stderr)
-        if argv is None:  # the program itself: end here, files closed; the interpreter's
-            sys.stderr.flush()  # teardown can crash while XLA's compiler threads still run
-            os._exit(130)
-        return 130
+        return _end_interrupted(args, argv)
+    except Exception:
+        if not _CTRL_C["pressed"]:
+            raise
+        # Ctrl-C landed in code that turned it into another error (seen: NumPy's "cannot
+        # compare structured arrays" while a run was being set up)
+        return _end_interrupted(args, argv)
+
+
+def _end_interrupted(args, argv) -> int:
+    sys.stdout.flush()
+    print(_interrupted(args), file=sys.stderr)
+    if argv is None:  # the program itself: end here, files closed; the interpreter's
+        sys.stderr.flush()  # teardown can crash while XLA's compiler threads still run
+        os._exit(130)
+    return 130
 
 
 if __name__ == "__main__":

@@ -166,6 +166,10 @@ def test_fit_cli_refuses_infeasible_and_writes_params(tmp_path):
     assert r.returncode == 2 and "exceeds separated" in r.stderr and "Traceback" not in r.stderr
     from jaxfilm.cli import main
 
+    kept = tmp_path / "kept.toml"                  # an existing --out is never replaced
+    kept.write_text("kappa = 1.0\n")
+    assert main(["fit", "--crack-density", "0.2", "--out", str(kept), "--quiet"]) == 2
+    assert kept.read_text() == "kappa = 1.0\n"
     out = tmp_path / "fitted.toml"
     assert main(["fit", "--crack-density", "0.2", "--steps", "60", "--scene", "plate",
                  "--seeds", "1", "--iterations", "3", "--quiet", "--out", str(out)]) == 0
