@@ -174,7 +174,13 @@ def prepare(vertices, faces, name: str = "mesh", repair: bool = True) -> Mesh:
         raise MeshError(f"{name}: vertices {_listed(bad)} have NaN or infinite coordinates")
 
     repairs: list[str] = []
-    m = trimesh.Trimesh(vertices, faces.astype(np.int64), process=False)
+    # repairs decide on the mesh scaled to a unit extent: trimesh's tolerances are absolute
+    # (1e-8), so a mesh in nanometres lost faces and one in kilometres kept its duplicates;
+    # the coordinates kept are the caller's own, bit for bit
+    low = vertices.min(axis=0)
+    extent = float(np.ptp(vertices, axis=0).max()) or 1.0
+    unit = (vertices - low) / extent
+    m = trimesh.Trimesh(unit, faces.astype(np.int64), process=False)
     if repair:
         n0 = len(m.vertices)
         m.merge_vertices()
@@ -195,7 +201,11 @@ def prepare(vertices, faces, name: str = "mesh", repair: bool = True) -> Mesh:
     if len(m.faces) == 0:
         raise MeshError(f"{name}: no faces left after dropping degenerate ones")
 
-    V = np.asarray(m.vertices, dtype=np.float64)
+    # the vertices trimesh kept are rows of ``unit``: take the caller's rows they came from
+    first = {}
+    for i, row in enumerate(unit):
+        first.setdefault(row.tobytes(), i)
+    V = vertices[[first[row.tobytes()] for row in np.asarray(m.vertices, dtype=np.float64)]]
     F = np.asarray(m.faces, dtype=np.int64)
     undirected = np.sort(np.stack([F, F[:, [1, 2, 0]]], axis=2).reshape(-1, 2), axis=1)
     uniq, counts = np.unique(undirected, axis=0, return_counts=True)

@@ -220,3 +220,23 @@ def test_bunny_scene_is_package_data_and_remeshes_on_request():
         meshmod.scene("bunny", radius=2.0)
     with pytest.raises(SceneError, match="n_faces"):
         meshmod.scene("bunny", n_faces=3)
+
+
+@pytest.mark.parametrize("scale", [1e-8, 1e-7, 1e-3, 1.0, 1e3, 1e12])
+def test_repairs_do_not_depend_on_the_scale(scale):
+    """Repair tolerances are relative to the mesh's extent: a plate in any unit keeps every
+    face and its exact coordinates, and the same near-duplicate vertex (1e-12 of the extent
+    apart) and the same degenerate face are repaired at every scale."""
+    base = meshmod.scene("plate", n_faces=800)
+    m = meshmod.prepare(base.vertices * scale, base.faces)
+    assert m.repairs == () and m.n_faces == base.n_faces
+    np.testing.assert_array_equal(m.vertices, base.vertices * scale)
+    np.testing.assert_array_equal(m.faces, base.faces)
+    v = np.vstack([base.vertices, base.vertices[base.faces[0, 0]] + [1e-12, 0.0, 0.0]])
+    f = np.vstack([base.faces, base.faces[:1]])
+    f[0, 0] = len(base.vertices)                          # a face on the near-duplicate
+    f[-1] = [base.faces[0, 0], base.faces[0, 0], base.faces[0, 1]]    # a degenerate face
+    fixed = meshmod.prepare(v * scale, f)
+    assert fixed.n_faces == base.n_faces and fixed.n_vertices == base.n_vertices
+    assert any("merged 1 duplicate" in r for r in fixed.repairs), fixed.repairs
+    assert any("degenerate" in r for r in fixed.repairs), fixed.repairs
