@@ -418,7 +418,9 @@ def check(mesh: Mesh) -> MeshReport:
             "out grid-shaped; a random triangulation is better"
         )
     if n_comp > 1:
-        problems.append(f"{n_comp} separate components (each is simulated as its own film)")
+        problems.append(f"{n_comp} separate components (each tears and flakes on its own, "
+                        f"but lengths that are fractions of the extent - noise, relief - use "
+                        f"the whole mesh's)")
     zero = np.flatnonzero(topo.rest_face_area <= 1e-12 * max(hom["mean_edge_length"], 1e-300) ** 2)
     if zero.size:
         problems.append(f"{zero.size} near-zero-area faces: {_listed(zero)}")
