@@ -55,6 +55,8 @@ def default_names(params: Params = Params()) -> tuple[str, ...]:
     if params.tearing == "paper":
         return ("noise_amplitude", "tension_growth", "bond_decay")
     return ("relief_length", "tension_growth", "adhesion_decay")
+
+
 FORCE_NAMES = fracture.FORCE_NAMES
 
 

@@ -202,10 +202,10 @@ def prepare(vertices, faces, name: str = "mesh", repair: bool = True) -> Mesh:
         raise MeshError(f"{name}: no faces left after dropping degenerate ones")
 
     # the vertices trimesh kept are rows of ``unit``: take the caller's rows they came from
-    first = {}
-    for i, row in enumerate(unit):
-        first.setdefault(row.tobytes(), i)
-    V = vertices[[first[row.tobytes()] for row in np.asarray(m.vertices, dtype=np.float64)]]
+    row = np.dtype((np.void, 3 * unit.itemsize))
+    keys, first = np.unique(np.ascontiguousarray(unit).view(row).ravel(), return_index=True)
+    kept = np.ascontiguousarray(m.vertices, dtype=np.float64).view(row).ravel()
+    V = vertices[first[np.searchsorted(keys, kept)]]
     F = np.asarray(m.faces, dtype=np.int64)
     undirected = np.sort(np.stack([F, F[:, [1, 2, 0]]], axis=2).reshape(-1, 2), axis=1)
     uniq, counts = np.unique(undirected, axis=0, return_counts=True)

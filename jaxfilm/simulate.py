@@ -54,8 +54,7 @@ class Result:
     def summary(self) -> dict:
         o = self.observables
         if len(o["crack_density"]) == 0:  # a run of no steps: the state it started from
-            a = trajmod._arrays(self.state)
-            o = {k: [v] for k, v in trajmod._observables(self.model, a).items()}
+            o = {k: [v] for k, v in fracture.observables(self.model, self.state).items()}
             o["fragments"] = [fracture.fragment_count(self.model, self.state)]
         return {
             "steps": int(self.state.step),
