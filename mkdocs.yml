@@ -81,7 +81,7 @@ nav:
       - jaxfilm.scenes: api/scenes.md
       - jaxfilm.topology: api/topology.md
       - jaxfilm.params: api/params.md
-      - jaxfilm.simulate: api/simulate.md
+      - jaxfilm.rollout: api/rollout.md
       - jaxfilm.fracture: api/fracture.md
       - jaxfilm.stress: api/stress.md
       - jaxfilm.tearing: api/tearing.md

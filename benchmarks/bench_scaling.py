@@ -83,7 +83,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     import jaxfilm
     from jaxfilm import fracture
     from jaxfilm import mesh as meshmod
-    from jaxfilm.simulate import _LOCALIZE_MIN_SLOTS, _chunk_scan  # simulate's chunks
+    from jaxfilm.rollout import _LOCALIZE_MIN_SLOTS, _chunk_scan  # simulate's chunks
 
     memory = {}
 
@@ -300,7 +300,7 @@ def _reading(ok, exps, args):
             f"{_f(arr['exponent_10k_100k'], '.2f')}); peak RSS is dominated by the runtime and "
             f"XLA compilation and hardly moves.")
     if a.get("parts_ms") and b.get("parts_ms"):
-        from jaxfilm.simulate import _LOCALIZE_MIN_SLOTS
+        from jaxfilm.rollout import _LOCALIZE_MIN_SLOTS
 
         pb = fit_exponent([r["faces"] for r in hi], [r["parts_ms"]["_bend (PBD)"] for r in hi])
         line += (f" `_bend (PBD)`, the largest part, has p = {_f(pb, '.2f')}: the step is "

@@ -90,7 +90,7 @@ def cost_share(n_faces, late, repeats):
     import jaxfilm
     from jaxfilm import fracture, stress, tearing
     from jaxfilm import mesh as meshmod
-    from jaxfilm.simulate import _LOCALIZE_MIN_SLOTS
+    from jaxfilm.rollout import _LOCALIZE_MIN_SLOTS
 
     m = meshmod.scene("plate", n_faces=n_faces)
     t0 = time.perf_counter()

@@ -9,8 +9,26 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - run from a source t
 
 from .errors import JaxfilmError, MeshError, SceneError  # noqa: E402
 from .params import ParameterError, Params  # noqa: E402
-from .simulate import Result, simulate  # noqa: E402
 from .threads import cpu_threads  # noqa: E402
+
+_LAZY = {"simulate": "rollout", "Result": "rollout"}
+
+
+def __getattr__(name):
+    """``simulate`` and ``Result`` import JAX on first use, not with the package: the CLI sets
+    its Ctrl-C handling and thread count before JAX loads (an interrupt during JAX's import
+    then ends as one line, not a traceback)."""
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
 
 __all__ = ["simulate", "Result", "Params", "cpu_threads", "JaxfilmError", "MeshError",
            "SceneError", "ParameterError", "__version__"]

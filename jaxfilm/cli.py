@@ -154,7 +154,7 @@ def _run_command(args: argparse.Namespace) -> int:
     from . import mesh as meshmod
     from .params import Params
     from .pbd import SolverSettings
-    from .simulate import simulate
+    from .rollout import simulate
 
     if args.resume:
         given = [f"--{k.replace('_', '-')}" for k in ("scene", "mesh", "remesh", "params", "faces",

@@ -332,7 +332,7 @@ def fit(scene, targets, names=None, *,
 
 def hard_check(film, params: Params, targets, steps, seeds) -> dict:
     """The hard model at ``params`` on ``seeds``: achieved mean and spread vs each target."""
-    from .simulate import simulate
+    from .rollout import simulate
 
     runs = [simulate(film, params, steps=steps, seed=s, save_every=steps, with_pbd=False)
             for s in seeds]
@@ -413,7 +413,7 @@ def peel_height(bend_model, bend_state):
 
 
 def bend_problem(result, rollout_steps=30):
-    """The bend simulation on a fixed fracture history (a :class:`jaxfilm.simulate.Result`):
+    """The bend simulation on a fixed fracture history (a :class:`jaxfilm.rollout.Result`):
     returns ``(peel(phi0, stiffness_bend) -> mean peel height, bend_model)``, differentiable;
     the rollout starts from the flat film with the run's final cracks and flakes."""
     from . import pbd

@@ -15,7 +15,7 @@ Per step, at time ``t = step * dt``:
   gets one new slot per extra group, at the same position, carrying its per-vertex data.
 
 Split slots come from a fixed capacity; running out sets ``overflow`` and the caller grows
-the arrays and redoes the chunk (:mod:`jaxfilm.simulate`), never silently.
+the arrays and redoes the chunk (:mod:`jaxfilm.rollout`), never silently.
 """
 
 from __future__ import annotations

@@ -50,7 +50,7 @@ def test_site_builds_strict(tmp_path):
     for name in sub.choices:
         assert f'id="jaxfilm-{name}"' in cli, f"jaxfilm {name} missing from the CLI page"
     api = (site / "api" / "simulate" / "index.html").read_text()
-    assert 'id="jaxfilm.simulate.simulate"' in api
+    assert 'id="jaxfilm.rollout.simulate"' in api
 
 
 def _numbers(cell: str) -> list[float]:

@@ -370,7 +370,7 @@ def test_stepping_in_slot_order_changes_nothing(solver):
     included (their copies keep the numbers they got)."""
     import importlib
 
-    sim = importlib.import_module("jaxfilm.simulate")
+    sim = importlib.import_module("jaxfilm.rollout")
     _, model, state = _split_state(solver)
     marker = jnp.zeros((40, 0))
     plain, obs_plain = sim._scan_steps(model, state, marker)
@@ -386,7 +386,7 @@ def test_simulate_in_slot_order_gives_the_same_result(monkeypatch):
     one, its result (states and observables) is bit for bit the plain one."""
     import importlib
 
-    sim = importlib.import_module("jaxfilm.simulate")
+    sim = importlib.import_module("jaxfilm.rollout")
     runs = []
     for threshold in (0, 10**9):
         monkeypatch.setattr(sim, "_LOCALIZE_MIN_SLOTS", threshold)

@@ -719,3 +719,36 @@ def test_huge_face_counts_are_refused_at_a_stated_limit(refusals, work, capsys,
     assert made == [("plate", {"n_faces": 500_000}), ("plate", {"n_faces": 3_000})]
     # every quick refusal came back before anything was built: seconds, not minutes
     assert refusals["seconds"] < 120, refusals["seconds"]
+
+
+_CTRL_C_DURING_JAX_IMPORT = """
+import importlib.abc, os, signal, sys
+
+class CtrlC(importlib.abc.MetaPathFinder):  # Ctrl-C the moment JAX starts to load
+    def find_spec(self, name, path=None, target=None):
+        if name == "jax":
+            os.kill(os.getpid(), signal.SIGINT)
+        return None
+
+from jaxfilm.cli import main
+assert "jax" not in sys.modules, "the CLI imported JAX before it could catch Ctrl-C"
+sys.meta_path.insert(0, CtrlC())
+main(sys.argv[1:] or None)
+"""
+
+
+def test_ctrl_c_while_jax_loads_is_one_line(tmp_path):
+    """The package loads JAX only when a command needs it, inside the CLI's Ctrl-C handling:
+    an interrupt in the first seconds of ``jaxfilm run`` is one line and exit 130."""
+    r = subprocess.run([sys.executable, "-c", _CTRL_C_DURING_JAX_IMPORT], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert one_line_error(r, rc=130) == "jaxfilm: interrupted", r.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_package_names_are_the_functions_whatever_was_imported_first():
+    code = ("import jaxfilm.rollout, jaxfilm; "
+            "assert callable(jaxfilm.simulate) and jaxfilm.simulate is jaxfilm.rollout.simulate; "
+            "assert isinstance(jaxfilm.Result, type) and 'simulate' in dir(jaxfilm)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr

@@ -78,13 +78,13 @@ def test_cli_threads_option_errors_are_one_line(tmp_path, command):
 _CLI_PROBE = """
 import os, sys
 os.sched_setaffinity(0, range(os.cpu_count()))  # undo a test runner's pinning
-import jaxfilm.simulate
+import jaxfilm.rollout
 
 def probe(*args, **kwargs):  # stands in for the simulation: report the cores and stop
     print("CORES", len(os.sched_getaffinity(0)))
     raise SystemExit(0)
 
-sys.modules["jaxfilm.simulate"].simulate = probe
+sys.modules["jaxfilm.rollout"].simulate = probe
 from jaxfilm.cli import main
 sys.exit(main(sys.argv[1:]))
 """
