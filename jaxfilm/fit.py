@@ -184,7 +184,7 @@ class _Problem:
                                   octaves=int(self.base.noise_octaves),
                                   lacunarity=self.base.noise_lacunarity)
             _, obs = relaxed.run(su, forces, a0, self.steps, temperature, self.record,
-                                 int(self.base.cascade_iterations), self.coupled_gradient)
+                                 int(self.model.tear_rounds), self.coupled_gradient)
             return obs
 
         obs = jax.vmap(one)(self.defects, self.bond_scales, self.offsets)

@@ -6,7 +6,7 @@ Per step, at time ``t = step * dt``:
 * separation: a vertex separates once ``L(t) * (alive faces around it) > A_v(t)``;
 * stress (shear-lag law): the film's in-plane stress field relaxes a few Jacobi sweeps
   (:mod:`jaxfilm.stress`), warm-started from the last step;
-* tearing (``cascade_iterations`` rounds): an interior edge with both ends separated tears when
+* tearing (``tear_rounds`` rounds, from ``crack_speed``): an interior edge with both ends separated tears when
   its load exceeds its bond: the shear-lag law of :mod:`jaxfilm.tearing` (normal stress from
   the field, tips, joining), or the paper-literal ``S_e = (T_f1 + T_f2) (1 + kappa tip_e)``;
 * flaking: a face whose three edges are torn or boundary falls off; optionally a whole
@@ -81,7 +81,8 @@ class FilmModel:
     stress: :class:`jaxfilm.stress.StressModel` (shear-lag law), else None.
     edge_v: (2, E) int32 mesh vertices at the ends of each edge.
     bond_scale: (E,) bond scatter of each edge (1 under the paper law).
-    cascade_iterations, region_flaking, with_pbd, tearing, stress_sweeps, round_sweeps,
+    tear_rounds (tearing rounds per step, :func:`jaxfilm.tearing.rounds_per_step`),
+    region_flaking, with_pbd, tearing, stress_sweeps, round_sweeps,
     n_mesh_vertices: static settings.
     """
 
@@ -100,7 +101,7 @@ class FilmModel:
     stress: Any = None
     edge_v: Any = None
     bond_scale: Any = None
-    cascade_iterations: int = _static(default=1)
+    tear_rounds: int = _static(default=1)
     region_flaking: bool = _static(default=False)
     with_pbd: bool = _static(default=True)
     tearing: str = _static(default="shear_lag")
@@ -207,7 +208,9 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         forces=forces, bend=bend, stains=stains,
         stress=stressmod.make(vertices, faces0, twin0, dtype) if shear_lag else None,
         edge_v=jnp.asarray(edge_v, jnp.int32), bond_scale=f(bond_scale),
-        cascade_iterations=int(params.cascade_iterations),
+        tear_rounds=tearlaw.rounds_per_step(
+            params, float(np.ptp(np.asarray(vertices, np.float64), axis=0).max())
+            / topo.mean_edge_length),
         region_flaking=bool(params.region_flaking), with_pbd=with_pbd,
         tearing=params.tearing, stress_sweeps=int(params.stress_sweeps),
         round_sweeps=int(params.stress_round_sweeps), n_mesh_vertices=int(V))
@@ -410,7 +413,7 @@ def _tear(model, state, t):
                                     t_torn=jnp.where(new, state.step, state.t_torn))
         return _relieve(model, state, model.round_sweeps)
 
-    return jax.lax.fori_loop(0, model.cascade_iterations, round_, state)
+    return jax.lax.fori_loop(0, model.tear_rounds, round_, state)
 
 
 def _fragments(model, state):

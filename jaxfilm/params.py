@@ -79,7 +79,11 @@ class Params:
     kappa: float = _p(2.0, 0.0, 100.0, "stress concentration at crack tips")
     rho: float = _p(1.0, 0.0, 3.0, "paper: tension relief per torn half-edge of a face "
                     "(x 1/3)")
-    cascade_iterations: int = _p(1, 1, 1000, "tearing rounds per step", kind=int)
+    crack_speed: float = _p(0.028, 0.0, 1.0, "shear lag: how far a crack tip runs per unit "
+                            "time, a fraction of the mesh's largest extent (tearing rounds per "
+                            "step: crack_speed dt / mean edge, rounded, at least 1)",
+                            lo_open=True)
+    cascade_iterations: int = _p(1, 1, 1000, "paper: tearing rounds per step", kind=int)
     region_flaking: bool = dataclasses.field(default=True, metadata={
         "doc": "remove whole separated fragments cut loose by cracks", "kind": bool})
     # bend simulation

@@ -25,7 +25,9 @@ from . import noise, stress as stressmod
 from .topology import next_half_edge, prev_half_edge
 
 __all__ = ["far_field", "bond_strength", "free_half_edges", "load", "lead", "relief_edges",
-           "seed_fields"]
+           "rounds_per_step", "seed_fields"]
+
+MAX_ROUNDS = 1000
 
 
 def _approach(start, rate, limit, t):
@@ -124,6 +126,20 @@ def lead(model, drive):
     other_b = jnp.where(is_b, second[b], first[b])
     others = jnp.maximum(other_a, other_b)
     return jnp.where(drive == lo, lo, jnp.where(others == lo, jnp.inf, drive - others))
+
+
+def rounds_per_step(params, extent_edges: float) -> int:
+    """Tearing rounds a step runs (host side). A tip advances at most one edge per round, so
+    under the shear-lag law the rounds follow ``crack_speed`` (a fraction of the extent per
+    unit time): ``crack_speed dt extent_edges`` rounded, at least 1 and at most 1000, and a
+    crack runs as far per unit time on a fine mesh as on a coarse one. The paper law runs
+    ``cascade_iterations`` rounds.
+
+    extent_edges: the mesh's largest extent in mean edge lengths."""
+    if params.tearing == "paper":
+        return int(params.cascade_iterations)
+    edges = params.crack_speed * params.dt * float(extent_edges)
+    return int(min(MAX_ROUNDS, max(1, round(edges))))
 
 
 def seed_fields(vertices, faces, he_edge, edge_he, interior, params, seed: int):

@@ -405,13 +405,15 @@ def test_simulate_in_slot_order_gives_the_same_result(monkeypatch):
 
 
 def test_tearing_rounds_are_a_loop_not_unrolled():
-    """cascade_iterations runs as a lax loop: the traced step is the same size at 1 and 1000
+    """The tearing rounds run as a lax loop: the traced step is the same size at 1 and 1000
     rounds (an unrolled Python loop made 256 rounds take minutes to compile)."""
     m = meshmod.scene("plate", n_faces=200)
     sizes = []
     for rounds in (1, 1000):
-        _, model, state = fracture.build(m.vertices, m.faces, Params(cascade_iterations=rounds),
+        _, model, state = fracture.build(m.vertices, m.faces,
+                                         Params.paper_literal(cascade_iterations=rounds),
                                          0, split_budget=600, with_pbd=False)
+        assert model.tear_rounds == rounds
         jaxpr = jax.make_jaxpr(lambda s: fracture.step(model, s))(state)
         sizes.append(len(jaxpr.jaxpr.eqns))
     assert sizes[0] == sizes[1]

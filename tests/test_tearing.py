@@ -3,6 +3,9 @@ connected network of T-junctions, the default look, and the paper-literal law st
 
 Fracture only (the bend simulation does not change which edges tear)."""
 
+import dataclasses
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -146,3 +149,60 @@ def test_saturating_drive_has_the_given_initial_slope_and_limit():
     assert (s[1] - s[0]) / 1e-4 == pytest.approx(f.tension_growth, rel=1e-3)
     assert b[0] == pytest.approx(f.bond) and b[2] == pytest.approx(f.bond_floor)
     assert (b[1] - b[0]) / 1e-4 == pytest.approx(-f.bond_decay, rel=1e-3)
+
+
+def _crack_front(n_faces, steps, **kw):
+    """World extent of one crack grown from a defect at the centre of a plate: every vertex
+    separated, a constant drive that tears tips but no intact edge (sigma_inf 1 < bond 1.05 <
+    the tip load), no scatter and no other defects. (steps,) extent after each step, and the
+    tearing rounds per step."""
+    m = meshmod.scene("plate", n_faces=n_faces, seed=0)
+    p = jaxfilm.Params(lift=10.0, noise_amplitude=0.0, tension=1.0, tension_max=1.0,
+                       tension_growth=0.0, bond=1.05, bond_floor=1.05, bond_decay=0.0,
+                       bond_scatter=0.0, defect_density=0.0, region_flaking=False, **kw)
+    _, model, state = fracture.build(m.vertices, m.faces, p, seed=0, split_budget=4 * n_faces,
+                                     with_pbd=False)
+    v = np.asarray(m.vertices)
+    ends = np.asarray(model.edge_v)
+    mid = 0.5 * (v[ends[0]] + v[ends[1]])
+    d = np.linalg.norm(mid - 0.5 * (v.min(0) + v.max(0)), axis=1)
+    defect = np.zeros(mid.shape[0], bool)
+    defect[np.argmin(np.where(np.asarray(model.interior), d, np.inf))] = True
+    model = dataclasses.replace(model, defect=jnp.asarray(defect))
+    step = jax.jit(fracture.step)
+    front = []
+    for _ in range(steps):
+        state = step(model, state)
+        torn = np.asarray(state.torn)
+        front.append(float(np.ptp(mid[torn], axis=0).max()) if torn.any() else 0.0)
+    return np.asarray(front), model.tear_rounds
+
+
+def test_cracks_run_as_fast_in_world_units_on_any_mesh():
+    """``crack_speed`` is a distance per unit time: the tearing rounds per step follow the mean
+    edge, so a driven crack runs as far per step on a plate of 3,200 faces as on one of 800
+    (within 25 %; an irregular mesh's cracks zig-zag). One round per step on both, the old
+    rule, runs the fine mesh's crack at half the speed."""
+    speed = 0.05                                # ~1 mean edge per step at 800 faces
+    rate = {}
+    for n in (800, 3200):
+        front, rounds = _crack_front(n, 10, crack_speed=speed)
+        assert rounds == (1 if n == 800 else 2)
+        rate[n] = (front[-1] - front[1]) / (len(front) - 2)
+    assert rate[3200] / rate[800] == pytest.approx(1.0, abs=0.25), rate
+    one, rounds = _crack_front(3200, 10, crack_speed=speed / 2)
+    assert rounds == 1
+    assert (one[-1] - one[1]) / (len(one) - 2) < 0.7 * rate[800]
+
+
+def test_rounds_per_step_follow_crack_speed_and_dt():
+    p = jaxfilm.Params()
+    assert tearing.rounds_per_step(p, 35.7) == 1                     # the default plate
+    assert tearing.rounds_per_step(p, 71.4) == 2                     # 4x the faces
+    assert tearing.rounds_per_step(p.replace(dt=3.0), 35.7) == 3     # 3x the time per step
+    assert tearing.rounds_per_step(p.replace(dt=0.1), 35.7) == 1     # at least one
+    assert tearing.rounds_per_step(p.replace(crack_speed=1.0, dt=1e6), 35.7) == 1000
+    assert tearing.rounds_per_step(jaxfilm.Params.paper_literal(cascade_iterations=7), 71.4) == 7
+    plate = meshmod.scene("plate")
+    _, model, _ = fracture.build(plate.vertices, plate.faces, p, seed=0, split_budget=0)
+    assert model.tear_rounds == 1
