@@ -95,4 +95,5 @@ nav:
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md
       - jaxfilm.threads: api/threads.md
+      - jaxfilm.cache: api/cache.md
       - jaxfilm.errors: api/errors.md

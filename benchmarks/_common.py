@@ -14,6 +14,9 @@ RESULTS = ROOT / "benchmarks" / "results"
 PYPBD_PYTHON = pathlib.Path(os.environ.get("JAXFILM_PYPBD_VENV") or pathlib.Path(
     os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache") / "jaxfilm"
     / "venv-pypbd") / "bin" / "python"
+# benchmarks time compiles: no persistent compilation cache unless one is asked for
+# (JAXFILM_CACHE_DIR=<folder>; jaxfilm.cache); subprocesses inherit this
+os.environ.setdefault("JAXFILM_CACHE_DIR", "off")
 # the cores the benchmark was started with (a restriction by --threads narrows the process)
 ALL_CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
 

@@ -10,12 +10,13 @@ and relative error against the finest dt, the observed convergence order between
 dts (``log(e_i / e_i+1) / log(dt_i / dt_i+1)``, errors against the finest) and a least-squares
 order over all dts but the finest, and the run time per simulated time unit (compile excluded).
 
-One model setting is per step, not per unit time: ``cascade_iterations`` tearing rounds per
-step, and a crack-tip edge only sees the tip (``kappa``) in the round after its neighbour tore,
-so a crack runs at most ``cascade_iterations`` edges per step, i.e. ``cascade_iterations / dt``
-edges per unit time. To separate that from the sampling of the time-dependent thresholds, every
-dt but the finest is also run with ``cascade_iterations = dt / dt_finest`` (the finest run's
-tearing rounds per unit time) and its error reported beside the plain one.
+A crack tip advances at most one edge per tearing round. A step runs
+``round(crack_speed dt / mean edge)`` rounds but at least one (``jaxfilm.tearing.
+rounds_per_step``), so at a dt below one mean edge per ``crack_speed`` cracks run faster per
+unit time than at dt = 1. To separate that from the sampling of the time-dependent thresholds,
+every dt but the finest is also run with the finest run's tearing rounds per unit time
+(``crack_speed`` set so that a step of dt runs ``dt / dt_finest`` times the finest run's
+rounds) and its error reported beside the plain one.
 
 Fracture only by default (``--with-pbd`` adds the bend simulation): the fracture reads rest
 lengths and areas, never the bent positions, so PBD changes the run time, not these
@@ -47,7 +48,15 @@ OBS = (("crack_density_per_edge", "crack density (per mean edge)"),
        ("flaked_fraction", "flaked fraction"))
 
 
-def run(film, dt, t_max, times, *, with_pbd, seed, cascade=None):
+def extent_edges(film) -> float:
+    """The film's largest extent in mean edge lengths (what ``crack_speed`` is scaled by)."""
+    v = np.asarray(film.vertices, np.float64)
+    f = np.asarray(film.faces)
+    edges = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)
+    return float(np.ptp(v, axis=0).max() / edges.mean())
+
+
+def run(film, dt, t_max, times, *, with_pbd, seed, crack_speed=None):
     """One run to ``t_max``: observables at each T of ``times`` and timings."""
     steps = []
     for T in times + [t_max]:
@@ -60,7 +69,8 @@ def run(film, dt, t_max, times, *, with_pbd, seed, cascade=None):
     # (mostly 100 for every dt, so the runs share compiled chunks)
     g = math.gcd(*steps)
     every = max(d for d in range(1, min(g, 100) + 1) if g % d == 0)
-    params = jaxfilm.Params(dt=dt, **({} if cascade is None else {"cascade_iterations": cascade}))
+    params = jaxfilm.Params(dt=dt, **({} if crack_speed is None else
+                                      {"crack_speed": crack_speed}))
     t0 = time.perf_counter()
     r = jaxfilm.simulate(film, params, steps=n, seed=seed, save_every=every, with_pbd=with_pbd)
     wall = time.perf_counter() - t0
@@ -74,7 +84,7 @@ def run(film, dt, t_max, times, *, with_pbd, seed, cascade=None):
     quantum = {"crack_density_per_edge": float(r.model.edge_length_world.mean()) ** 2 / area,
                "separated_fraction": 1.0 / film.n_faces, "flaked_fraction": 1.0 / film.n_faces}
     return {"dt": dt, "steps": n, "quantum": quantum, "save_every": every,
-            "cascade_iterations": params.cascade_iterations, "at": at,
+            "tear_rounds": r.model.tear_rounds, "at": at,
             "compile_s": r.timings["compile_s"], "run_s": r.timings["run_s"],
             "wall_s": wall, "regrowths": r.timings["regrowths"],
             "run_s_per_time_unit": r.timings["run_s"] / t_max}
@@ -162,13 +172,14 @@ def main(argv=None):
               f"compile {runs[-1]['compile_s']:.1f} s, at T: {runs[-1]['at']}", flush=True)
     matched = []
     if not args.no_cascade_check:
+        # the finest run's rounds per unit time: crack_speed = rounds / (dt_finest extent)
+        speed = runs[-1]["tear_rounds"] / (dts[-1] * extent_edges(film))
         for dt in dts[:-1]:
-            c = int(round(dt / dts[-1]))
-            if not 1 <= c <= 1000:
-                raise SystemExit(f"cascade_iterations {c} out of range for dt = {dt}")
-            matched.append(run(film, dt, t_max, times, cascade=c, **kw))
-            print(f"dt={dt:g} cascade_iterations={c}: run {matched[-1]['run_s']:.2f} s, "
-                  f"at T: {matched[-1]['at']}", flush=True)
+            if not speed <= 1.0 or round(speed * dt * extent_edges(film)) > 1000:
+                raise SystemExit(f"matched tearing rounds out of range for dt = {dt}")
+            matched.append(run(film, dt, t_max, times, crack_speed=speed, **kw))
+            print(f"dt={dt:g} tear_rounds={matched[-1]['tear_rounds']}: run "
+                  f"{matched[-1]['run_s']:.2f} s, at T: {matched[-1]['at']}", flush=True)
     pbd_check = None
     if not args.quick and not args.with_pbd and 1.0 in dts:
         a = run(film, 1.0, times[0], [times[0]], with_pbd=True, seed=args.seed)["at"][times[0]]
@@ -229,12 +240,14 @@ def main(argv=None):
     extra = [f"## Convergence\n\n{summary}\n", *verdict_lines]
     if matched:
         extra.append(
-            "\nThe fracture is not entirely per unit time: `cascade_iterations` tearing rounds "
-            "run per step and a crack tip is seen only in the round after its neighbour tore, "
-            "so cracks run at most `cascade_iterations / dt` edges per unit time. The matched "
-            "runs (`cascade_iterations = dt / dt_finest`) remove that part of the error; what "
-            "is left comes from sampling the time-dependent thresholds every dt (an event is "
-            "seen up to one step late) and from the order of simultaneous tears.")
+            "\nThe fracture is not entirely per unit time: a crack tip advances at most one "
+            "edge per tearing round, and a step runs `crack_speed · dt / mean edge` rounds but "
+            "at least one, so below that dt cracks run faster per unit time. The matched runs "
+            "(each dt with the finest run's tearing rounds per unit time) "
+            "show how much of the error that is (the stress sweeps still run per step, so "
+            "matching the rounds alone can also add error); the rest comes from sampling the "
+            "time-dependent thresholds every dt (an event is seen up to one step late) and "
+            "from the order of simultaneous tears.")
         if 1.0 in dts[:-1]:
             i, key = dts.index(1.0), "crack_density_per_edge"
             for T in times:
@@ -250,11 +263,12 @@ def main(argv=None):
                     f"\nAt the default dt = 1 and T = {T:g} the crack density is "
                     f"{a['values'][i]:.4f} against {a['values'][-1]:.4f} at dt = {dts[-1]:g} "
                     f"(relative error {plain / abs(a['values'][-1]):.2%}); with "
-                    f"{matched[i]['cascade_iterations']} tearing rounds per step the error is "
+                    f"{matched[i]['tear_rounds']} tearing rounds per step the error is "
                     f"{match:.2g} ({why}).")
         extra.append("\n" + _common.markdown_table(
-            ["T", "dt", "cascade_iterations"] + [f"{n} abs err (plain -> matched)" for _, n in OBS],
-            [[f"{T:g}", f"{m['dt']:g}", m["cascade_iterations"]]
+            ["T", "dt", "tear rounds (plain, matched)"]
+            + [f"{n} abs err (plain -> matched)" for _, n in OBS],
+            [[f"{T:g}", f"{m['dt']:g}", f"{runs[i]['tear_rounds']}, {m['tear_rounds']}"]
              + [f"{res[(T, k)]['abs_err'][i]:.2e} -> {res[(T, k)]['matched_abs_err'][i]:.2e}"
                 for k, _ in OBS] for T in times for i, m in enumerate(matched)]))
     if pbd_check is not None:

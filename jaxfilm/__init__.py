@@ -9,7 +9,11 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - run from a source t
 
 from .errors import JaxfilmError, MeshError, SceneError  # noqa: E402
 from .params import ParameterError, Params  # noqa: E402
+from .cache import compile_cache  # noqa: E402
 from .threads import cpu_threads  # noqa: E402
+
+__all__ = ["simulate", "Result", "Params", "cpu_threads", "compile_cache", "JaxfilmError",
+           "MeshError", "SceneError", "ParameterError", "__version__"]
 
 _LAZY = {"simulate": "rollout", "Result": "rollout"}
 
@@ -29,6 +33,3 @@ def __getattr__(name):
 
 def __dir__():
     return sorted(set(globals()) | set(_LAZY))
-
-__all__ = ["simulate", "Result", "Params", "cpu_threads", "JaxfilmError", "MeshError",
-           "SceneError", "ParameterError", "__version__"]

@@ -25,6 +25,7 @@ import optax
 
 from . import fracture, relaxed, tearing as tearlaw
 from . import mesh as meshmod
+from .cache import compile_cache
 from .errors import JaxfilmError
 from .params import Params
 
@@ -286,6 +287,7 @@ def fit(scene, targets, names=None, *,
                                     check_seeds)
     film = _as_mesh(scene)
     steps = steps or max(t.step for t in targets)
+    compile_cache()
     prob = _Problem(film, base, names, targets, steps, seeds, weights, dtype, coupled_gradient)
     u = prob.to_u(base)
     opt = optax.adam(learning_rate)

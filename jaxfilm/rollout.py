@@ -22,6 +22,7 @@ import numpy as np
 from . import fracture, pbd
 from . import trajectory as trajmod
 from . import mesh as meshmod
+from .cache import compile_cache
 from .errors import JaxfilmError, MeshError
 from .params import Params
 
@@ -294,6 +295,7 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
         if lock is not None:
             lock.release()
         raise
+    compile_cache()
     t0 = time.perf_counter()
     try:
         topo, model, state = fracture.build(m.vertices, m.faces, params, seed,

@@ -30,6 +30,8 @@ if _own_cache:
 jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE_ENV])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+# the CLI runs tests start in subprocesses use it too (not the user's own cache folder)
+os.environ["JAXFILM_CACHE_DIR"] = os.environ[_CACHE_ENV]
 
 import pytest
 

@@ -40,7 +40,7 @@ def test_site_builds_strict(tmp_path):
     for page in ("index.html", "getting-started/index.html", "model/index.html",
                  "cli/index.html", "benchmarks/index.html", "notebooks/index.html",
                  "notebooks/quickstart/index.html", "notebooks/fitting/index.html",
-                 "notebooks/trajectory/index.html", "api/simulate/index.html",
+                 "notebooks/trajectory/index.html", "api/rollout/index.html",
                  "images/pbd_pareto.png"):
         assert (site / page).is_file(), page
     cli = (site / "cli" / "index.html").read_text()
@@ -49,7 +49,7 @@ def test_site_builds_strict(tmp_path):
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     for name in sub.choices:
         assert f'id="jaxfilm-{name}"' in cli, f"jaxfilm {name} missing from the CLI page"
-    api = (site / "api" / "simulate" / "index.html").read_text()
+    api = (site / "api" / "rollout" / "index.html").read_text()
     assert 'id="jaxfilm.rollout.simulate"' in api
 
 
