@@ -53,11 +53,17 @@ def test_crack_spacing_is_proportional_to_the_relief_length(plate, default_run):
         assert abs(ratio / mean - 1) <= SPACING_SCALE_TOL, ratios
 
 
-def test_crack_spacing_does_not_depend_on_the_mesh(default_run):
+def test_crack_spacing_does_not_depend_on_the_mesh(plate, default_run):
+    """Mean over two seeds (one seed's spacing scatters by about 10 %): the 12,000-face plate
+    against the 3,000-face one, both with the tearing rounds ``crack_speed`` gives them (1 and
+    2). The 48,000-face case is in benchmarks/bench_spacing.py."""
     fine = meshmod.scene("plate", n_faces=12_000)
-    r, _ = _run(fine, jaxfilm.Params(), keep=())
-    coarse = _spacing(default_run[0])
-    assert abs(_spacing(r) / coarse - 1) <= RESOLUTION_TOL, (coarse, _spacing(r))
+    coarse = [_spacing(default_run[0]), _spacing(_run(plate, jaxfilm.Params(), seed=1,
+                                                      keep=())[0])]
+    runs = [_run(fine, jaxfilm.Params(), seed=s, keep=())[0] for s in (0, 1)]
+    assert runs[0].model.tear_rounds == 2
+    ratio = np.mean([_spacing(r) for r in runs]) / np.mean(coarse)
+    assert abs(ratio - 1) <= RESOLUTION_TOL, (coarse, [_spacing(r) for r in runs])
 
 
 def test_the_late_network_is_connected_by_t_junctions(default_run):
