@@ -91,6 +91,7 @@ nav:
       - jaxfilm.trajectory: api/trajectory.md
       - jaxfilm.reader: api/reader.md
       - jaxfilm.analysis: api/analysis.md
+      - jaxfilm.usd: api/usd.md
       - jaxfilm.render: api/render.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md

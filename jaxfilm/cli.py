@@ -285,7 +285,7 @@ def _analyze_command(args: argparse.Namespace) -> int:
 
 
 def _export_command(args: argparse.Namespace) -> int:
-    from . import analysis
+    from . import analysis, usd  # usd imports pxr only when it writes a file
     from .trajectory import open_trajectory
 
     out = pathlib.Path(args.output)
@@ -293,8 +293,17 @@ def _export_command(args: argparse.Namespace) -> int:
         analysis.write_xdmf(args.file, out)
         print(f"wrote {out} (open it in ParaView; it reads {args.file})")
         return 0
+    if out.suffix.lower() in usd.USD_SUFFIXES:
+        t0 = time.perf_counter()
+        done = usd.export_usd(args.file, out, frame=args.frame, overwrite=args.overwrite)
+        what = (f"{len(done.frames)} frames as time codes 0 .. {len(done.frames) - 1} (steps "
+                f"{done.steps[0]} .. {done.steps[-1]})" if done.time_codes is not None else
+                f"frame {done.frames[0]} (step {done.steps[0]}) alone")
+        print(f"wrote {out}: {what}, {out.stat().st_size / 1e6:.2f} MB in "
+              f"{time.perf_counter() - t0:.2f} s")
+        return 0
     with open_trajectory(args.file) as t:
-        frame = t.frame(args.frame)
+        frame = t.frame(-1 if args.frame is None else args.frame)
     analysis.export_frame(frame, out)
     print(f"wrote {out}: frame {frame.index} (step {frame.step}), "
           f"{int((~frame.removed).sum())} faces")
@@ -486,14 +495,22 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=_analyze_command)
 
     e = sub.add_parser(
-        "export", help="write one frame as PLY/OBJ/GLB, or the series as XDMF for ParaView",
+        "export", help="write one frame as PLY/OBJ/GLB, or the series as XDMF for ParaView or "
+        "as time-sampled USD",
         description="Write frame N of FILE as a mesh with vertex colours (format by OUT's "
         "extension: .ply, .obj, .glb), or, with OUT ending in .xdmf, a sidecar that lets "
-        "ParaView open the whole trajectory as a time series.")
+        "ParaView open the whole trajectory as a time series, or, with OUT ending in .usd, "
+        ".usda or .usdc, the whole trajectory as one time-sampled USD mesh (one time code per "
+        "saved frame) over the substrate, with materials, for Houdini, Blender and other USD "
+        "tools (needs usd-core: pip install 'jaxfilm[usd]').")
     e.add_argument("file", help="trajectory (.h5) written by jaxfilm run")
-    e.add_argument("output", metavar="OUT", help="output file (.ply, .obj, .glb or .xdmf)")
-    e.add_argument("--frame", type=int, default=-1, help="frame index (default: the last; "
-                   "negative counts from the end)")
+    e.add_argument("output", metavar="OUT", help="output file (.ply, .obj, .glb, .xdmf, .usd, "
+                   ".usda or .usdc)")
+    e.add_argument("--frame", type=int, default=None, help="frame index (default: the last; "
+                   "negative counts from the end); with a USD OUT, export that frame alone, "
+                   "without time samples (default: every frame)")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing USD OUT "
+                   "(refused without it; the other formats are replaced as before)")
     e.set_defaults(func=_export_command)
 
     f = sub.add_parser("fit", help="fit parameters to a target look (crack density, ...)",
