@@ -289,6 +289,8 @@ def _export_command(args: argparse.Namespace) -> int:
     from .trajectory import open_trajectory
 
     out = pathlib.Path(args.output)
+    if out.exists() and not args.overwrite:
+        raise JaxfilmError(f"{out} exists; pass --overwrite to replace it")
     if out.suffix.lower() == ".xdmf":
         analysis.write_xdmf(args.file, out)
         print(f"wrote {out} (open it in ParaView; it reads {args.file})")
@@ -509,8 +511,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--frame", type=int, default=None, help="frame index (default: the last; "
                    "negative counts from the end); with a USD OUT, export that frame alone, "
                    "without time samples (default: every frame)")
-    e.add_argument("--overwrite", action="store_true", help="replace an existing USD OUT "
-                   "(refused without it; the other formats are replaced as before)")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing OUT (refused "
+                   "without it)")
     e.set_defaults(func=_export_command)
 
     f = sub.add_parser("fit", help="fit parameters to a target look (crack density, ...)",

@@ -339,6 +339,12 @@ def test_exported_frames_load_back(run, tmp_path, ext):
     np.testing.assert_array_equal(got.visual.vertex_colors, sep)
     with pytest.raises(TrajectoryError, match="unknown mesh format"):
         analysis.export_frame(fr, tmp_path / "frame.stl")
+    # an existing file is kept unless --overwrite
+    before = out.read_bytes()
+    assert main(["export", str(path), "--frame", "0", str(out)]) == 2
+    assert out.read_bytes() == before
+    assert main(["export", str(path), "--frame", "0", str(out), "--overwrite"]) == 0
+    assert out.read_bytes() != before
 
 
 @pytest.mark.parametrize("where", ["sidecar", "exported"])
