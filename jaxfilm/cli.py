@@ -325,8 +325,19 @@ def _fit_command(args: argparse.Namespace) -> int:
         step = args.step or args.steps
         req = {"scene": "plate", "steps": args.steps, "seeds": 2, "iterations": 8,
                "names": fit.default_names(), "targets": [fit.Target(step, **vals)]}
-    if args.scene:
-        req["scene"] = args.scene
+    if args.mesh and args.scene:
+        raise JaxfilmError("give either --mesh FILE or --scene, not both")
+    if args.mesh or args.scene:  # the command line's film replaces the request's
+        for k in fit.FILM_KEYS:
+            req.pop(k, None)
+        req["mesh" if args.mesh else "scene"] = args.mesh or args.scene
+    for key, value in (("faces", args.faces), ("remesh", args.remesh),
+                       ("scene_seed", args.scene_seed)):
+        if value is not None:
+            req[key] = value
+    _check_faces(req.get("faces"), "--faces")
+    _check_faces(req.get("remesh"), "--remesh")
+    req.update(fit.check_film({k: req.get(k) for k in fit.FILM_KEYS}))
     if args.fit:
         req["names"] = tuple(n.strip() for n in args.fit.split(","))
     for key in ("seeds", "iterations"):
@@ -340,9 +351,10 @@ def _fit_command(args: argparse.Namespace) -> int:
         raise JaxfilmError(f"--steps must be at least 1, got {req['steps']!r}")
     if args.out and pathlib.Path(args.out).exists() and not args.overwrite:
         raise JaxfilmError(f"{args.out} exists; pass --overwrite to replace it")
-    print(f"jaxfilm fit: {req['scene']}, fitting {', '.join(req['names'])} "
-          f"({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
-    result = fit.fit(req["scene"], req["targets"], req["names"], steps=req["steps"],
+    film = fit.request_film(req)
+    print(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces, fitting "
+          f"{', '.join(req['names'])} ({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
+    result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
                      seeds=range(req["seeds"]), iterations=req["iterations"],
                      progress=not args.quiet)
     print(f"fitted in {result.seconds:.1f} s ({result.simulations} relaxed simulations)")
@@ -525,7 +537,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--flaked-fraction", type=float)
     f.add_argument("--steps", type=int, default=600, help="run length")
     f.add_argument("--step", type=int, help="step of the target (default: the last)")
-    f.add_argument("--scene", help="built-in scene (default: plate)")
+    f.add_argument("--scene", help="built-in scene (default: the request's, else plate)")
+    f.add_argument("--faces", type=int, help="face count of the built-in scene")
+    f.add_argument("--scene-seed", type=int, help="seed of the built-in scene's generator")
+    f.add_argument("--mesh", help="fit on this mesh file instead of a built-in scene")
+    f.add_argument("--remesh", type=int, help="remesh the film to about this many faces")
     f.add_argument("--fit", help="comma-separated parameter names")
     f.add_argument("--seeds", type=int, help="seeds per fitting batch (default 2)")
     f.add_argument("--iterations", type=int, help="optimiser iterations (default 8)")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pathlib
 import time
 
 import jax
@@ -29,7 +30,8 @@ from .cache import compile_cache
 from .errors import JaxfilmError
 from .params import Params
 
-__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "fittable", "default_names", "fit",
+__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "FILM_KEYS", "check_film", "request_film",
+           "describe_film", "fittable", "default_names", "fit",
            "random_search", "hard_check"]
 
 # fitting bounds (narrower than the validity ranges: where the look changes)
@@ -378,8 +380,10 @@ def random_search(scene, targets, names=None, *,
 
 
 def load_request(path) -> dict:
-    """A fitting request from TOML or JSON: ``scene``, ``steps``, ``fit`` (names), ``seeds``
-    (count), ``iterations`` and a list of ``target`` tables (``step`` plus quantities)."""
+    """A fitting request from TOML or JSON: the film (``scene``, ``faces``, ``scene_seed``, or
+    ``mesh`` relative to the request file, and ``remesh``: :func:`check_film`), ``steps``,
+    ``fit`` (names), ``seeds`` (count), ``iterations`` and a list of ``target`` tables
+    (``step`` plus quantities)."""
     import json
     import pathlib
     import tomllib
@@ -401,10 +405,69 @@ def load_request(path) -> dict:
     except TypeError as exc:
         raise FitError(f"{path}: bad target ({exc}); keys: step, {', '.join(QUANTITIES)}") \
             from None
-    return {"scene": data.get("scene", "plate"), "steps": data.get("steps"),
+    film = {k: data[k] for k in FILM_KEYS if k in data}
+    if "mesh" in film:  # relative to the request file, so a request travels with its mesh
+        film["mesh"] = str((path.parent / str(film["mesh"])).resolve()) \
+            if not pathlib.Path(str(film["mesh"])).is_absolute() else str(film["mesh"])
+    return {**check_film(film, where=f"{path}: "), "steps": data.get("steps"),
             "names": tuple(data.get("fit", default_names())),
             "seeds": int(data.get("seeds", 2)), "iterations": int(data.get("iterations", 8)),
             "targets": targets}
+
+
+FILM_KEYS = ("scene", "faces", "scene_seed", "mesh", "remesh")
+
+
+def check_film(film: dict, where: str = "") -> dict:
+    """The film a request names, checked: a built-in ``scene`` (default ``"plate"``) with an
+    optional face count ``faces`` and generator seed ``scene_seed``, or a ``mesh`` file with an
+    optional ``remesh`` face count (which also applies to a scene). Returns the keys given, and
+    ``scene = "plate"`` when neither scene nor mesh is."""
+    film = dict(film)
+    unknown = set(film) - set(FILM_KEYS)
+    if unknown:
+        raise FitError(f"{where}unknown film keys {sorted(unknown)}; keys: {', '.join(FILM_KEYS)}")
+    if film.get("mesh") is not None and film.get("scene") is not None:
+        raise FitError(f"{where}name either a mesh file or a built-in scene, not both")
+    if film.get("mesh") is not None:
+        for k in ("faces", "scene_seed"):
+            if film.get(k) is not None:
+                raise FitError(f"{where}{k} sets a built-in scene; a mesh file takes remesh")
+    else:
+        film["scene"] = film.get("scene") or "plate"
+    for k in ("faces", "remesh", "scene_seed"):
+        v = film.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int)
+                              or v < (0 if k == "scene_seed" else 1)):
+            raise FitError(f"{where}{k} must be a whole number "
+                           f"{'>= 0' if k == 'scene_seed' else '>= 1'}, got {v!r}")
+    return {k: v for k, v in film.items() if v is not None}
+
+
+def request_film(request: dict) -> meshmod.Mesh:
+    """The :class:`jaxfilm.mesh.Mesh` a request (:func:`load_request`) names."""
+    film = check_film({k: request[k] for k in FILM_KEYS if request.get(k) is not None})
+    if "mesh" in film:
+        m = meshmod.load(film["mesh"])
+    else:
+        kw = {"seed": film["scene_seed"]} if "scene_seed" in film else {}
+        if "faces" in film:
+            kw["n_faces"] = film["faces"]
+        m = meshmod.scene(film["scene"], **kw)
+    return meshmod.remesh(m, film["remesh"]) if "remesh" in film else m
+
+
+def describe_film(request: dict) -> str:
+    """One line naming the film of a request, e.g. ``plate (12000 faces, scene seed 3)``."""
+    if request.get("mesh"):
+        name = pathlib.Path(request["mesh"]).name
+        return name + (f" remeshed to ~{request['remesh']} faces" if request.get("remesh")
+                       else "")
+    extra = [f"{request['faces']} faces" if request.get("faces") else "",
+             f"scene seed {request['scene_seed']}" if request.get("scene_seed") is not None
+             else "", f"remeshed to ~{request['remesh']}" if request.get("remesh") else ""]
+    extra = [e for e in extra if e]
+    return request["scene"] + (f" ({', '.join(extra)})" if extra else "")
 
 
 def peel_height(bend_model, bend_state):

@@ -1,0 +1,69 @@
+"""Fit requests name any film: a built-in scene with its face count and generator seed, or a
+mesh file (relative to the request) with an optional remesh; the CLI takes the same keys."""
+
+import numpy as np
+import pytest
+
+from jaxfilm import fit
+from jaxfilm import mesh as meshmod
+from jaxfilm.cli import main
+
+TARGETS = "\n[[target]]\nstep = 40\ncrack_density_per_edge = 0.05\n"
+
+
+def _request(tmp_path, head, name="req.toml"):
+    p = tmp_path / name
+    p.write_text(head + TARGETS)
+    return p
+
+
+def test_a_scene_with_faces_and_seed(tmp_path):
+    req = fit.load_request(_request(tmp_path, 'scene = "plate"\nfaces = 800\nscene_seed = 3\n'))
+    film = fit.request_film(req)
+    assert abs(film.n_faces - 800) < 0.1 * 800
+    other = fit.request_film({**req, "scene_seed": 4})
+    assert film.n_faces != other.n_faces or not np.array_equal(film.vertices, other.vertices)
+    assert fit.describe_film(req) == "plate (800 faces, scene seed 3)"
+    # no film named: the default plate
+    assert fit.request_film(fit.load_request(_request(tmp_path, "", "d.toml"))).n_faces == \
+        meshmod.scene("plate").n_faces
+
+
+def test_a_mesh_file_relative_to_the_request_and_remeshed(tmp_path):
+    (tmp_path / "films").mkdir()
+    meshmod.save(meshmod.scene("plate", n_faces=400), tmp_path / "films" / "small.obj")
+    (tmp_path / "requests").mkdir()
+    path = _request(tmp_path / "requests", 'mesh = "../films/small.obj"\nremesh = 300\n')
+    req = fit.load_request(path)
+    assert req["mesh"] == str((tmp_path / "films" / "small.obj").resolve())
+    film = fit.request_film(req)
+    assert abs(film.n_faces - 300) < 0.2 * 300
+    assert "small.obj" in fit.describe_film(req)
+
+
+@pytest.mark.parametrize("head, message", [
+    ('scene = "plate"\nmesh = "a.obj"\n', "not both"),
+    ('mesh = "a.obj"\nfaces = 100\n', "faces sets a built-in scene"),
+    ('faces = 0\n', "faces must be a whole number >= 1"),
+    ('faces = 1.5\n', "faces must be a whole number"),
+    ('scene_seed = -1\n', "scene_seed must be a whole number >= 0"),
+    ('remesh = true\n', "remesh must be a whole number"),
+])
+def test_bad_films_are_named(tmp_path, head, message):
+    with pytest.raises(fit.FitError, match=message):
+        fit.load_request(_request(tmp_path, head))
+
+
+def test_the_cli_fits_the_film_a_request_names(tmp_path, capsys):
+    meshmod.save(meshmod.scene("plate", n_faces=300), tmp_path / "tiny.obj")
+    req = _request(tmp_path, 'mesh = "tiny.obj"\nsteps = 40\nseeds = 1\niterations = 1\n'
+                             'fit = ["tension_growth"]\n')
+    assert main(["fit", str(req), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    film = meshmod.load(tmp_path / "tiny.obj")
+    assert f"jaxfilm fit: tiny.obj, {film.n_faces} faces" in out
+    # the command line's film replaces the request's; both at once is refused
+    assert main(["fit", str(req), "--mesh", "x.obj", "--scene", "plate", "--quiet"]) == 2
+    assert "not both" in capsys.readouterr().err
+    assert main(["fit", str(req), "--faces", "100", "--quiet"]) == 2
+    assert "faces sets a built-in scene" in capsys.readouterr().err
