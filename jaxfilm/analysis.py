@@ -14,6 +14,7 @@ import pathlib
 
 import numpy as np
 
+from .errors import JaxfilmError
 from .trajectory import FACE_FILL, STAINS, FilmGeometry, Frame, TrajectoryError, open_trajectory
 
 __all__ = ["crack_length", "crack_density", "area_fractions", "Fragments", "fragments",
@@ -339,16 +340,69 @@ def build_frame(vertices, faces, *, torn=(), removed=(), separated=None, positio
 # export
 
 
-def export_frame(frame: Frame, path) -> None:
-    """Write a frame as PLY, OBJ or GLB (by extension) with vertex colours; slots no remaining
-    face uses are left out so every format keeps the same vertices."""
+def export_frame(frame: Frame, path, *, substrate: bool = False, thickness: float = 0.0) -> None:
+    """Write a frame as PLY, OBJ or GLB (by extension): the remaining film with the vertex
+    colours of its look (:meth:`Frame.appearance <jaxfilm.reader.Frame.appearance>`, 8-bit
+    RGBA) and unit vertex normals (:meth:`Frame.normals <jaxfilm.reader.Frame.normals>`); slots
+    no remaining face uses are left out so every format keeps the same vertices.
+
+    substrate: add the rest mesh (the metal object) in grey (:data:`jaxfilm.reader.METAL`),
+    pushed :data:`jaxfilm.render.INSET` mean edge lengths inward along its vertex normals
+    (:func:`jaxfilm.render.inset_points`, as pictures draw it) so it does not z-fight with the
+    attached film: in a GLB a second geometry "substrate" beside "film"; in a PLY or OBJ one
+    mesh, the substrate's vertices and faces after the film's.
+    thickness: in mean edge lengths (0: off). Above 0 the film is written as a closed shell:
+    its faces, a copy ``thickness`` mean edges behind them (against the normals, towards the
+    substrate; wound the other way, normals reversed, in primer colour
+    :data:`jaxfilm.render.UNDERSIDE`) and walls along every boundary edge (the rim, crack lips,
+    flake edges) joining the two, so chip edges show in a renderer. Vertices: the film's, then
+    the back copy's in the same order."""
+    import trimesh
+
+    from .reader import METAL, vertex_normals
+    from .render import UNDERSIDE, inset_points
+
     path = pathlib.Path(path)
     if path.suffix.lower() not in (".ply", ".obj", ".glb"):
         raise TrajectoryError(f"{path}: unknown mesh format {path.suffix!r}; use .ply, .obj "
                               "or .glb")
-    m = frame.to_trimesh(compact=True)
+    if isinstance(thickness, (bool, np.bool_)) or not isinstance(
+            thickness, (int, float, np.integer, np.floating)) or not 0 <= thickness < np.inf:
+        raise JaxfilmError(f"thickness must be a number of mean edge lengths >= 0, got "
+                           f"{thickness!r}")
+    g = frame.geometry
+    ell = float(g.edge_length.mean())
+    film = frame.to_trimesh(compact=True, look=True)
+    if thickness > 0:
+        v, f, n = film.vertices, film.faces, film.vertex_normals
+        k = len(v)
+        rim = film.edges[trimesh.grouping.group_rows(film.edges_sorted, require_count=1)]
+        a, b = rim[:, 0], rim[:, 1]
+        walls = np.concatenate([np.stack([a, a + k, b], 1), np.stack([b, a + k, b + k], 1)])
+        film = trimesh.Trimesh(
+            np.concatenate([v, inset_points(v, n, ell, thickness)]),
+            np.concatenate([f, f[:, ::-1] + k, walls]),
+            vertex_colors=np.concatenate([film.visual.vertex_colors,
+                                          trimesh.visual.color.to_rgba(np.tile(UNDERSIDE,
+                                                                               (k, 1)))]),
+            vertex_normals=np.concatenate([n, -n]), process=False)
+    parts = {"film": film}
+    if substrate:
+        parts["substrate"] = trimesh.Trimesh(
+            inset_points(g.vertices, g.vertex_normals, ell), g.faces,
+            vertex_colors=np.tile(METAL, (len(g.vertices), 1)),
+            vertex_normals=vertex_normals(g.vertices, g.faces, g.vertex_normals), process=False)
     try:
-        m.export(str(path))
+        if path.suffix.lower() == ".glb":
+            scene = trimesh.Scene()
+            for name, m in parts.items():
+                scene.add_geometry(m, node_name=name, geom_name=name)
+            scene.export(str(path), file_type="glb", include_normals=True)
+        else:
+            m = trimesh.util.concatenate(list(parts.values())) if substrate else film
+            opts = {"vertex_normal": True} if path.suffix.lower() == ".ply" else \
+                {"include_normals": True}
+            m.export(str(path), file_type=path.suffix.lower()[1:], **opts)
     except OSError as exc:
         raise TrajectoryError(f"{path}: cannot write it ({exc})") from None
 

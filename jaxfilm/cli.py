@@ -291,6 +291,11 @@ def _export_command(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.output)
     if out.exists() and not args.overwrite:
         raise JaxfilmError(f"{out} exists; pass --overwrite to replace it")
+    shape = [o for o, on in (("--substrate", args.substrate), ("--thickness", args.thickness))
+             if on]
+    if shape and out.suffix.lower() not in (".ply", ".obj", ".glb"):
+        raise JaxfilmError(f"{' and '.join(shape)}: only for a .ply, .obj or .glb OUT (a USD "
+                           "file always holds the substrate)")
     if out.suffix.lower() == ".xdmf":
         analysis.write_xdmf(args.file, out)
         print(f"wrote {out} (open it in ParaView; it reads {args.file})")
@@ -306,9 +311,11 @@ def _export_command(args: argparse.Namespace) -> int:
         return 0
     with open_trajectory(args.file) as t:
         frame = t.frame(-1 if args.frame is None else args.frame)
-    analysis.export_frame(frame, out)
+    analysis.export_frame(frame, out, substrate=args.substrate, thickness=args.thickness)
     print(f"wrote {out}: frame {frame.index} (step {frame.step}), "
-          f"{int((~frame.removed).sum())} faces")
+          f"{int((~frame.removed).sum())} faces"
+          + (f", {args.thickness:g} mean edges thick" if args.thickness else "")
+          + (", over the substrate" if args.substrate else ""))
     return 0
 
 
@@ -320,6 +327,7 @@ def _fit_command(args: argparse.Namespace) -> int:
         req = fit.load_request(args.request)
     else:
         vals = {"crack_density_per_edge": args.crack_density,
+                "crack_spacing": args.crack_spacing,
                 "separated_fraction": args.separated_fraction,
                 "flaked_fraction": args.flaked_fraction}
         step = args.step or args.steps
@@ -511,18 +519,26 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser(
         "export", help="write one frame as PLY/OBJ/GLB, or the series as XDMF for ParaView or "
         "as time-sampled USD",
-        description="Write frame N of FILE as a mesh with vertex colours (format by OUT's "
-        "extension: .ply, .obj, .glb), or, with OUT ending in .xdmf, a sidecar that lets "
-        "ParaView open the whole trajectory as a time series, or, with OUT ending in .usd, "
-        ".usda or .usdc, the whole trajectory as one time-sampled USD mesh (one time code per "
-        "saved frame) over the substrate, with materials, for Houdini, Blender and other USD "
-        "tools (needs usd-core: pip install 'jaxfilm[usd]').")
+        description="Write frame N of FILE as a mesh with the vertex colours of its look "
+        "(paint, darker where separated, rust and dust) and vertex normals (format by OUT's "
+        "extension: .ply, .obj, .glb), optionally over the substrate or as a solid shell, or, "
+        "with OUT ending in .xdmf, a sidecar that lets ParaView open the whole trajectory as a "
+        "time series, or, with OUT ending in .usd, .usda or .usdc, the whole trajectory as one "
+        "time-sampled USD mesh (one time code per saved frame) over the substrate, with "
+        "materials, for Houdini, Blender and other USD tools (needs usd-core: pip install "
+        "'jaxfilm[usd]').")
     e.add_argument("file", help="trajectory (.h5) written by jaxfilm run")
     e.add_argument("output", metavar="OUT", help="output file (.ply, .obj, .glb, .xdmf, .usd, "
                    ".usda or .usdc)")
     e.add_argument("--frame", type=int, default=None, help="frame index (default: the last; "
                    "negative counts from the end); with a USD OUT, export that frame alone, "
                    "without time samples (default: every frame)")
+    e.add_argument("--substrate", action="store_true", help="PLY/OBJ/GLB: add the rest mesh "
+                   "(the metal object) in grey, 0.3 mean edge lengths inside the film (GLB: "
+                   "geometries 'film' and 'substrate'; PLY/OBJ: one mesh, substrate last)")
+    e.add_argument("--thickness", type=float, default=0.0, metavar="T", help="PLY/OBJ/GLB: "
+                   "write the film as a closed shell T mean edge lengths thick (a back copy "
+                   "towards the substrate, walls along crack and flake edges; default 0: off)")
     e.add_argument("--overwrite", action="store_true", help="replace an existing OUT (refused "
                    "without it)")
     e.set_defaults(func=_export_command)
@@ -533,6 +549,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "come from a TOML/JSON request file or from the options.")
     f.add_argument("request", nargs="?", help="TOML/JSON request (see fitting/plate_look.toml)")
     f.add_argument("--crack-density", type=float, help="crack density per mean edge length")
+    f.add_argument("--crack-spacing", type=float, help="crack spacing 2 / crack density, in "
+                   "the mesh's length units")
     f.add_argument("--separated-fraction", type=float)
     f.add_argument("--flaked-fraction", type=float)
     f.add_argument("--steps", type=int, default=600, help="run length")

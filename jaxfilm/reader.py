@@ -1,8 +1,9 @@
 """Reading HDF5 trajectories (the layout is documented in :mod:`jaxfilm.trajectory`, which
 re-exports everything here): the layout's constants and versions, :class:`TrajectoryError`,
-the rest mesh (:class:`FilmGeometry`), frames (:class:`Frame`, also as trimesh meshes), opening
-and validating a file (:func:`open_trajectory`, including one whose writer was killed) and
-:class:`Trajectory`. The writer, :class:`jaxfilm.trajectory.TrajectoryWriter`, builds on this
+the rest mesh (:class:`FilmGeometry`), frames (:class:`Frame`, also as trimesh meshes), the
+film's look (:func:`appearance`: the colours exports show) and never-NaN :func:`vertex_normals`,
+opening and validating a file (:func:`open_trajectory`, including one whose writer was killed)
+and :class:`Trajectory`. The writer, :class:`jaxfilm.trajectory.TrajectoryWriter`, builds on this
 module; nothing here imports it.
 """
 
@@ -18,7 +19,8 @@ import numpy as np
 from .errors import JaxfilmError
 
 __all__ = ["TrajectoryError", "Trajectory", "Frame", "FilmGeometry", "open_trajectory",
-           "FACE_FILL", "EVENT_KINDS"]
+           "appearance", "vertex_normals", "FACE_FILL", "EVENT_KINDS", "PAINT", "METAL", "RUST",
+           "DUST", "SEPARATED_SHADE"]
 
 H5MD_VERSION = (1, 1)
 LAYOUT_VERSION = (1, 0)
@@ -29,6 +31,16 @@ FLOAT_OBSERVABLES = ("crack_density", "crack_density_per_edge", "separated_fract
 STAINS = ("rust", "dust")
 ATTACHED_RGBA = (70, 110, 160, 255)
 SEPARATED_RGBA = (200, 190, 160, 255)
+#: film colour of the look (:func:`appearance`; as ``jaxfilm.render.PAINT``), RGB in [0, 1]
+PAINT = np.array([0.25, 0.42, 0.62])
+#: substrate colour (as ``jaxfilm.render.METAL``)
+METAL = np.array([0.55, 0.55, 0.58])
+#: rust and dust colours (as ``jaxfilm.stains.RUST`` / ``DUST``)
+RUST = np.array([0.55, 0.24, 0.08])
+DUST = np.array([0.36, 0.33, 0.28])
+#: factor on the colour of separated film: its primer-coloured underside cannot be shown per
+#: vertex, so a lifted film is drawn a little darker instead
+SEPARATED_SHADE = 0.8
 _SIG = b"\x89HDF\r\n\x1a\n"
 _REQUIRED = ("parameters/mesh/vertices", "parameters/mesh/faces", "parameters/mesh/edges",
              "parameters/mesh/edge_faces", "particles/film/position/value",
@@ -53,6 +65,50 @@ def _arrays(state) -> dict:
     run without stains, left out)."""
     return {f.name: np.asarray(getattr(state, f.name)) for f in dataclasses.fields(state)
             if getattr(state, f.name) is not None}
+
+
+def appearance(separated, rust=None, dust=None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex colour (L, 3) in [0, 1] and roughness (L,) of the film's outside.
+
+    separated: (L,) bool; rust, dust: (L,) amounts or None (a run without stains). The stain
+    mix is ``jaxfilm.stains.colours``' (computed here in NumPy, so export needs no JAX):
+    ``r = 1 - exp(-rust)`` of the paint turns to rust, then ``0.6 (1 - exp(-dust))`` of that
+    to dust; roughness ``0.35 + 0.45 r + 0.2 d (1 - r)``. Separated film is then multiplied
+    by :data:`SEPARATED_SHADE`."""
+    sep = np.asarray(separated, bool)
+    n = sep.shape[0]
+    r = 1.0 - np.exp(-np.maximum(np.zeros(n) if rust is None else np.asarray(rust, float), 0))
+    d = 1.0 - np.exp(-np.maximum(np.zeros(n) if dust is None else np.asarray(dust, float), 0))
+    rgb = PAINT * (1.0 - r[:, None]) + RUST * r[:, None]
+    rgb = rgb * (1.0 - 0.6 * d[:, None]) + DUST * (0.6 * d[:, None])
+    rgb = np.where(sep[:, None], SEPARATED_SHADE * rgb, rgb)
+    roughness = 0.35 + 0.45 * r + 0.2 * d * (1.0 - r)
+    return np.clip(rgb, 0.0, 1.0), np.clip(roughness, 0.0, 1.0)
+
+
+def vertex_normals(points, faces, fallback) -> np.ndarray:
+    """(L, 3) unit normals of points (L, 3) from triangles ``faces`` (K, 3): the area-weighted
+    sum of the face normals around each point. A point no face with area touches (unused,
+    or only on degenerate faces) gets ``fallback`` (L, 3), normalised, or +z where that is
+    zero too; so the result is never NaN."""
+    p = np.asarray(points, float)
+    L = p.shape[0]
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    q = p[faces]
+    fn = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
+    fn[~np.isfinite(fn).all(axis=1)] = 0.0
+    vn = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3), minlength=L)
+                   for k in range(3)], axis=1) if len(faces) else np.zeros((L, 3))
+
+    def unit(v):
+        norm = np.linalg.norm(v, axis=1, keepdims=True)
+        ok = np.isfinite(norm) & (norm > 0)
+        return np.where(ok, v / np.where(ok, norm, 1.0), 0.0), ok[:, 0]
+
+    vn, ok = unit(vn)
+    fb, fb_ok = unit(np.asarray(fallback, float))
+    fb[~fb_ok] = (0.0, 0.0, 1.0)
+    return np.where(ok[:, None], vn, fb)
 
 
 @dataclasses.dataclass
@@ -158,18 +214,37 @@ class Frame:
             rgba[:, :3] = np.rint(255 * np.where(self.separated[:, None], rgb[1], rgb[0]))
         return rgba.astype(np.uint8)
 
-    def to_trimesh(self, compact: bool = False):
+    def appearance(self) -> np.ndarray:
+        """(L, 3) colours in [0, 1] of the film's outside per slot, the look that exports show:
+        :func:`appearance` of the slots' separation and stains (paint, a little darker where the
+        film has separated, rust and dust mixed in by their amounts)."""
+        return appearance(self.separated, self.stains.get("rust"), self.stains.get("dust"))[0]
+
+    def normals(self) -> np.ndarray:
+        """(L, 3) unit normals per slot: :func:`vertex_normals` of the remaining faces at the
+        frame's positions, the substrate normal of the slot's vertex where no face with area
+        touches it; never NaN."""
+        return vertex_normals(self.positions, self.faces[~self.removed],
+                              self.geometry.vertex_normals[self.vertex])
+
+    def to_trimesh(self, compact: bool = False, look: bool = False):
         """The film at this frame as a ``trimesh.Trimesh`` (removed faces left out, vertex
-        colours from :meth:`colours`). ``compact`` drops slots no remaining face uses."""
+        colours from :meth:`colours`). ``compact`` drops slots no remaining face uses. ``look``:
+        vertex colours from :meth:`appearance` instead (trimesh rounds them to 8-bit RGBA) and
+        vertex normals from :meth:`normals`, as ``jaxfilm export`` writes them."""
         import trimesh
 
         faces = self.faces[~self.removed]
         v, c = self.positions, self.colours()
+        n = None
+        if look:
+            c, n = self.appearance(), self.normals()
         if compact:
             used, faces = np.unique(faces, return_inverse=True)
             faces = faces.reshape(-1, 3)
             v, c = v[used], c[used]
-        return trimesh.Trimesh(v, faces, vertex_colors=c, process=False)
+            n = None if n is None else n[used]
+        return trimesh.Trimesh(v, faces, vertex_colors=c, vertex_normals=n, process=False)
 
 
 def _stored_eof(path: pathlib.Path) -> int | None:

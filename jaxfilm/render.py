@@ -10,14 +10,24 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["render_state", "render_frame", "render_mesh", "check_size", "PAINT", "METAL",
-           "UNDERSIDE", "MIN_SIZE", "MAX_SIZE"]
+__all__ = ["render_state", "render_frame", "render_mesh", "check_size", "inset_points", "PAINT",
+           "METAL", "UNDERSIDE", "INSET", "MIN_SIZE", "MAX_SIZE"]
 
 MIN_SIZE, MAX_SIZE = 16, 8192  # pixels per side (8192 x 8192 RGBA is a 256 MB canvas)
 
 PAINT = np.array([0.25, 0.42, 0.62])      # blue-grey paint
 UNDERSIDE = np.array([0.86, 0.83, 0.74])  # primer on the back of the film
 METAL = np.array([0.55, 0.55, 0.58])      # bare steel
+#: how far (in mean edge lengths) the metal is drawn inside the object's surface
+INSET = 0.3
+
+
+def inset_points(points, normals, mean_edge, inset=INSET) -> np.ndarray:
+    """``points`` (N, 3) moved ``inset`` mean edge lengths (``mean_edge``, world units) against
+    their unit ``normals`` (N, 3): the substrate drawn inside the object so that it does not
+    z-fight with the film lying on it (pictures, exports). A zero normal leaves its point."""
+    return (np.asarray(points, np.float64)
+            - (inset * float(mean_edge)) * np.asarray(normals, np.float64))
 
 
 def _normals(v, f):
@@ -111,7 +121,7 @@ def _figure(**kw):
     return fig
 
 
-def render_state(model, state, path=None, *, vertex_colours=None, inset=0.3, **kw):
+def render_state(model, state, path=None, *, vertex_colours=None, inset=INSET, **kw):
     """Render a :class:`jaxfilm.fracture.FilmState`: the remaining film over the metal.
 
     vertex_colours: optional (S, 3) colours of the film's outside (default: the paint colour).
@@ -127,16 +137,14 @@ def render_state(model, state, path=None, *, vertex_colours=None, inset=0.3, **k
         front = np.asarray(vertex_colours, np.float64)[film].mean(axis=1)
     back = np.broadcast_to(UNDERSIDE, (len(film), 3))
     # the substrate: every face at its slots' rest positions, pushed inside along the normal
-    rest = np.asarray(state.rest_x, np.float64)
-    normal = np.asarray(state.rest_normal, np.float64)
-    ell = float(np.asarray(model.edge_length_world).mean())
-    metal_v = rest - inset * ell * normal
+    metal_v = inset_points(state.rest_x, state.rest_normal,
+                           np.asarray(model.edge_length_world).mean(), inset)
     metal = np.broadcast_to(METAL, (len(faces), 3))
     layers = [(metal_v, faces, metal, metal), (x, film, front, back)]
     return render_mesh(layers, path, **kw)
 
 
-def render_frame(frame, path=None, *, inset=0.3, **kw):
+def render_frame(frame, path=None, *, inset=INSET, **kw):
     """Render a saved trajectory frame (:class:`jaxfilm.trajectory.Frame`) over the metal."""
     g = frame.geometry
     film = frame.faces[~frame.removed]
@@ -147,8 +155,7 @@ def render_frame(frame, path=None, *, inset=0.3, **kw):
         front = rgb[film].mean(axis=1)
     else:
         front = np.broadcast_to(PAINT, (len(film), 3))
-    ell = float(g.edge_length.mean())
-    metal_v = g.vertices - inset * ell * g.vertex_normals
+    metal_v = inset_points(g.vertices, g.vertex_normals, g.edge_length.mean(), inset)
     metal = np.broadcast_to(METAL, (len(g.faces), 3))
     layers = [(metal_v, g.faces, metal, metal),
               (frame.positions, film, front, np.broadcast_to(UNDERSIDE, (len(film), 3)))]

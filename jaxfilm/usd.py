@@ -5,7 +5,9 @@ The stage (``.usda`` text, ``.usdc`` or ``.usd`` binary crate)::
 
     /World                 Xform, the default prim
     /World/Film            Mesh: the paint film, time-sampled (below)
-    /World/Substrate       Mesh: the rest mesh (the object the paint lies on), static
+    /World/Substrate       Mesh: the rest mesh (the object the paint lies on), static, pushed
+                           0.3 mean edge lengths inward (``jaxfilm.render.inset_points``) so it
+                           does not z-fight with the attached film
     /World/Looks/Paint     Material: UsdPreviewSurface reading the film's primvars
     /World/Looks/Metal     Material: grey metal, bound to the substrate
 
@@ -22,11 +24,14 @@ of the run in every sample: slots only ever get added, so point counts never fal
 points of slots no remaining face uses (under a flake that fell off) stay in the list, unused.
 Where two frames have the same point count a viewer interpolates the points linearly between
 them; otherwise it holds the earlier frame. Per-vertex primvars, sampled alike: ``displayColor``
-(the look: paint, darkened a little where the film has separated from the metal, tinted by
-rust and dust when the run has stains), ``st`` (texture coordinates from the slot's rest
-position, so they stay put when a vertex splits), ``rust`` and ``dust`` (the stain amounts;
-zeros for a run without stains), ``roughness``, ``normals`` (area-weighted, from the frame's
-remaining faces) and ``restPosition`` (the slot's substrate position: what Houdini calls rest).
+(the look, :func:`jaxfilm.reader.appearance`: paint, darkened a little where the film has
+separated from the metal, tinted by rust and dust when the run has stains; written as they are,
+which USD reads as linear colours, so they look a little lighter than in jaxfilm's own
+pictures), ``st`` (texture coordinates from the slot's rest position, so they stay put when a
+vertex splits), ``rust`` and ``dust`` (the stain amounts; zeros for a run without stains),
+``roughness``, ``normals`` (area-weighted, from the frame's remaining faces:
+:meth:`jaxfilm.reader.Frame.normals`) and ``restPosition`` (the slot's substrate position: what
+Houdini calls rest).
 
 Units: ``upAxis`` is Z (jaxfilm's scenes are Z-up: the plate lies in z = 0 facing +z, the
 bunny stands on z = 0) and
@@ -47,27 +52,17 @@ import pathlib
 import numpy as np
 
 from .errors import JaxfilmError
-from .reader import Frame, Trajectory, open_trajectory
+from .reader import (DUST, METAL, PAINT, RUST, SEPARATED_SHADE,  # noqa: F401 (re-exported)
+                     Frame, Trajectory, appearance, open_trajectory, vertex_normals)
+from .render import inset_points
 
-__all__ = ["export_usd", "UsdExport", "USD_SUFFIXES", "appearance", "texture_coordinates",
-           "vertex_normals", "PAINT", "METAL", "RUST", "DUST", "SEPARATED_SHADE",
+__all__ = ["export_usd", "UsdExport", "USD_SUFFIXES", "texture_coordinates",
            "TIME_CODES_PER_SECOND"]
 
 #: output suffixes written as USD (``.usd`` and ``.usdc``: binary crate; ``.usda``: text)
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
 #: playback rate of the time codes (one time code per saved frame)
 TIME_CODES_PER_SECOND = 24.0
-#: film colour (as ``jaxfilm.render.PAINT``), RGB in [0, 1]; written as they are, which USD
-#: reads as linear colours (so they look a little lighter than in jaxfilm's own pictures)
-PAINT = np.array([0.25, 0.42, 0.62])
-#: substrate colour (as ``jaxfilm.render.METAL``)
-METAL = np.array([0.55, 0.55, 0.58])
-#: rust and dust colours (as ``jaxfilm.stains.RUST`` / ``DUST``)
-RUST = np.array([0.55, 0.24, 0.08])
-DUST = np.array([0.36, 0.33, 0.28])
-#: factor on the colour of separated film: its primer-coloured underside cannot be shown per
-#: vertex, so a lifted film is drawn a little darker instead
-SEPARATED_SHADE = 0.8
 
 _MISSING_PXR = "USD export needs usd-core: pip install 'jaxfilm[usd]'"
 
@@ -84,25 +79,6 @@ class UsdExport:
     time_codes: tuple[int, ...] | None
 
 
-def appearance(separated, rust=None, dust=None) -> tuple[np.ndarray, np.ndarray]:
-    """Per-vertex colour (L, 3) in [0, 1] and roughness (L,) of the film's outside.
-
-    separated: (L,) bool; rust, dust: (L,) amounts or None (a run without stains). The stain
-    mix is ``jaxfilm.stains.colours``' (computed here in NumPy, so export needs no JAX):
-    ``r = 1 - exp(-rust)`` of the paint turns to rust, then ``0.6 (1 - exp(-dust))`` of that
-    to dust; roughness ``0.35 + 0.45 r + 0.2 d (1 - r)``. Separated film is then multiplied
-    by :data:`SEPARATED_SHADE`."""
-    sep = np.asarray(separated, bool)
-    n = sep.shape[0]
-    r = 1.0 - np.exp(-np.maximum(np.zeros(n) if rust is None else np.asarray(rust, float), 0))
-    d = 1.0 - np.exp(-np.maximum(np.zeros(n) if dust is None else np.asarray(dust, float), 0))
-    rgb = PAINT * (1.0 - r[:, None]) + RUST * r[:, None]
-    rgb = rgb * (1.0 - 0.6 * d[:, None]) + DUST * (0.6 * d[:, None])
-    rgb = np.where(sep[:, None], SEPARATED_SHADE * rgb, rgb)
-    roughness = 0.35 + 0.45 * r + 0.2 * d * (1.0 - r)
-    return np.clip(rgb, 0.0, 1.0), np.clip(roughness, 0.0, 1.0)
-
-
 def texture_coordinates(rest, rest_vertices) -> np.ndarray:
     """(L, 2) texture coordinates in [0, 1] of points at rest positions ``rest`` (L, 3):
     projected onto the two axes along which the rest mesh ``rest_vertices`` (V, 3) extends
@@ -114,31 +90,6 @@ def texture_coordinates(rest, rest_vertices) -> np.ndarray:
     span = np.where(size[axes] > 0, size[axes], 1.0)
     st = (np.asarray(rest, float)[:, axes] - lo[axes]) / span
     return np.clip(np.where(size[axes] > 0, st, 0.5), 0.0, 1.0)
-
-
-def vertex_normals(points, faces, fallback) -> np.ndarray:
-    """(L, 3) unit normals of points (L, 3) from triangles ``faces`` (K, 3): the area-weighted
-    sum of the face normals around each point. A point no face with area touches (unused,
-    or only on degenerate faces) gets ``fallback`` (L, 3), normalised, or +z where that is
-    zero too; so the result is never NaN."""
-    p = np.asarray(points, float)
-    L = p.shape[0]
-    faces = np.asarray(faces, np.int64).reshape(-1, 3)
-    q = p[faces]
-    fn = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0])
-    fn[~np.isfinite(fn).all(axis=1)] = 0.0
-    vn = np.stack([np.bincount(faces.ravel(), weights=np.repeat(fn[:, k], 3), minlength=L)
-                   for k in range(3)], axis=1) if len(faces) else np.zeros((L, 3))
-
-    def unit(v):
-        norm = np.linalg.norm(v, axis=1, keepdims=True)
-        ok = np.isfinite(norm) & (norm > 0)
-        return np.where(ok, v / np.where(ok, norm, 1.0), 0.0), ok[:, 0]
-
-    vn, ok = unit(vn)
-    fb, fb_ok = unit(np.asarray(fallback, float))
-    fb[~fb_ok] = (0.0, 0.0, 1.0)
-    return np.where(ok[:, None], vn, fb)
 
 
 def _pxr():
@@ -173,7 +124,7 @@ def _film_sample(frame: Frame) -> _FilmSample:
           "rust": np.zeros(L) if rust is None else rust,
           "dust": np.zeros(L) if dust is None else dust,
           "roughness": rough,
-          "normals": vertex_normals(frame.positions, faces, g.vertex_normals[frame.vertex]),
+          "normals": frame.normals(),
           "restPosition": rest}
     pts = np.ascontiguousarray(frame.positions, np.float32)
     return _FilmSample(pts, np.full(len(faces), 3, np.int32),
@@ -305,7 +256,8 @@ def _build_stage(pxr, t: Trajectory, indices, timed: bool):
         "timeCode": "frame index" if timed else "none (one frame, default values)"}}
 
     sub = UsdGeom.Mesh.Define(stage, "/World/Substrate")
-    pts = np.ascontiguousarray(g.vertices, np.float32)
+    pts = np.ascontiguousarray(inset_points(g.vertices, g.vertex_normals,
+                                            float(g.edge_length.mean())), np.float32)
     sub.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     sub.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
     sub.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))

@@ -327,7 +327,7 @@ def test_exported_frames_load_back(run, tmp_path, ext):
     _, path, _ = run
     with open_trajectory(path) as t:
         fr = t[-1]
-    want = fr.to_trimesh(compact=True)
+    want = fr.to_trimesh(compact=True, look=True)
     out = tmp_path / f"frame.{ext}"
     assert main(["export", str(path), "--frame", "-1", str(out)]) == 0
     got = trimesh.load(out, force="mesh", process=False)
@@ -335,8 +335,9 @@ def test_exported_frames_load_back(run, tmp_path, ext):
     np.testing.assert_array_equal(got.faces, want.faces)
     np.testing.assert_allclose(got.vertices, want.vertices, atol=1e-6)
     np.testing.assert_array_equal(got.visual.vertex_colors, want.visual.vertex_colors)
-    sep = fr.colours()[np.unique(fr.faces[~fr.removed])]
-    np.testing.assert_array_equal(got.visual.vertex_colors, sep)
+    # the look's colours (tests/test_export.py checks them), not the state's
+    look = np.rint(255 * fr.appearance()[np.unique(fr.faces[~fr.removed])])
+    np.testing.assert_array_equal(got.visual.vertex_colors[:, :3], look)
     with pytest.raises(TrajectoryError, match="unknown mesh format"):
         analysis.export_frame(fr, tmp_path / "frame.stl")
     # an existing file is kept unless --overwrite

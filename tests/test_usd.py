@@ -147,7 +147,9 @@ def test_substrate_materials_and_metadata(pxr, runs, exported):
     assert sub, "no substrate"
     assert sub.GetSubdivisionSchemeAttr().Get() == "none"
     assert sub.GetPointsAttr().GetNumTimeSamples() == 0
-    np.testing.assert_allclose(np.asarray(sub.GetPointsAttr().Get()), g.vertices, atol=1e-6)
+    # the rest mesh pushed 0.3 mean edge lengths inward, so it does not z-fight with the film
+    inset = g.vertices - 0.3 * g.edge_length.mean() * g.vertex_normals
+    np.testing.assert_allclose(np.asarray(sub.GetPointsAttr().Get()), inset, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(sub.GetFaceVertexIndicesAttr().Get()),
                                   g.faces.ravel())
     bound = {p: UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(p)).ComputeBoundMaterial()[0]
@@ -323,4 +325,6 @@ def test_moved_film_keeps_rest_coordinates(pxr, tmp_path):
     np.testing.assert_allclose(colour[2], usd.SEPARATED_SHADE * usd.PAINT, atol=1e-6)
     assert film.GetPrim().GetAttribute("jaxfilm:step").Get(1) == 10
     sub = pxr.UsdGeom.Mesh(stage.GetPrimAtPath("/World/Substrate"))
-    np.testing.assert_allclose(np.asarray(sub.GetPointsAttr().Get()), v)
+    np.testing.assert_allclose(np.asarray(sub.GetPointsAttr().Get()),
+                               v - [0.0, 0.0, 0.3 * frames[0].geometry.edge_length.mean()],
+                               atol=1e-6)
