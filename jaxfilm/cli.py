@@ -327,6 +327,7 @@ def _fit_command(args: argparse.Namespace) -> int:
         req = fit.load_request(args.request)
     else:
         vals = {"crack_density_per_edge": args.crack_density,
+                "crack_spacing": args.crack_spacing,
                 "separated_fraction": args.separated_fraction,
                 "flaked_fraction": args.flaked_fraction}
         step = args.step or args.steps
@@ -548,6 +549,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "come from a TOML/JSON request file or from the options.")
     f.add_argument("request", nargs="?", help="TOML/JSON request (see fitting/plate_look.toml)")
     f.add_argument("--crack-density", type=float, help="crack density per mean edge length")
+    f.add_argument("--crack-spacing", type=float, help="crack spacing 2 / crack density, in "
+                   "the mesh's length units")
     f.add_argument("--separated-fraction", type=float)
     f.add_argument("--flaked-fraction", type=float)
     f.add_argument("--steps", type=int, default=600, help="run length")

@@ -30,7 +30,7 @@ from .cache import compile_cache
 from .errors import JaxfilmError
 from .params import Params
 
-__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "FILM_KEYS", "check_film", "request_film",
+__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "QUANTITIES", "spacing", "FILM_KEYS", "check_film", "request_film",
            "describe_film", "fittable", "default_names", "fit",
            "random_search", "hard_check"]
 
@@ -44,7 +44,8 @@ BOUNDS = {
 }
 # parameters each tearing law ignores (fitting them would move nothing)
 _UNUSED = {"shear_lag": ("rho",), "paper": ("relief_length", "tension_max", "bond_floor")}
-QUANTITIES = ("crack_density_per_edge", "separated_fraction", "flaked_fraction")
+QUANTITIES = ("crack_density_per_edge", "crack_spacing", "separated_fraction",
+              "flaked_fraction")
 
 
 def fittable(params: Params = Params()) -> tuple[str, ...]:
@@ -72,11 +73,15 @@ class Target:
     """What the film should look like after ``step`` steps (None: not constrained).
 
     crack_density_per_edge: torn edge length per film area, times the mean edge length.
+    crack_spacing: ``2 / crack density`` in the mesh's own length units (the distance between
+      parallel cracks that density would give), the seed mean; what a photo or a ruler
+      measures, and what ``relief_length`` sets.
     separated_fraction, flaked_fraction: area fractions in [0, 1].
     """
 
     step: int
     crack_density_per_edge: float | None = None
+    crack_spacing: float | None = None
     separated_fraction: float | None = None
     flaked_fraction: float | None = None
 
@@ -94,6 +99,12 @@ class FitResult:
     trace: list = dataclasses.field(default_factory=list)
 
 
+def spacing(crack_density):
+    """Crack spacing ``2 / crack density`` (world units); 1e12 where nothing has torn (a
+    finite stand-in for 'no cracks', so logs and gradients stay finite)."""
+    return 2.0 / jnp.maximum(crack_density, 2e-12)
+
+
 def check_targets(targets, steps, max_density):
     """Refuse targets no parameters can reach, naming why."""
     if not targets:
@@ -107,6 +118,9 @@ def check_targets(targets, steps, max_density):
         for q, v in vals.items():
             if not math.isfinite(v) or v < 0:
                 raise FitError(f"{q} = {v} at step {t.step}: must be a non-negative number")
+        if vals.get("crack_spacing", 1) <= 0:
+            raise FitError(f"crack_spacing = {vals['crack_spacing']} at step {t.step}: must "
+                           "be positive (in the mesh's length units)")
         for q in ("separated_fraction", "flaked_fraction"):
             if q in vals and vals[q] > 1:
                 raise FitError(f"{q} = {vals[q]} at step {t.step}: a fraction cannot exceed 1")
@@ -191,6 +205,7 @@ class _Problem:
             return obs
 
         obs = jax.vmap(one)(self.defects, self.bond_scales, self.offsets)
+        obs["crack_spacing"] = spacing(obs["crack_density"])
         return {k: v.mean(axis=0) for k, v in obs.items()}
 
     def loss(self, u, temperature):
@@ -200,7 +215,8 @@ class _Problem:
             i = self.record.index(t.step)
             for q, v in t.values().items():
                 w = self.weights.get(q, 1.0)
-                total = total + w * (jnp.log(pred[q][i] + 1e-3) - jnp.log(v + 1e-3)) ** 2
+                eps = 0.0 if q == "crack_spacing" else 1e-3   # a length: no absolute offset
+                total = total + w * (jnp.log(pred[q][i] + eps) - jnp.log(v + eps)) ** 2
         return total
 
 
@@ -343,7 +359,11 @@ def hard_check(film, params: Params, targets, steps, seeds) -> dict:
     report = {}
     for t in targets:
         for q, v in t.values().items():
-            got = np.array([r.observables[q][t.step - 1] for r in runs])
+            if q == "crack_spacing":
+                got = np.array([float(spacing(np.asarray(r.observables["crack_density"]
+                                                         [t.step - 1]))) for r in runs])
+            else:
+                got = np.array([r.observables[q][t.step - 1] for r in runs])
             report[(t.step, q)] = {"target": v, "mean": float(got.mean()),
                                    "std": float(got.std()),
                                    "relative_error": float(abs(got.mean() - v) / max(v, 1e-9))}

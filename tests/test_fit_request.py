@@ -67,3 +67,24 @@ def test_the_cli_fits_the_film_a_request_names(tmp_path, capsys):
     assert "not both" in capsys.readouterr().err
     assert main(["fit", str(req), "--faces", "100", "--quiet"]) == 2
     assert "faces sets a built-in scene" in capsys.readouterr().err
+
+
+def test_crack_spacing_is_a_target_in_the_meshs_units(capsys):
+    """``crack_spacing`` = 2 / crack density (world units): the fit's check reports the hard
+    model's spacing as the mean over its seeds of 2 / density; zero is refused; a film with
+    no cracks has a large but finite spacing (logs and gradients stay finite)."""
+    import jax.numpy as jnp
+
+    assert float(fit.spacing(jnp.asarray(0.5))) == 4.0
+    assert np.isfinite(float(fit.spacing(jnp.asarray(0.0))))
+    film = meshmod.scene("plate", n_faces=300)
+    params = fit.Params()
+    check = fit.hard_check(film, params, [fit.Target(200, crack_spacing=0.3)], 200, range(2))
+    import jaxfilm
+
+    runs = [jaxfilm.simulate(film, params, steps=200, seed=s, save_every=200, with_pbd=False)
+            for s in range(2)]
+    want = np.mean([2.0 / float(r.observables["crack_density"][-1]) for r in runs])
+    assert check[(200, "crack_spacing")]["mean"] == pytest.approx(want, rel=1e-6)
+    assert main(["fit", "--crack-spacing", "0", "--steps", "40", "--quiet"]) == 2
+    assert "must be positive" in capsys.readouterr().err
