@@ -253,7 +253,7 @@ def _run_command(args: argparse.Namespace) -> int:
 
     _write_output(f"{stem}.json", write_json)
     _write_output(f"{stem}.png", lambda p: _write_plot(obs, p))
-    _write_output(f"{stem}_final.ply", lambda p: _write_final_mesh(result, p))
+    _write_output(f"{stem}_final.ply", lambda p: _write_final_mesh(film, result, p))
     _write_output(f"{stem}_final_render.png", lambda p: _write_render(result, p))
     wrote = [f"{stem}.json", f"{stem}.png", f"{stem}_final.ply", f"{stem}_final_render.png"]
     if result.trajectory:
@@ -422,17 +422,13 @@ def _write_render(result, path):
     render.render_state(result.model, st, path, vertex_colours=colours)
 
 
-def _write_final_mesh(result, path):
-    import numpy as np
-    import trimesh
+def _write_final_mesh(film, result, path):
+    """The final film as ``jaxfilm export`` writes a frame: its look's colours and normals."""
+    from .analysis import export_frame
+    from .reader import FilmGeometry, Frame
 
-    st = result.state
-    n = int(st.n_live)
-    faces = np.asarray(st.faces)[~np.asarray(st.removed)]
-    colours = np.where(np.asarray(st.separated)[:n, None], [200, 190, 160, 255],
-                       [70, 110, 160, 255]).astype(np.uint8)
-    trimesh.Trimesh(np.asarray(st.x)[:n], faces, vertex_colors=colours,
-                    process=False).export(path)
+    geometry = FilmGeometry.from_mesh(film.vertices, film.faces)
+    export_frame(Frame.from_state(geometry, result.state, dt=result.params.dt), path)
 
 
 def _version() -> str:

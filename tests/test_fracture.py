@@ -251,7 +251,19 @@ def test_cli_default_run_matches_the_library(tmp_path, monkeypatch):
     for k, v in lib.items():
         assert data["summary"][k] == pytest.approx(v, rel=1e-6), k
     assert (tmp_path / "jaxfilm_run.png").stat().st_size > 1000
-    assert (tmp_path / "jaxfilm_run_final.ply").exists()
+    # the final film as `jaxfilm export` writes its last frame: the look's colours, normals
+    import trimesh
+
+    from jaxfilm.trajectory import open_trajectory
+
+    assert main(["export", "jaxfilm_run.h5", "last.ply"]) == 0
+    final = trimesh.load(tmp_path / "jaxfilm_run_final.ply", process=False)
+    last = trimesh.load(tmp_path / "last.ply", process=False)
+    np.testing.assert_array_equal(final.faces, last.faces)
+    np.testing.assert_allclose(final.vertices, last.vertices, atol=1e-6)
+    np.testing.assert_array_equal(final.visual.vertex_colors, last.visual.vertex_colors)
+    with open_trajectory("jaxfilm_run.h5") as t:
+        assert t[-1].step == 200
     assert (tmp_path / "jaxfilm_run_final_render.png").stat().st_size > 1000
 
 
