@@ -5,7 +5,10 @@ and dihedral angles, a patch of vertices is pinned, and every free vertex starts
 random noise of 5 % of the mean edge length. One step with N iterations should pull the film
 back to its rest shape. Reported per configuration: compile time, median time per step over
 several runs, RMS and max relative residual of the active constraints, and the RMS distance (in
-mean edge lengths) to a float64 Gauss-Seidel reference solved to convergence.
+mean edge lengths) to a float64 Gauss-Seidel reference solved to convergence. Solvers: plain
+Jacobi, Jacobi with Chebyshev acceleration (``jacobi_chebyshev``: ``chebyshev_rho`` measured per
+mesh with ``pbd.estimate_spectral_radius`` over 120 plain sweeps of the float64 start, the last 40
+of them, and ``chebyshev_delay`` 2) and Gauss-Seidel.
 
     python benchmarks/bench_pbd.py [--quick] [--out benchmarks/results/pbd.md]
 """
@@ -48,10 +51,18 @@ def scenario(m: meshmod.Mesh, pinned: np.ndarray, seed: int = 0):
     return topo, free, phi0, start
 
 
-def make(topo, m, free, phi0, start, solver, iterations, dtype):
+CHEBYSHEV_DELAY = 2
+RHO_SWEEPS, RHO_TAIL = 120, 40
+
+
+def make(topo, m, free, phi0, start, solver, iterations, dtype, rho=0.0):
+    """Model and start state; ``solver`` "jacobi_chebyshev" is Jacobi accelerated with ``rho``."""
+    extra = {}
+    if solver == "jacobi_chebyshev":
+        solver, extra = "jacobi", {"chebyshev_rho": rho, "chebyshev_delay": CHEBYSHEV_DELAY}
     model, state = pbd.make_bend(
         topo, m.vertices, phi0=phi0, free=free, dtype=dtype,
-        settings=pbd.SolverSettings(iterations=iterations, solver=solver))
+        settings=pbd.SolverSettings(iterations=iterations, solver=solver, **extra))
     return model, dataclasses.replace(state, x=jnp.asarray(start, dtype))
 
 
@@ -76,7 +87,7 @@ def run(quick: bool):
     scenes.append(("plate", plate, plate.vertices[:, 0] < 0.1))
     bunny = meshmod.scene("bunny")
     scenes.append(("bunny", bunny, _common.bunny_pinned(bunny)))
-    iterations = [1, 2, 5, 10, 20, 50] if not quick else [1, 10]
+    iterations = [1, 2, 5, 10, 20, 30, 50] if not quick else [1, 10, 30]
     rows = []
     for name, m, pinned in scenes:
         topo, free, phi0, start = scenario(m, pinned)
@@ -89,10 +100,15 @@ def run(quick: bool):
               f"rms {float(rr['length_rms']):.1e} / {float(rr['bend_rms']):.1e}, distance of "
               f"reference to rest {np.sqrt(((ref - m.vertices) ** 2).sum(1).mean()) / ell:.1e}",
               flush=True)
-        for solver in ("jacobi", "gauss_seidel"):
+        rho = pbd.estimate_spectral_radius(*make(topo, m, free, phi0, start, "jacobi", 1,
+                                                 jnp.float64), RHO_SWEEPS, RHO_TAIL)
+        print(f"  chebyshev_rho {rho:.4f} (measured), delay {CHEBYSHEV_DELAY}", flush=True)
+        for solver in ("jacobi", "jacobi_chebyshev", "gauss_seidel"):
             for dtype in (jnp.float32, jnp.float64):
                 for it in iterations:
-                    model, state = make(topo, m, free, phi0, start, solver, it, dtype)
+                    if solver == "jacobi_chebyshev" and it <= CHEBYSHEV_DELAY:
+                        continue  # plain Jacobi
+                    model, state = make(topo, m, free, phi0, start, solver, it, dtype, rho)
                     out, c_s, t_s = measure(pbd.step, model, state, 5 if quick else 10)
                     r = pbd.residuals(model, out)
                     x = np.asarray(out.x, np.float64)
@@ -100,6 +116,7 @@ def run(quick: bool):
                     rows.append({
                         "mesh": name, "faces": m.n_faces, "solver": solver,
                         "dtype": np.dtype(dtype).name, "iterations": it,
+                        "rho": rho if solver == "jacobi_chebyshev" else 0.0,
                         "compile_s": c_s, "ms_per_step": 1e3 * t_s,
                         "length_rms": float(r["length_rms"]),
                         "length_max": float(r["length_max"]),
@@ -107,7 +124,7 @@ def run(quick: bool):
                         "dist_to_ref": float(dist),
                     })
                     row = rows[-1]
-                    print(f"  {solver:12s} {row['dtype']:7s} it={it:3d}  compile "
+                    print(f"  {solver:16s} {row['dtype']:7s} it={it:3d}  compile "
                           f"{c_s:5.2f} s  {row['ms_per_step']:8.2f} ms/step  length rms "
                           f"{row['length_rms']:.1e} max {row['length_max']:.1e}  bend rms "
                           f"{row['bend_rms']:.1e} max {row['bend_max']:.1e}  dist "
@@ -116,12 +133,14 @@ def run(quick: bool):
 
 
 def table(rows) -> str:
-    head = ("| mesh | faces | solver | dtype | iterations | compile s | ms / step | length rms | "
-            "length max | bend rms | bend max | dist to ref (edge lengths) |")
-    out = [head, "|" + "---|" * 12]
+    head = ("| mesh | faces | solver | rho | dtype | iterations | compile s | ms / step | "
+            "length rms | length max | bend rms | bend max | dist to ref (edge lengths) |")
+    out = [head, "|" + "---|" * 13]
     for r in rows:
+        rho = f"{r['rho']:.3f}" if r.get("rho") else ""
         out.append(
-            f"| {r['mesh']} | {r['faces']} | {r['solver']} | {r['dtype']} | {r['iterations']} | "
+            f"| {r['mesh']} | {r['faces']} | {r['solver']} | {rho} | {r['dtype']} | "
+            f"{r['iterations']} | "
             f"{r['compile_s']:.2f} | {r['ms_per_step']:.2f} | {r['length_rms']:.1e} | "
             f"{r['length_max']:.1e} | {r['bend_rms']:.1e} | {r['bend_max']:.1e} | "
             f"{r['dist_to_ref']:.1e} |")
@@ -166,7 +185,7 @@ def pareto(rows, path) -> None:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="iterations 1 and 10 only")
+    ap.add_argument("--quick", action="store_true", help="iterations 1, 10 and 30 only")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "pbd.md"))
     _common.add_threads_option(ap)
     args = ap.parse_args(argv)
@@ -177,7 +196,10 @@ def main(argv=None):
                f"cores, jaxfilm on {threads} thread(s), jax {jax.__version__}, python {sys.version.split()[0]}")
     text = (f"# Bend simulation: speed against error\n\nMachine: {machine}. Median of repeated "
             f"single steps (compile excluded); the start is the rest shape plus 5 % noise, the "
-            f"reference is float64 Gauss-Seidel at 4,000 iterations.\n\n{table(rows)}\n")
+            f"reference is float64 Gauss-Seidel at 4,000 iterations. jacobi_chebyshev: Jacobi "
+            f"with Chebyshev acceleration, chebyshev_rho (column rho) measured by "
+            f"pbd.estimate_spectral_radius ({RHO_SWEEPS} plain float64 sweeps, the last "
+            f"{RHO_TAIL}), chebyshev_delay {CHEBYSHEV_DELAY}.\n\n{table(rows)}\n")
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)

@@ -50,6 +50,8 @@ __all__ = [
     "rollout",
     "residuals",
     "colour_constraints",
+    "chebyshev_weights",
+    "estimate_spectral_radius",
 ]
 
 _SOLVERS = ("jacobi", "gauss_seidel")
@@ -73,6 +75,12 @@ class SolverSettings:
         only those faces, compacted into arrays of that size, so a step costs what is active (a
         second compiled variant of the sweep, on meshes of 2,048 faces or more; 0 or 1: always
         sweep everything).
+    chebyshev_rho: Jacobi only: estimated spectral radius in [0, 1) of the sweep for Chebyshev
+        semi-iterative acceleration (Wang 2015; weights :func:`chebyshev_weights`); 0: off (plain
+        Jacobi, bit for bit). Measure it with :func:`estimate_spectral_radius`. ``relaxation``
+        is the under-relaxation (Wang's gamma) of the sweep inside the acceleration.
+    chebyshev_delay: plain Jacobi iterations before the acceleration starts (Wang: about 10
+        for PBD; the first sweeps of a nonlinear problem are far from its linear regime).
     """
 
     iterations: int = 10
@@ -82,6 +90,8 @@ class SolverSettings:
     inertia: bool = False
     substrate: bool = False
     compact: float = 0.25
+    chebyshev_rho: float = 0.0
+    chebyshev_delay: int = 2
 
     def __post_init__(self):
         if self.solver not in _SOLVERS:
@@ -94,6 +104,15 @@ class SolverSettings:
             raise ValueError(f"compact must lie in [0, 1], got {self.compact!r}")
         if not (0.0 < float(self.relaxation) < 2.0):
             raise ValueError(f"relaxation must lie in (0, 2), got {self.relaxation!r}")
+        rho = self.chebyshev_rho
+        if not (isinstance(rho, (int, float)) and 0.0 <= float(rho) < 1.0):
+            raise ValueError(f"chebyshev_rho must be a number in [0, 1), got {rho!r}")
+        if not (isinstance(self.chebyshev_delay, int) and 0 <= self.chebyshev_delay <= 100_000):
+            raise ValueError("chebyshev_delay must be an int in [0, 100000], got "
+                             f"{self.chebyshev_delay!r}")
+        if rho > 0 and self.solver != "jacobi":
+            raise ValueError("chebyshev_rho > 0 accelerates the Jacobi solver only, got solver "
+                             f"{self.solver!r}")
 
 
 @jax.tree_util.register_dataclass
@@ -706,12 +725,45 @@ def settle_compaction(model: BendModel, state: BendState) -> BendModel:
     return dataclasses.replace(model, settings=dataclasses.replace(model.settings, compact=0.0))
 
 
+def chebyshev_weights(settings: SolverSettings) -> np.ndarray:
+    """(iterations,) the Chebyshev weight ``omega_k+1`` of each Jacobi iteration k (Wang 2015):
+    1 for k below ``chebyshev_delay``, ``2 / (2 - rho^2)`` at it, then ``4 / (4 - rho^2
+    omega_k)`` (falling toward ``2 / (1 + sqrt(1 - rho^2))``, below 2); all 1 when off."""
+    rho2 = float(settings.chebyshev_rho) ** 2
+    omega = np.ones(settings.iterations)
+    for k in range(settings.chebyshev_delay, settings.iterations):
+        omega[k] = 2.0 / (2.0 - rho2) if k == settings.chebyshev_delay else \
+            4.0 / (4.0 - rho2 * omega[k - 1])
+    return omega
+
+
+def _chebyshev_loop(settings, sweep, body, w, x):
+    """``iterations`` accelerated Jacobi iterations on ``x`` (3, S): with ``xhat = sweep(x_k)``,
+    ``x_k+1 = body(xhat + (omega_k+1 - 1) w (xhat - x_k-1))`` (w (S,): attached vertices, weight
+    0, keep the plain sweep's positions, i.e. stay put); ``x_-1 = x_0``."""
+    omega = jnp.asarray(chebyshev_weights(settings) - 1.0, x.dtype)
+
+    def it(k, c):
+        prev, xs = c
+        xhat = sweep(xs)
+        return xs, body(xhat + (omega[k] * w) * (xhat - prev))
+
+    return jax.lax.fori_loop(0, settings.iterations, it, (x, x))[1]
+
+
 def _jacobi_iterations(model, state, w, on_len, on_bend, opp, x, tiny, body):
-    """The Jacobi iterations; while few faces touch a free vertex, on those faces only,
-    compacted (``lax.cond``: both variants compiled, one runs)."""
+    """The Jacobi iterations (Chebyshev-accelerated where ``chebyshev_rho`` > 0); while few
+    faces touch a free vertex, on those faces only, compacted (``lax.cond``: both variants
+    compiled, one runs)."""
     F = state.faces.shape[0]
-    loop = lambda plan, x: jax.lax.fori_loop(  # noqa: E731
-        0, model.settings.iterations, lambda _, xs: body(_jacobi_sweep(model, plan, xs, tiny)), x)
+    cfg = model.settings
+
+    def loop(plan, x):
+        sweep = lambda xs: _jacobi_sweep(model, plan, xs, tiny)  # noqa: E731
+        if cfg.chebyshev_rho > 0 and cfg.chebyshev_delay < cfg.iterations:
+            return _chebyshev_loop(cfg, sweep, body, w, x)
+        return jax.lax.fori_loop(0, cfg.iterations, lambda _, xs: body(sweep(xs)), x)
+
     full = lambda x: loop(_jacobi_plan(model, state, w, on_len, on_bend, opp), x)  # noqa: E731
     fb, swept, few = _compaction(model.settings, state, w)
     if fb is None:
@@ -886,3 +938,26 @@ def residuals(model: BendModel, state: BendState, x=None):
     br, bm = stats(rb, mb)
     return {"length_rms": lr, "length_max": lm, "bend_rms": br, "bend_max": bm,
             "phi": phi, "bend_active": mb}
+
+
+def estimate_spectral_radius(model: BendModel, state: BendState, iterations: int = 60,
+                             tail: int = 20) -> float:
+    """Measured spectral radius of the plain Jacobi sweep on ``state`` (host side, for
+    ``SolverSettings.chebyshev_rho``): ``iterations`` plain sweeps from ``state.x`` (one
+    quasi-static step of one iteration each) and the geometric mean, over the last ``tail``,
+    of the ratio of successive changes ``|x_k+1 - x_k|`` (RMS over the free vertices): the
+    power method on the sweep's linearisation, which the slowest mode dominates after the
+    first sweeps. Returns a float in [0, 1) (a ratio of 1 or more is clipped just below 1)."""
+    if not (1 <= tail < iterations):
+        raise ValueError(f"need 1 <= tail < iterations, got tail={tail}, iterations={iterations}")
+    cfg = dataclasses.replace(model.settings, iterations=1, substeps=1, inertia=False,
+                              solver="jacobi", chebyshev_rho=0.0)
+    plain = dataclasses.replace(model, settings=cfg)
+    _, frames = jax.jit(rollout, static_argnums=(2, 3))(plain, state, iterations, 1)
+    x = np.concatenate([np.asarray(state.x, np.float64)[None], np.asarray(frames, np.float64)])
+    free = np.asarray(state.free)
+    change = np.sqrt(((np.diff(x, axis=0)[:, free]) ** 2).sum(-1).mean(-1))  # (iterations,)
+    c = change[-tail - 1:]
+    if not (np.all(np.isfinite(c)) and c[0] > 0 and c[-1] > 0):
+        return 0.0
+    return float(min(np.exp(np.log(c[-1] / c[0]) / tail), 1.0 - 1e-6))

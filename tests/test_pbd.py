@@ -467,3 +467,136 @@ def test_blocked_sweep_gives_the_one_block_sweep_and_its_gradient(monkeypatch):
     np.testing.assert_allclose(x_blk, x_one, rtol=0, atol=1e-12)
     assert abs(g_one) > 1e-3
     np.testing.assert_allclose(g_blk, g_one, rtol=1e-10)
+
+
+# ---------------------------------------------------------------------------------------------
+# Chebyshev semi-iterative acceleration of the Jacobi solver (Wang 2015)
+
+
+def _settled_plate_scenario(n_faces=300, seed=0):
+    """benchmarks/bench_pbd.py's well-posed scenario on a small plate: targets are the rest
+    mesh's own lengths and angles (so the rest shape is the exact solution), the strip x < 0.1
+    is pinned and every free vertex starts displaced by noise of 5 % of the mean edge."""
+    m = meshmod.scene("plate", n_faces=n_faces)
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    free = m.vertices[:, 0] >= 0.1
+    base, st = pbd.make_bend(topo, m.vertices, free=free, dtype=jnp.float64)
+    r = pbd.residuals(base, st)
+    phi0 = np.where(np.asarray(r["bend_active"]), 2 * np.asarray(r["phi"]), PI)
+    noise = np.random.default_rng(seed).normal(size=m.vertices.shape) * topo.mean_edge_length
+    start = m.vertices + 0.05 * noise * free[:, None]
+
+    def one_step(**settings):
+        """(the state after one quasi-static step, residual, RMS distance of the free
+        vertices to the rest shape in mean edge lengths, (the model, the start state))."""
+        model, state = pbd.make_bend(topo, m.vertices, phi0=phi0, free=free, dtype=jnp.float64,
+                                     settings=pbd.SolverSettings(**settings))
+        state = dataclasses.replace(state, x=jnp.asarray(start))
+        out = jax.jit(pbd.step)(model, state)
+        r = pbd.residuals(model, out)
+        x = np.asarray(out.x)
+        dist = np.sqrt(((x - m.vertices) ** 2).sum(1)[free].mean()) / topo.mean_edge_length
+        return out, float(np.hypot(r["length_rms"], r["bend_rms"])), dist, (model, state)
+
+    return m, free, one_step
+
+
+def test_chebyshev_settings_are_validated():
+    for bad in ({"chebyshev_rho": 1.0}, {"chebyshev_rho": -0.1}, {"chebyshev_rho": "0.5"},
+                {"chebyshev_delay": -1}, {"chebyshev_delay": 2.0},
+                {"chebyshev_rho": 0.9, "solver": "gauss_seidel"}):
+        with pytest.raises(ValueError):
+            pbd.SolverSettings(**bad)
+    s = pbd.SolverSettings(iterations=6, chebyshev_rho=0.8, chebyshev_delay=2)
+    w = pbd.chebyshev_weights(s)
+    rho2 = 0.64
+    np.testing.assert_allclose(w[:2], 1.0)
+    np.testing.assert_allclose(w[2], 2 / (2 - rho2))
+    for k in range(3, 6):
+        np.testing.assert_allclose(w[k], 4 / (4 - rho2 * w[k - 1]))
+    limit = 2 / (1 + np.sqrt(1 - rho2))                          # the optimal SOR weight
+    assert (np.diff(w[2:]) < 0).all() and limit < w[-1] < limit + 1e-2   # falling toward it
+    np.testing.assert_array_equal(pbd.chebyshev_weights(pbd.SolverSettings(iterations=4)), 1.0)
+
+
+def test_chebyshev_off_is_plain_jacobi_bit_for_bit():
+    """chebyshev_rho = 0 (any delay), or a delay of all the iterations, is plain Jacobi."""
+    _, _, one_step = _settled_plate_scenario()
+    plain = np.asarray(one_step(iterations=7)[0].x)
+    for kw in ({"chebyshev_rho": 0.0, "chebyshev_delay": 0},
+               {"chebyshev_rho": 0.9, "chebyshev_delay": 7}):
+        np.testing.assert_array_equal(np.asarray(one_step(iterations=7, **kw)[0].x), plain)
+    assert not np.array_equal(
+        np.asarray(one_step(iterations=7, chebyshev_rho=0.9, chebyshev_delay=2)[0].x), plain)
+
+
+def test_chebyshev_reaches_a_lower_residual_and_the_same_solution():
+    """With rho measured by estimate_spectral_radius, 30 accelerated iterations leave a lower
+    residual than 30 plain ones and lie closer to the exact solution (the rest shape); run
+    long, it converges to that solution well ahead of plain Jacobi. Pinned vertices stay put.
+
+    Tolerances: the start lies 0.05 mean edges from the solution; at 1,000 iterations plain
+    Jacobi is still 4.5e-3 away (Gauss-Seidel 1.3e-3), the accelerated sweep 1.9e-3 (measured),
+    so 2.5e-3 asks for a 20x reduction, a fixed point of the accelerated iteration is one of
+    the sweep's (x_k+1 = x_k = x_k-1 = xhat), and the residual bound 1e-4 is 3x below plain's."""
+    m, free, one_step = _settled_plate_scenario()
+    _, res_plain, dist_plain, (model, start) = one_step(iterations=30)
+    rho = pbd.estimate_spectral_radius(model, start, iterations=120, tail=40)
+    assert 0.9 < rho < 1.0
+    acc, res_acc, dist_acc, _ = one_step(iterations=30, chebyshev_rho=rho, chebyshev_delay=2)
+    assert res_acc < 0.5 * res_plain, (res_acc, res_plain)
+    assert dist_acc < 0.75 * dist_plain, (dist_acc, dist_plain)
+    np.testing.assert_array_equal(np.asarray(acc.x)[~free], m.vertices[~free])
+    _, res_long_plain, dist_long_plain, _ = one_step(iterations=1000)
+    _, res_long, dist_long, _ = one_step(iterations=1000, chebyshev_rho=0.99, chebyshev_delay=2)
+    assert dist_long < 2.5e-3 and dist_long < 0.5 * dist_long_plain, (dist_long, dist_long_plain)
+    assert res_long < 1e-4 and res_long < res_long_plain / 3, (res_long, res_long_plain)
+
+
+def test_chebyshev_gradient_matches_finite_differences():
+    """Reverse mode through accelerated iterations (the previous iterate in the loop carry)."""
+    v, f, rung = strip(n_quads=3, w=0.5)
+    topo = build_topology(v, f, split_budget=0)
+    free = np.ones(len(v), bool)
+    free[[0, 4]] = False
+    model, state = pbd.make_bend(
+        topo, v, phi0=PI, free=free, dtype=jnp.float64,
+        settings=pbd.SolverSettings(iterations=4, chebyshev_rho=0.9, chebyshev_delay=1))
+    rung = jnp.asarray(rung)
+    weights = jnp.asarray(np.random.default_rng(3).normal(size=state.x.shape))
+
+    def loss(phi_rung):
+        m = dataclasses.replace(model, phi0=jnp.where(rung, phi_rung, PI))
+        final, _ = pbd.rollout(m, state, 5, 0)
+        return jnp.sum(final.x * weights)
+
+    p, h = 0.8 * PI, 1e-6
+    g = float(jax.jit(jax.grad(loss))(p))
+    fd = float((loss(p + h) - loss(p - h)) / (2 * h))
+    assert abs(g) > 1e-3 and np.isfinite(g)
+    np.testing.assert_allclose(g, fd, rtol=1e-4)
+
+
+def test_chebyshev_compacted_sweep_gives_the_full_sweep(monkeypatch):
+    """The acceleration runs the same on the compacted variant of the sweep."""
+    monkeypatch.setattr(pbd, "_COMPACT_MIN_FACES", 0)
+    m = meshmod.scene("plate", n_faces=300)
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    centre = np.linalg.norm(m.vertices[:, :2] - m.vertices[:, :2].mean(0), axis=1)
+    free = centre < np.quantile(centre, 0.1)
+    weights = jnp.asarray(np.random.default_rng(4).normal(size=m.vertices.shape))
+
+    def run(compact):
+        settings = pbd.SolverSettings(iterations=4, compact=compact, chebyshev_rho=0.9,
+                                      chebyshev_delay=1)
+        model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free,
+                                     dtype=jnp.float64, settings=settings)
+        return _positions_and_phi0_gradient(model, state, weights)
+
+    x_all, g_all = run(0.0)
+    x_few, g_few = run(0.25)
+    assert np.abs(x_all - m.vertices).max() > 1e-2
+    np.testing.assert_allclose(x_few, x_all, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(x_all[~free], m.vertices[~free])
+    assert abs(g_all) > 1e-3
+    np.testing.assert_allclose(g_few, g_all, rtol=1e-10)
