@@ -372,12 +372,33 @@ def _fit_command(args: argparse.Namespace) -> int:
     for (step, q), row in result.check.items():
         print(f"  step {step:5d} {q:24s} target {row['target']:.4g}  achieved {row['mean']:.4g}"
               f" +- {row['std']:.2g}  ({100 * row['relative_error']:.1f} % off)")
+    _print_identifiability(result.identifiability)
     if args.out:
         lines = [f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}"
                  for k, v in result.params.to_dict().items()]
         pathlib.Path(args.out).write_text("\n".join(lines) + "\n")
         print(f"wrote {args.out} (use it with jaxfilm run --params)")
     return 0
+
+
+def _print_identifiability(ident) -> None:
+    """What the targets determine (:func:`jaxfilm.fit.identifiability`), a line per parameter
+    and one per pair that trades off."""
+    if ident is None:
+        return
+    import numpy as np
+
+    names = ident["names"]
+    print("what the targets determine (linearised at the fit, seed noise from the check):")
+    for name, sd, sens in zip(names, ident["relative_std"], ident["sensitivity"]):
+        how = "not determined" if not np.isfinite(sd) else f"+- {100 * sd:.0f} %"
+        print(f"  {name:24s} {how:16s} (sensitivity {sens:.3g})")
+    corr = ident["correlation"]
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            if abs(corr[i, j]) > 0.9:
+                print(f"  {names[i]} and {names[j]} trade off (correlation {corr[i, j]:+.2f}): "
+                      "the targets fix a combination of them")
 
 
 def _render_command(args: argparse.Namespace) -> int:

@@ -30,7 +30,7 @@ from .cache import compile_cache
 from .errors import JaxfilmError
 from .params import Params
 
-__all__ = ["Target", "FitError", "FitResult", "BOUNDS", "QUANTITIES", "spacing", "FILM_KEYS", "check_film", "request_film",
+__all__ = ["Target", "FitError", "FitResult", "identifiability", "BOUNDS", "QUANTITIES", "spacing", "FILM_KEYS", "check_film", "request_film",
            "describe_film", "fittable", "default_names", "fit",
            "random_search", "hard_check"]
 
@@ -46,6 +46,8 @@ BOUNDS = {
 _UNUSED = {"shear_lag": ("rho",), "paper": ("relief_length", "tension_max", "bond_floor")}
 QUANTITIES = ("crack_density_per_edge", "crack_spacing", "separated_fraction",
               "flaked_fraction")
+_EPS = {"crack_density_per_edge": 1e-3, "crack_spacing": 0.0, "separated_fraction": 1e-3,
+        "flaked_fraction": 1e-3}
 
 
 def fittable(params: Params = Params()) -> tuple[str, ...]:
@@ -97,6 +99,38 @@ class FitResult:
     seconds: float
     check: dict
     trace: list = dataclasses.field(default_factory=list)
+    identifiability: dict | None = None
+
+
+def identifiability(names, log_jacobian, noise) -> dict:
+    """What the targets determine, from the residuals' derivatives at the optimum.
+
+    names: the P fitted parameters; log_jacobian: (R, P) d residual / d log parameter; noise:
+    (R,) the seed noise of each residual (standard deviation of the fit's seed mean, in log
+    units). Linearised, the parameters' log covariance is ``(J^T N^-2 J)^-1``:
+
+    * ``relative_std``: (P,) each parameter's standard deviation in log units (about its
+      relative uncertainty; inf where the targets do not determine it);
+    * ``correlation``: (P, P) their correlations (two near +-1 trade off: the targets fix a
+      combination, not each);
+    * ``sensitivity``: (P,) how far the log targets move per unit log change of each;
+    * ``weakest``: (P,) the parameter combination (unit vector in log parameters) the targets
+      determine least, and ``condition``, the ratio of the strongest to the weakest curvature.
+    """
+    J = np.asarray(log_jacobian, np.float64)
+    n = np.maximum(np.asarray(noise, np.float64), 1e-12)
+    A = (J / n[:, None]).T @ (J / n[:, None])
+    w, V = np.linalg.eigh(A)
+    ok = w > max(w.max(), 1e-300) * 1e-10
+    pinv = (V[:, ok] / w[ok]) @ V[:, ok].T
+    std = np.sqrt(np.maximum(np.diag(pinv), 0.0))
+    if not ok.all():  # a parameter with a part in a null direction is not determined at all
+        std = np.where(np.abs(V[:, ~ok]).max(axis=1) > 1e-6, np.inf, std)
+    d = np.sqrt(np.maximum(np.diag(pinv), 1e-300))
+    return {"names": tuple(names), "relative_std": std,
+            "correlation": np.clip(pinv / np.outer(d, d), -1.0, 1.0),
+            "sensitivity": np.linalg.norm(J, axis=0), "weakest": V[:, 0],
+            "condition": float(w[-1] / max(w[0], 1e-300))}
 
 
 def spacing(crack_density):
@@ -208,16 +242,33 @@ class _Problem:
         obs["crack_spacing"] = spacing(obs["crack_density"])
         return {k: v.mean(axis=0) for k, v in obs.items()}
 
-    def loss(self, u, temperature):
+    def keys(self):
+        """(step, quantity) of each residual, in order."""
+        return [(t.step, q) for t in self.targets for q in t.values()]
+
+    def residuals(self, u, temperature):
+        """(R,) weighted log misfits ``sqrt(w) (log(pred + eps) - log(target + eps))``, one per
+        target quantity (:meth:`keys`); eps = 1e-3, none for the crack spacing (a length)."""
         pred = self.predict(u, temperature)
-        total = 0.0
+        out = []
         for t in self.targets:
             i = self.record.index(t.step)
             for q, v in t.values().items():
-                w = self.weights.get(q, 1.0)
-                eps = 0.0 if q == "crack_spacing" else 1e-3   # a length: no absolute offset
-                total = total + w * (jnp.log(pred[q][i] + eps) - jnp.log(v + eps)) ** 2
-        return total
+                eps = _EPS[q]
+                out.append(jnp.sqrt(self.weights.get(q, 1.0))
+                           * (jnp.log(pred[q][i] + eps) - jnp.log(v + eps)))
+        return jnp.stack(out)
+
+    def loss(self, u, temperature):
+        return jnp.sum(self.residuals(u, temperature) ** 2)
+
+    def log_jacobian(self, u, temperature):
+        """(R, P) derivatives of the residuals with respect to the log of each fitted
+        parameter (forward mode, P tangents), at ``u``."""
+        jac = jax.jacfwd(self.residuals)(u, temperature)
+        sig = jax.nn.sigmoid(u)
+        p = self.from_u(u)
+        return jac * (p / ((self.hi - self.lo) * sig * (1.0 - sig)))[None, :]
 
 
 def _shard(batch):
@@ -289,7 +340,7 @@ def _check_request(targets, names, base, steps, seeds, iterations=None, check_se
 def fit(scene, targets, names=None, *,
         base: Params = Params(), steps: int | None = None, seeds=range(2), iterations=8,
         learning_rate=0.1, temperatures=(0.01, 1e-5), weights=None, check_seeds=range(100, 104),
-        coupled_gradient=False, progress=False, trace_every=0,
+        coupled_gradient=False, progress=False, trace_every=0, identify=True,
         dtype=jnp.float32) -> FitResult:
     """Fit ``names`` (default :func:`default_names`) so the film reaches ``targets``; then
     check with the hard model. The default 2 seeds x 8 iterations take minutes on a 600-step
@@ -299,7 +350,10 @@ def fit(scene, targets, names=None, *,
     :func:`jaxfilm.relaxed.step`) and the temperature falls to 1e-5, where the relaxed forward
     model is the hard one: the fit then matches what the hard model produces.
     ``trace_every=k`` records ``(iteration, seconds, loss at the final temperature)`` every k
-    iterations (for benchmarks; the extra evaluations are not counted as simulations)."""
+    iterations (for benchmarks; the extra evaluations are not counted as simulations).
+    ``identify`` adds :func:`identifiability` at the optimum (``FitResult.identifiability``:
+    one forward-mode pass with a tangent per fitted parameter, at the first temperature, where
+    the relaxed model has derivatives), with the check's seed spread as the noise."""
     names = default_names(base) if names is None else names
     targets, seeds = _check_request(targets, names, base, steps, seeds, iterations,
                                     check_seeds)
@@ -345,9 +399,18 @@ def fit(scene, targets, names=None, *,
     check = hard_check(film, fitted, targets, steps, check_seeds)
     if trace_every:
         trace.append((iterations, seconds, float(final_loss(u, jnp.asarray(t1, dtype)))))
+    ident = None
+    if identify:
+        # the seed noise of the fit's mean in log units, from the check's spread
+        n_fit = len(list(seeds))
+        noise = [check[k]["std"] / max(check[k]["mean"] + _EPS[k[1]], 1e-12) / math.sqrt(n_fit)
+                 for k in prob.keys()]
+        # derivatives of the smoothed model (the first temperature's): at the last one the
+        # relaxed model is the hard one, whose thresholds have no useful derivatives
+        ident = identifiability(names, prob.log_jacobian(u, jnp.asarray(t0, dtype)), noise)
     return FitResult(params=fitted, loss_history=history,
                      simulations=iterations * len(list(seeds)), seconds=seconds, check=check,
-                     trace=trace)
+                     trace=trace, identifiability=ident)
 
 
 def hard_check(film, params: Params, targets, steps, seeds) -> dict:

@@ -62,6 +62,8 @@ def test_the_cli_fits_the_film_a_request_names(tmp_path, capsys):
     out = capsys.readouterr().out
     film = meshmod.load(tmp_path / "tiny.obj")
     assert f"jaxfilm fit: tiny.obj, {film.n_faces} faces" in out
+    assert "what the targets determine" in out and "tension_growth" in out.split(
+        "what the targets determine")[1]
     # the command line's film replaces the request's; both at once is refused
     assert main(["fit", str(req), "--mesh", "x.obj", "--scene", "plate", "--quiet"]) == 2
     assert "not both" in capsys.readouterr().err
@@ -88,3 +90,35 @@ def test_crack_spacing_is_a_target_in_the_meshs_units(capsys):
     assert check[(200, "crack_spacing")]["mean"] == pytest.approx(want, rel=1e-6)
     assert main(["fit", "--crack-spacing", "0", "--steps", "40", "--quiet"]) == 2
     assert "must be positive" in capsys.readouterr().err
+
+
+def test_identifiability_names_what_trades_off():
+    """Linear cases with known answers: two parameters that only enter as a product trade off
+    exactly (correlation -1, undetermined); independent ones get std = noise / slope."""
+    # r = [log a + log b, log a + log b]: only the product is fixed
+    ident = fit.identifiability(("a", "b"), np.array([[1.0, 1.0], [1.0, 1.0]]), [0.1, 0.1])
+    assert np.all(np.isinf(ident["relative_std"]))
+    assert ident["correlation"][0, 1] == pytest.approx(-1.0, abs=1e-6) or \
+        ident["correlation"][0, 1] == pytest.approx(1.0, abs=1e-6)
+    assert abs(ident["weakest"] @ np.array([1.0, -1.0]) / np.sqrt(2)) == pytest.approx(1.0)
+    # r = [2 log a, 0.5 log b]: each determined alone
+    ident = fit.identifiability(("a", "b"), np.array([[2.0, 0.0], [0.0, 0.5]]), [0.1, 0.1])
+    np.testing.assert_allclose(ident["relative_std"], [0.05, 0.2], rtol=1e-9)
+    assert abs(ident["correlation"][0, 1]) < 1e-9
+    np.testing.assert_allclose(ident["sensitivity"], [2.0, 0.5])
+    # nearly collinear: large correlation, finite stds
+    ident = fit.identifiability(("a", "b"), np.array([[1.0, 1.0], [1.0, 1.1]]), [0.1, 0.1])
+    assert np.all(np.isfinite(ident["relative_std"])) and ident["correlation"][0, 1] < -0.99
+
+
+def test_a_fit_reports_its_identifiability():
+    film = meshmod.scene("plate", n_faces=300)
+    r = fit.fit(film, [fit.Target(60, crack_density_per_edge=0.05, separated_fraction=0.3)],
+                ["tension_growth", "adhesion_decay"], steps=60, seeds=range(1), iterations=1,
+                check_seeds=range(100, 102))
+    ident = r.identifiability
+    assert ident["names"] == ("tension_growth", "adhesion_decay")
+    assert ident["correlation"].shape == (2, 2) and np.all(np.isfinite(ident["sensitivity"]))
+    # adhesion_decay moves the separated fraction: the targets see it
+    assert ident["sensitivity"][1] > 0
+
