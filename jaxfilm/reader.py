@@ -244,6 +244,8 @@ class Frame:
             faces = faces.reshape(-1, 3)
             v, c = v[used], c[used]
             n = None if n is None else n[used]
+        if n is not None and not len(v):   # every face flaked: trimesh cannot take empty normals
+            n = None
         return trimesh.Trimesh(v, faces, vertex_colors=c, vertex_normals=n, process=False)
 
 

@@ -219,3 +219,18 @@ def test_existing_output_refused_without_overwrite(run, tmp_path, capsys):
     assert out.read_bytes() == b"keep"
     assert main(["export", str(run[0]), str(out), "--substrate", "--overwrite"]) == 0
     assert sorted(trimesh.load(out).geometry) == ["film", "substrate"]
+
+
+@pytest.mark.parametrize("ext", EXTS)
+def test_a_film_that_flaked_off_entirely_exports(tmp_path, ext):
+    """Every face flaked: an empty film, written without an error (jaxfilm run's final PLY of
+    such a run once failed in trimesh's normals); with the substrate, only the substrate."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    fr = analysis.build_frame(v, f, removed=[0, 1], separated=[True] * 4)
+    out = tmp_path / f"gone.{ext}"
+    analysis.export_frame(fr, out)
+    assert out.stat().st_size > 0
+    analysis.export_frame(fr, tmp_path / f"metal.{ext}", substrate=True)
+    got = trimesh.load(tmp_path / f"metal.{ext}", force="mesh", process=False)
+    assert len(got.faces) == 2 and np.isfinite(got.vertices).all()

@@ -37,6 +37,13 @@ def _env(cache):
     return env
 
 
+def ctrl_c_reaches_it():
+    """``preexec_fn`` for a child that the test interrupts: SIGINT at its default, as under a
+    terminal (a process started in the background of a non-interactive shell inherits SIGINT
+    ignored, and Python, like the CLI, then leaves it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Work:
     def __init__(self, root):
         self.root = root
@@ -265,7 +272,8 @@ def test_disk_full_keeps_the_committed_frames_resumable_and_blocks_no_rerun(work
 def test_a_second_writer_and_a_resume_of_a_live_run_are_refused_and_ctrl_c_says_how_to_resume(
         work, base, capsys):
     live = work.root / "live" / "jaxfilm_run.h5"
-    proc = work.popen("run", *RUN, "--steps", "1000000", "--out", "live")
+    proc = work.popen("run", *RUN, "--steps", "1000000", "--out", "live",
+                      preexec_fn=ctrl_c_reaches_it)
     try:
         _live_run(work, proc, live, base, capsys)
     finally:
@@ -279,7 +287,7 @@ def _live_run(work, proc, live, base, capsys):
     early = subprocess.Popen([sys.executable, "-m", "jaxfilm", "run", *RUN, "--steps", "100",
                               "--out", "early"], cwd=work.root,
                              env=dict(work.env, PYTHONUNBUFFERED="1"), stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+                             stderr=subprocess.PIPE, text=True, preexec_fn=ctrl_c_reaches_it)
     try:
         assert early.stdout.readline().startswith("jaxfilm run: plate")  # simulate is next
         early.send_signal(signal.SIGINT)
@@ -741,6 +749,7 @@ def test_ctrl_c_while_jax_loads_is_one_line(tmp_path):
     """The package loads JAX only when a command needs it, inside the CLI's Ctrl-C handling:
     an interrupt in the first seconds of ``jaxfilm run`` is one line and exit 130."""
     r = subprocess.run([sys.executable, "-c", _CTRL_C_DURING_JAX_IMPORT], cwd=tmp_path,
+                       preexec_fn=ctrl_c_reaches_it,
                        capture_output=True, text=True, timeout=120)
     assert one_line_error(r, rc=130) == "jaxfilm: interrupted", r.stderr
     assert not any(tmp_path.iterdir())
