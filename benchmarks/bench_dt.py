@@ -48,14 +48,6 @@ OBS = (("crack_density_per_edge", "crack density (per mean edge)"),
        ("flaked_fraction", "flaked fraction"))
 
 
-def extent_edges(film) -> float:
-    """The film's largest extent in mean edge lengths (what ``crack_speed`` is scaled by)."""
-    v = np.asarray(film.vertices, np.float64)
-    f = np.asarray(film.faces)
-    edges = np.linalg.norm(v[f] - v[np.roll(f, -1, axis=1)], axis=2)
-    return float(np.ptp(v, axis=0).max() / edges.mean())
-
-
 def run(film, dt, t_max, times, *, with_pbd, seed, crack_speed=None):
     """One run to ``t_max``: observables at each T of ``times`` and timings."""
     steps = []
@@ -84,7 +76,8 @@ def run(film, dt, t_max, times, *, with_pbd, seed, crack_speed=None):
     quantum = {"crack_density_per_edge": float(r.model.edge_length_world.mean()) ** 2 / area,
                "separated_fraction": 1.0 / film.n_faces, "flaked_fraction": 1.0 / film.n_faces}
     return {"dt": dt, "steps": n, "quantum": quantum, "save_every": every,
-            "tear_rounds": r.model.tear_rounds, "at": at,
+            "tear_rounds": r.model.tear_rounds,
+            "extent_edges": float(r.model.stress.extent_edges), "at": at,
             "compile_s": r.timings["compile_s"], "run_s": r.timings["run_s"],
             "wall_s": wall, "regrowths": r.timings["regrowths"],
             "run_s_per_time_unit": r.timings["run_s"] / t_max}
@@ -173,9 +166,10 @@ def main(argv=None):
     matched = []
     if not args.no_cascade_check:
         # the finest run's rounds per unit time: crack_speed = rounds / (dt_finest extent)
-        speed = runs[-1]["tear_rounds"] / (dts[-1] * extent_edges(film))
+        extent = runs[-1]["extent_edges"]
+        speed = runs[-1]["tear_rounds"] / (dts[-1] * extent)
         for dt in dts[:-1]:
-            if not speed <= 1.0 or round(speed * dt * extent_edges(film)) > 1000:
+            if not speed <= 1.0 or round(speed * dt * extent) > 1000:
                 raise SystemExit(f"matched tearing rounds out of range for dt = {dt}")
             matched.append(run(film, dt, t_max, times, crack_speed=speed, **kw))
             print(f"dt={dt:g} tear_rounds={matched[-1]['tear_rounds']}: run "

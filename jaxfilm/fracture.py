@@ -6,8 +6,8 @@ Per step, at time ``t = step * dt``:
 * separation: a vertex separates once ``L(t) * (alive faces around it) > A_v(t)``;
 * stress (shear-lag law): the film's in-plane stress field relaxes a few Jacobi sweeps
   (:mod:`jaxfilm.stress`), warm-started from the last step;
-* tearing (``tear_rounds`` rounds, from ``crack_speed``): an interior edge with both ends separated tears when
-  its load exceeds its bond: the shear-lag law of :mod:`jaxfilm.tearing` (normal stress from
+* tearing (``tear_rounds`` rounds, from ``crack_speed``): an interior edge with both ends
+  separated tears when its load exceeds its bond: the shear-lag law of :mod:`jaxfilm.tearing` (normal stress from
   the field, tips, joining), or the paper-literal ``S_e = (T_f1 + T_f2) (1 + kappa tip_e)``;
 * flaking: a face whose three edges are torn or boundary falls off; optionally a whole
   separated fragment cut loose by cracks (``region_flaking``);
@@ -196,7 +196,7 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
     forces = Forces(**{k: f(getattr(params, k)) for k in FORCE_NAMES})
     shear_lag = params.tearing == "shear_lag"
     faces0 = np.asarray(topo.faces)[:F]
-    he = np.asarray(topo.edge_he)
+    stress = stressmod.make(vertices, faces0, twin0, dtype) if shear_lag else None
     edge_v = np.asarray(topo.edges).T
     model = FilmModel(
         twin0=jnp.asarray(twin0, jnp.int32), he_edge=jnp.asarray(topo.he_edge),
@@ -206,11 +206,10 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         face_area=f(np.asarray(topo.rest_face_area) / topo.mean_face_area),
         edge_length_world=f(topo.rest_edge_length), face_area_world=f(topo.rest_face_area),
         forces=forces, bend=bend, stains=stains,
-        stress=stressmod.make(vertices, faces0, twin0, dtype) if shear_lag else None,
+        stress=stress,
         edge_v=jnp.asarray(edge_v, jnp.int32), bond_scale=f(bond_scale),
         tear_rounds=tearlaw.rounds_per_step(
-            params, float(np.ptp(np.asarray(vertices, np.float64), axis=0).max())
-            / topo.mean_edge_length),
+            params, 0.0 if stress is None else float(stress.extent_edges)),
         region_flaking=bool(params.region_flaking), with_pbd=with_pbd,
         tearing=params.tearing, stress_sweeps=int(params.stress_sweeps),
         round_sweeps=int(params.stress_round_sweeps), n_mesh_vertices=int(V))
