@@ -1,8 +1,8 @@
 """Crack spacing against the relief length and the mesh resolution (the shear-lag law's
 scaling laws), fracture only, default parameters otherwise.
 
-    python benchmarks/bench_spacing.py [--quick] [--seeds 2] [--sweeps] [--jobs 2]
-                                       [--out benchmarks/results/spacing.md]
+    python benchmarks/bench_spacing.py [--quick] [--seeds 2] [--big-seeds 2] [--sweeps]
+                                       [--jobs 2] [--out benchmarks/results/spacing.md]
 
 Spacing = 2 / crack density (world units) at the last step; the issue's targets: s / l constant
 within 10 % over relief lengths, and s within 15 % from 3,000 to 12,000 to 48,000 faces.
@@ -36,7 +36,8 @@ def run(job):
     r = jaxfilm.simulate(film, params, steps=steps, seed=seed, save_every=100, with_pbd=False)
     o = r.observables
     return {"study": study, "faces": film.n_faces, "relief_length": params.relief_length,
-            "sweeps": f"{params.stress_sweeps}+{params.stress_round_sweeps}",
+            "setting": f"{params.stress_sweeps:g}+{params.stress_round_sweeps:g}",
+            "sweeps": f"{r.model.stress_sweeps}+{r.model.round_sweeps}",
             "tear_rounds": r.model.tear_rounds, "seed": seed,
             "spacing": 2.0 / float(o["crack_density"][-1]),
             "spacing_edges": 2.0 / float(o["crack_density_per_edge"][-1]),
@@ -53,7 +54,9 @@ def _pin(counter, cores):
     os.sched_setaffinity(0, {cores[i % len(cores)]})
 
 
-SWEEPS = ((4, 2), (8, 4), (16, 8), (32, 16))
+# (stress_sweeps, stress_round_sweeps): sweeps per mean edge of relief length (the default
+# first; 4 + 2 sweeps at 3,000 faces, 8 + 4 at 12,000)
+SWEEPS = ((1.6, 0.8), (3.2, 1.6), (6.4, 3.2))
 
 
 def jobs(args):
@@ -63,15 +66,17 @@ def jobs(args):
         out += [("relief length", None, {"relief_length": l}, args.steps, s)
                 for s in range(args.seeds)]
     for n in ((3000, 12000) if args.quick else (3000, 12000, 48000)):
-        out += [("resolution", n, {}, args.steps, s) for s in range(args.seeds)]
-    if args.sweeps:
+        seeds = min(args.seeds, args.big_seeds) if n > 12000 else args.seeds
+        out += [("resolution", n, {}, args.steps, s) for s in range(seeds)]
+    if args.sweeps:    # the default setting's runs are the resolution study's
         for n in (3000, 12000):
             out += [("sweeps", n, {"stress_sweeps": k, "stress_round_sweeps": r}, args.steps, s)
-                    for k, r in SWEEPS for s in range(args.seeds)]
+                    for k, r in SWEEPS[1:] for s in range(args.seeds)]
     return sorted(out, key=lambda j: -(j[1] or 3000))
 
 
 def mean(rows, **where):
+    """(mean, sd) of the spacing over the rows that match ``where``."""
     import numpy as np
 
     sel = [r for r in rows if all(r[k] == v for k, v in where.items())]
@@ -83,6 +88,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="3,000 and 12,000 faces only")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--big-seeds", type=int, default=2, help="seeds at 48,000 faces")
     ap.add_argument("--sweeps", action="store_true",
                     help="also the stress sweeps per step against the spacing they give, at "
                          "3,000 and 12,000 faces")
@@ -111,8 +117,8 @@ def main(argv=None):
             rows.append(run(j))
             print(rows[-1], flush=True)
     order = {"relief length": 0, "resolution": 1, "sweeps": 2}
-    rows.sort(key=lambda r: (order[r["study"]], r["faces"], r["relief_length"], r["sweeps"],
-                             r["seed"]))
+    rows.sort(key=lambda r: (order[r["study"]], r["faces"], r["relief_length"],
+                             float(r["setting"].split("+")[0]), r["seed"]))
     ls = (0.05, 0.07, 0.1)
     ratio = {l: mean(rows, study="relief length", relief_length=l)[0] / l for l in ls}
     avg = sum(ratio.values()) / len(ratio)
@@ -137,21 +143,25 @@ def main(argv=None):
              + f"; largest change {max(abs(c) for c in change.values()):.1%} (target 15 %).")
     extra = ""
     if args.sweeps:
-        ref = {n: mean(rows, study="sweeps", faces=n, sweeps="%d+%d" % SWEEPS[-1])[0]
+        ref = {n: mean(rows, study="sweeps", faces=n, setting="%g+%g" % SWEEPS[-1])[0]
                for n in (3000, 12000)}
         lines = []
         for n in (3000, 12000):
             for k, r in SWEEPS:
-                m, sd = mean(rows, study="sweeps", faces=n, sweeps=f"{k}+{r}")
-                t = sorted(x["run_s"] for x in rows if x["study"] == "sweeps"
-                           and x["faces"] == n and x["sweeps"] == f"{k}+{r}")
-                lines.append([n, f"{k} + {r}", f"{m:.4f}", f"{sd:.4f}", f"{m / ref[n] - 1:+.1%}",
+                sel = [x for x in rows if x["study"] in ("sweeps", "resolution")
+                       and x["faces"] == n and x["setting"] == f"{k:g}+{r:g}"]
+                m, sd = mean(sel)
+                t = sorted(x["run_s"] for x in sel)
+                lines.append([n, f"{k:g} + {r:g}", sel[0]["sweeps"].replace("+", " + "),
+                              f"{m:.4f}", f"{sd:.4f}", f"{m / ref[n] - 1:+.1%}",
                               f"{t[len(t) // 2]:.1f}"])
-        extra = ("\n## Stress sweeps against spacing\n\nSweeps per step + per tearing round "
-                 "(default 4 + 2); error against the most sweeps run; run time the median "
-                 "over the seeds (fracture only, compile excluded).\n\n"
-                 + _common.markdown_table(["faces", "sweeps", "mean spacing", "seed sd",
-                                           f"vs {SWEEPS[-1][0]} + {SWEEPS[-1][1]}", "run_s"],
+        extra = ("\n## Stress sweeps against spacing\n\nSettings `stress_sweeps` + "
+                 "`stress_round_sweeps` (per mean edge of relief length; default 1.6 + 0.8) "
+                 "and the sweeps per step + per tearing round they give; error against the "
+                 "most sweeps run; run time the median over the seeds (fracture only, compile "
+                 "excluded).\n\n"
+                 + _common.markdown_table(["faces", "setting", "sweeps", "mean spacing",
+                                           "seed sd", "vs %g + %g" % SWEEPS[-1], "run_s"],
                                           lines))
     write_table(args.out, "Crack spacing against relief length and resolution", header, table,
                 notes=notes, extra=extra, data={"rows": rows, "ratio": ratio,

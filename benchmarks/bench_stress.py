@@ -52,7 +52,8 @@ QUICK_PROFILE_SWEEPS = (4, 16, 64, 256)
 PROFILE_STEPS = (1, 2, 4, 8, 16, 32, 64)
 QUICK_PROFILE_STEPS = (1, 4, 16, 64)
 SETTLED_SWEEPS = 3000
-# (stress_sweeps, stress_round_sweeps); the first of REFERENCE is the reference
+# sweeps (per step, per tearing round) on the default plate; the first of REFERENCE is the
+# reference (the settings are per mean edge of relief length: :func:`plate_settings`)
 CONFIGS = ((1, 0), (1, 1), (2, 1), (4, 0), (4, 1), (4, 2), (8, 4), (16, 4))
 QUICK_CONFIGS = ((1, 0), (4, 2))
 REFERENCE = (32, 8)
@@ -209,12 +210,27 @@ def profile_by_steps(ps, configs, steps):
 # crack spacing
 
 
+def plate_settings(K, R):
+    """Params whose sweeps on the default plate are K per step and R per tearing round
+    (``stress_sweeps`` and ``stress_round_sweeps`` are per mean edge of relief length)."""
+    import jaxfilm
+    from jaxfilm import mesh as meshmod
+    from jaxfilm import stress
+    from jaxfilm.topology import build_topology
+
+    m = meshmod.scene("plate")
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    p = jaxfilm.Params()
+    l_edges = p.relief_length * float(stress.make(m.vertices, m.faces, topo.twin).extent_edges)
+    return p.replace(stress_sweeps=K / l_edges, stress_round_sweeps=R / l_edges)
+
+
 def spacing_run(K, R, seed=0, steps=1000):
     import jaxfilm
 
     t0 = time.perf_counter()
-    r = jaxfilm.simulate("plate", jaxfilm.Params(stress_sweeps=K, stress_round_sweeps=R),
-                         steps=steps, seed=seed, with_pbd=False)
+    r = jaxfilm.simulate("plate", plate_settings(K, R), steps=steps, seed=seed, with_pbd=False)
+    assert (r.model.stress_sweeps, r.model.round_sweeps) == (K, R)
     wall = time.perf_counter() - t0
     o = r.observables
     at = {s: {"crack_density": float(o["crack_density"][s - 1]),

@@ -61,6 +61,7 @@ class Forces:
     tension_max: Any = 0.0
     bond_floor: Any = 0.0
     join_bond: Any = 1.0
+    tip_length: Any = 1.0
 
 
 @jax.tree_util.register_dataclass
@@ -82,7 +83,8 @@ class FilmModel:
     edge_v: (2, E) int32 mesh vertices at the ends of each edge.
     bond_scale: (E,) bond scatter of each edge (1 under the paper law).
     tear_rounds (tearing rounds per step, :func:`jaxfilm.tearing.rounds_per_step`),
-    region_flaking, with_pbd, tearing, stress_sweeps, round_sweeps,
+    stress_sweeps, round_sweeps (stress sweeps per step and per round,
+    :func:`jaxfilm.tearing.sweeps_per_step`), region_flaking, with_pbd, tearing,
     n_mesh_vertices: static settings.
     """
 
@@ -198,6 +200,8 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
     faces0 = np.asarray(topo.faces)[:F]
     stress = stressmod.make(vertices, faces0, twin0, dtype) if shear_lag else None
     edge_v = np.asarray(topo.edges).T
+    extent_edges = 0.0 if stress is None else float(stress.extent_edges)
+    sweeps, round_sweeps = tearlaw.sweeps_per_step(params, extent_edges)
     model = FilmModel(
         twin0=jnp.asarray(twin0, jnp.int32), he_edge=jnp.asarray(topo.he_edge),
         edge_he=jnp.asarray(topo.edge_he), interior=jnp.asarray(interior),
@@ -208,11 +212,10 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         forces=forces, bend=bend, stains=stains,
         stress=stress,
         edge_v=jnp.asarray(edge_v, jnp.int32), bond_scale=f(bond_scale),
-        tear_rounds=tearlaw.rounds_per_step(
-            params, 0.0 if stress is None else float(stress.extent_edges)),
+        tear_rounds=tearlaw.rounds_per_step(params, extent_edges),
         region_flaking=bool(params.region_flaking), with_pbd=with_pbd,
-        tearing=params.tearing, stress_sweeps=int(params.stress_sweeps),
-        round_sweeps=int(params.stress_round_sweeps), n_mesh_vertices=int(V))
+        tearing=params.tearing, stress_sweeps=sweeps, round_sweeps=round_sweeps,
+        n_mesh_vertices=int(V))
     a0 = np.zeros(S)
     a0[:V] = adhesion_field(vertices, params, seed)
     vertex = np.full(S, -1, np.int32)
@@ -233,7 +236,7 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
 
 FORCE_NAMES = ("lift", "lift_rate", "adhesion_decay", "tension", "tension_growth", "bond",
                "bond_decay", "defect_bond", "kappa", "rho", "dt", "relief_length",
-               "tension_max", "bond_floor", "join_bond")
+               "tension_max", "bond_floor", "join_bond", "tip_length")
 
 
 @jax.jit

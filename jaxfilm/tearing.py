@@ -7,10 +7,13 @@ the relaxed model of :mod:`jaxfilm.relaxed` soft values), so both models share t
 * far field ``sigma_inf(t)``: rises from ``tension`` at rate ``tension_growth`` and saturates at
   ``tension_max``; bond ``B(t)``: falls from ``bond`` at rate ``bond_decay`` and saturates at
   ``bond_floor`` (both exponential approaches with those initial slopes);
-* load of an interior edge: ``sigma_inf(t) n.sigma.n (1 + kappa sqrt(l / L_e) tip_e)``, with
+* load of an interior edge: ``sigma_inf(t) n.sigma.n (1 + kappa sqrt(l / r_tip) tip_e)``, with
   ``n.sigma.n`` the mean normal stress of its two faces (:mod:`jaxfilm.stress`) and ``tip_e``
   set where an endpoint is a crack tip (a vertex with exactly one free edge: torn, boundary or
-  beside a flaked face);
+  beside a flaked face). ``r_tip = tip_length`` is a physical length: a tip's singular stress
+  ``K / sqrt(2 pi r)`` with ``K ~ sigma sqrt(l)`` is taken at that distance, not at the edge
+  length (which made tips stronger on finer meshes and the crack spacing shrink with the
+  resolution);
 * bond: ``B(t) scatter_e``, or ``defect_bond`` on a defect, times ``join_bond`` on the last
   ligament between a tip and another crack (the edge from the tip to a vertex on a free edge,
   unless it closes a triangle onto the tip's own crack).
@@ -25,7 +28,7 @@ from . import noise, stress as stressmod
 from .topology import next_half_edge, prev_half_edge
 
 __all__ = ["far_field", "bond_strength", "free_half_edges", "load", "lead", "relief_edges",
-           "rounds_per_step", "seed_fields"]
+           "rounds_per_step", "sweeps_per_step", "seed_fields"]
 
 MAX_ROUNDS = 1000
 
@@ -95,7 +98,7 @@ def load(model, stress, torn, removed, faces, t):
     reach_b = jnp.maximum(on[b], jnp.clip(around[b] - on[a], 0.0, 1.0))
     join = jnp.maximum(tip[a] * reach_b * (1.0 - own_a), tip[b] * reach_a * (1.0 - own_b))
     at_tip = jnp.maximum(tip[a], tip[b])
-    concentration = 1.0 + F.kappa * jnp.sqrt(relief_edges(model) / model.edge_length) * at_tip
+    concentration = 1.0 + F.kappa * jnp.sqrt(F.relief_length / F.tip_length) * at_tip
     s = far_field(F, t) * sigma_nn * concentration
     base = jnp.where(model.defect, F.defect_bond, bond_strength(F, t) * model.bond_scale)
     bond = base * (1.0 - (1.0 - F.join_bond) * join)
@@ -140,6 +143,24 @@ def rounds_per_step(params, extent_edges: float) -> int:
         return int(params.cascade_iterations)
     edges = params.crack_speed * params.dt * float(extent_edges)
     return int(min(MAX_ROUNDS, max(1, round(edges))))
+
+
+def sweeps_per_step(params, extent_edges: float) -> tuple[int, int]:
+    """Stress sweeps ``(per step, per tearing round)`` (host side). The accelerated sweep
+    carries relief about one mean edge per sweep, so a crack's relief reaches ``l`` in a number
+    of sweeps that grows as ``l / mean edge``: the settings are per mean edge of relief length,
+    ``round(setting x l_edges)``, at least 1 (0 where the setting is 0), so a fine mesh's field
+    is as settled as a coarse one's. Paper law: none.
+
+    extent_edges: the mesh's largest extent in mean edge lengths."""
+    if params.tearing == "paper":
+        return 0, 0
+    l_edges = params.relief_length * float(extent_edges)
+
+    def count(setting):
+        return 0 if setting <= 0 else int(min(MAX_ROUNDS, max(1, round(setting * l_edges))))
+
+    return count(params.stress_sweeps), count(params.stress_round_sweeps)
 
 
 def seed_fields(vertices, faces, he_edge, edge_he, interior, params, seed: int):

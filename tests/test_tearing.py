@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 import jaxfilm
-from jaxfilm import analysis, fracture, tearing
+from jaxfilm import analysis, fracture, stress, tearing
 from jaxfilm import mesh as meshmod
 from jaxfilm.reader import FilmGeometry, Frame
+from jaxfilm.topology import build_topology
 
 SPACING_SCALE_TOL = 0.10    # s / l constant within +-10 % over relief lengths
 RESOLUTION_TOL = 0.15       # s changes at most 15 % from 3k to 12k faces
@@ -212,3 +213,44 @@ def test_rounds_per_step_follow_crack_speed_and_dt():
     plate = meshmod.scene("plate")
     _, model, _ = fracture.build(plate.vertices, plate.faces, p, seed=0, split_budget=0)
     assert model.tear_rounds == 1
+
+
+def test_sweeps_per_step_follow_the_relief_length_in_edges():
+    p = jaxfilm.Params()
+    assert tearing.sweeps_per_step(p, 35.7) == (4, 2)                 # the default plate
+    assert tearing.sweeps_per_step(p, 71.4) == (8, 4)                 # 4x the faces
+    assert tearing.sweeps_per_step(p.replace(stress_sweeps=0.0), 35.7) == (0, 2)
+    assert tearing.sweeps_per_step(p.replace(stress_round_sweeps=1e-3), 35.7)[1] == 1
+    assert tearing.sweeps_per_step(jaxfilm.Params.paper_literal(), 71.4) == (0, 0)
+
+
+def test_a_new_crack_settles_as_fast_in_steps_on_any_mesh():
+    """Sweeps per step scale with l / h: n steps after a straight crack opens, the relief
+    beside it is as settled on a mesh with half the edge length as on the coarse one, whereas
+    the coarse mesh's sweep count leaves the fine field far less settled."""
+    from meshes import cut_plate
+
+    relax = jax.jit(stress.relax, static_argnums=4)
+    l, steps, dt = 0.06, 8, jnp.float64
+    err, coarse = {}, None
+    for n_faces in (500, 2000):
+        m, cut = cut_plate(columns=2, size=0.5, n_faces=n_faces)
+        topo = build_topology(m.vertices, m.faces, split_budget=0)
+        sm = stress.make(m.vertices, m.faces, topo.twin, dt)
+        relief = l / float(np.asarray(topo.rest_edge_length).mean())
+        p = jaxfilm.Params(relief_length=l / float(np.ptp(m.vertices, axis=0).max()))
+        own, _ = tearing.sweeps_per_step(p, float(sm.extent_edges))
+        free = jnp.asarray(cut, dt)
+        settled = stress.normal_stress(sm, relax(sm, stress.identity(m.n_faces, dt), free,
+                                                 relief, 4000))
+        c = m.vertices[m.faces].mean(axis=1)
+        near = (np.abs(c[:, 0] - 0.5) < 2 * l) & (c[:, 1] > 3 * l) & (c[:, 1] < 0.5 - 3 * l)
+        for label, n in (("own", own), ("coarse", coarse or own)):
+            s = stress.identity(m.n_faces, dt)
+            for _ in range(steps):
+                s = relax(sm, s, free, relief, n)
+            gap = np.abs(np.asarray(stress.normal_stress(sm, s) - settled)).reshape(-1, 3)
+            err[n_faces, label] = float(gap.mean(axis=1)[near].mean())
+        coarse = own
+    assert err[2000, "own"] < 1.5 * err[500, "own"], err
+    assert err[2000, "coarse"] > 2.0 * err[500, "own"], err
