@@ -1,0 +1,48 @@
+"""The golden run: a fixed scene and seed through every stage (separation, the stress field,
+tearing, flaking, vertex splits with a regrowth of the slot capacity, PBD bending, rust and
+dust), whose final state and observables tests/test_golden.py compares bit for bit.
+
+It guards refactors, not physics: a change meant to alter behaviour rewrites the file on
+purpose, and says so in its commit:
+
+    python tests/golden.py          # rewrites tests/data/golden_run.npz
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+PATH = pathlib.Path(__file__).resolve().parent / "data" / "golden_run.npz"
+
+
+def run():
+    """(dict of name -> array, timings) of the golden run, in float64."""
+    import jaxfilm
+    from jaxfilm import mesh as meshmod
+    from jaxfilm import stains
+
+    film = meshmod.scene("plate", n_faces=400, seed=3)
+    params = jaxfilm.Params(tension_growth=0.006, adhesion_decay=0.002)
+    r = jaxfilm.simulate(film, params, steps=160, seed=5, save_every=40, split_budget=4,
+                         dtype=jnp.float64, stains=stains.make_params(dtype=jnp.float64))
+    out = {"observables/" + k: np.asarray(v) for k, v in r.observables.items()}
+    leaves, _ = jax.tree_util.tree_flatten_with_path(r.state)
+    out.update({"state" + jax.tree_util.keystr(p): np.asarray(x) for p, x in leaves})
+    return out, r.timings
+
+
+def main():
+    out, timings = run()
+    PATH.parent.mkdir(exist_ok=True)
+    np.savez_compressed(PATH, **out)
+    print(f"wrote {PATH.name}: {len(out)} arrays, {timings.get('regrowths')} regrowth(s), "
+          f"{PATH.stat().st_size / 1e3:.0f} kB")
+
+
+if __name__ == "__main__":
+    jax.config.update("jax_enable_x64", True)
+    main()
