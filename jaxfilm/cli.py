@@ -401,16 +401,57 @@ def _print_identifiability(ident) -> None:
                       "the targets fix a combination of them")
 
 
+def _check_writable(path, overwrite: bool) -> pathlib.Path:
+    """Refuse an output file that cannot be written (a folder, a missing or read-only folder)
+    or that exists without ``overwrite``, before any work is done."""
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise JaxfilmError(f"{path}: is a folder, not a file name")
+    if path.exists() and not overwrite:
+        raise JaxfilmError(f"{path} exists; pass --overwrite to replace it")
+    parent = path.parent if str(path.parent) else pathlib.Path(".")
+    if not parent.is_dir():
+        raise JaxfilmError(f"{path}: cannot write it (no such folder {parent})")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise JaxfilmError(f"{path}: cannot write it (permission denied)")
+    return path
+
+
 def _render_command(args: argparse.Namespace) -> int:
     from . import render
     from .trajectory import open_trajectory
 
     render.check_size(args.size)
+    if args.engine == "preview" and (args.spp is not None or args.variant != "auto"):
+        raise JaxfilmError("--spp and --variant are for --engine mitsuba")
+    pbr = None
+    if args.engine == "mitsuba":
+        from . import pbr
+
+        args.spp = pbr.check_spp(pbr.DEFAULT_SPP if args.spp is None else args.spp)
+        pbr.require_mitsuba()
+    _check_writable(args.output, args.overwrite)
     with open_trajectory(args.file) as t:
         frame = t.frame(args.frame)
-    _write_output(args.output, lambda p: render.render_frame(
-        frame, p, size=tuple(args.size), elev=args.elev, azim=args.azim))
-    print(f"wrote {args.output}: frame {frame.index} (step {frame.step})")
+    if pbr is None:
+        _write_output(args.output, lambda p: render.render_frame(
+            frame, p, size=tuple(args.size), elev=args.elev, azim=args.azim))
+        print(f"wrote {args.output}: frame {frame.index} (step {frame.step})")
+        return 0
+    done = {}
+
+    def write(p):
+        done["image"] = pbr.render_frame(frame, p, size=tuple(args.size),
+                                         spp=args.spp,
+                                         elev=args.elev, azim=args.azim, variant=args.variant,
+                                         seed=args.seed)
+
+    _write_output(args.output, write)
+    r = done["image"]
+    w, h = args.size
+    print(f"wrote {args.output}: frame {frame.index} (step {frame.step}), Mitsuba {r.variant}, "
+          f"{w} x {h} at {r.spp} spp in {r.seconds:.1f} s "
+          f"({r.seconds / r.spp * 1e3:.0f} ms per sample)")
     return 0
 
 
@@ -587,8 +628,14 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default 1, as jaxfilm run)")
     f.set_defaults(func=_fit_command)
 
+    from .pbr import DEFAULT_SPP
+
     g = sub.add_parser("render", help="render frame N of a trajectory to a PNG",
-                       description="Draw frame N of FILE (lit film over the bare metal).")
+                       description="Draw frame N of FILE (lit film over the bare metal): a fast "
+                       "matplotlib preview (default), or with --engine mitsuba a physically "
+                       "based picture (Mitsuba 3: principled paint and primer with the "
+                       "rust, dust and roughness channels, rough iron, an area light, a soft "
+                       "environment and a ground plane; needs pip install 'jaxfilm[render]').")
     g.add_argument("file", help="trajectory (.h5) written by jaxfilm run")
     g.add_argument("output", metavar="OUT.png")
     g.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
@@ -596,6 +643,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="image size in pixels, each 16 .. 8192 (default 800 600)")
     g.add_argument("--elev", type=float, default=35.0, help="camera elevation, degrees")
     g.add_argument("--azim", type=float, default=-60.0, help="camera azimuth, degrees")
+    g.add_argument("--engine", choices=["preview", "mitsuba"], default="preview",
+                   help="preview: matplotlib, about a second (default); mitsuba: physically "
+                   "based, path traced")
+    g.add_argument("--spp", type=int, help=f"mitsuba: samples per pixel (default "
+                   f"{DEFAULT_SPP}; noise falls as 1 / sqrt(spp), time grows with it)")
+    g.add_argument("--variant", default="auto", choices=["auto", "llvm_ad_rgb", "scalar_rgb",
+                                                         "cuda_ad_rgb"],
+                   help="mitsuba: auto (default) takes llvm_ad_rgb when a test render in a "
+                   "child process works, else scalar_rgb")
+    g.add_argument("--seed", type=int, default=0, help="mitsuba: sampler seed")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     g.set_defaults(func=_render_command)
 
     q = sub.add_parser("params", help="list every parameter with its default, range and unit")
