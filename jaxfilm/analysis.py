@@ -267,10 +267,13 @@ _COLUMNS = (("frame", "frame", "d"), ("step", "step", "d"), ("time", "time", ".4
             ("peel max", "peel_max", ".4g"))
 
 
-def format_table(rows: list[dict]) -> str:
-    """The rows as a fixed-width text table (fractions in percent)."""
+def format_table(rows: list[dict], unit: str | None = None) -> str:
+    """The rows as a fixed-width text table (fractions in percent). ``unit``: the mesh's length
+    unit (:attr:`FilmGeometry.unit <jaxfilm.reader.FilmGeometry.unit>`), named in the headers of
+    the crack density (per unit length) and the peel height (a length)."""
     pct = {"separated_fraction", "flaked_fraction", "largest_fragment", "torn_beside_flakes"}
-    cells = [[h for h, _, _ in _COLUMNS]]
+    heads = {"crack/unit": f"crack/{unit}", "peel max": f"peel max {unit}"} if unit else {}
+    cells = [[heads.get(h, h) for h, _, _ in _COLUMNS]]
     for r in rows:
         cells.append([format(r[k] * (100 if k in pct else 1), f) for _, k, f in _COLUMNS])
     w = [max(len(c[i]) for c in cells) for i in range(len(_COLUMNS))]
@@ -302,7 +305,7 @@ def plot(trajectory, rows: list[dict], path=None):
         ax[1, 1].plot(t["step"], t["peel_mean"], "s-", label="mean over separated")
         ax[1, 1].legend()
     ax[1, 0].set_ylabel("count")
-    ax[1, 1].set_ylabel("peel height (world units)")
+    ax[1, 1].set_ylabel(f"peel height ({trajectory.geometry.unit})")
     for a in ax.ravel():
         a.set_xlabel("step")
     fig.suptitle(trajectory.path.name)

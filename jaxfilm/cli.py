@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import pathlib
 import sys
 import time
 
 from .errors import JaxfilmError
+from .units import DEFAULT_UNIT, UNITS, check_unit
 
 
 def _mesh_command(args: argparse.Namespace) -> int:
@@ -21,7 +23,7 @@ def _mesh_command(args: argparse.Namespace) -> int:
     if args.file is not None:
         if args.scene is not None:
             raise JaxfilmError("give either a mesh FILE or --scene, not both")
-        m = meshmod.load(args.file)
+        m = meshmod.load(args.file, unit=args.unit or DEFAULT_UNIT)
     else:
         settings = {"seed": args.seed}
         if args.faces is not None:
@@ -29,6 +31,8 @@ def _mesh_command(args: argparse.Namespace) -> int:
         if args.size is not None:
             settings["size" if (args.scene or "plate") != "sphere" else "radius"] = args.size
         m = _scene(args.scene or "plate", **settings)
+        if args.unit:
+            m = dataclasses.replace(m, unit=check_unit(args.unit))
     print(meshmod.check(m).format())
     if args.remesh is not None:
         print(f"\nremeshing to about {args.remesh} faces ...")
@@ -39,8 +43,10 @@ def _mesh_command(args: argparse.Namespace) -> int:
         stem = pathlib.Path(args.file).stem if args.file else (args.scene or "plate")
         out = f"{stem}{'_remeshed' if args.remesh else ''}.obj"
     meshmod.save(m, out)
-    print(f"\nwrote {out} ({m.n_vertices} vertices, {m.n_faces} faces) "
-          f"in {time.perf_counter() - t0:.2f} s")
+    print(f"\nwrote {out} ({m.n_vertices} vertices, {m.n_faces} faces, coordinates in "
+          f"{m.unit}) in {time.perf_counter() - t0:.2f} s")
+    if m.unit != DEFAULT_UNIT:
+        print(f"(mesh files record no unit: pass --unit {m.unit} again when you run it)")
     return 0
 
 
@@ -159,7 +165,7 @@ def _run_command(args: argparse.Namespace) -> int:
     if args.resume:
         given = [f"--{k.replace('_', '-')}" for k in ("scene", "mesh", "remesh", "params", "faces",
                                                       "seed", "save_every", "solver",
-                                                      "iterations", "trajectory")
+                                                      "iterations", "trajectory", "unit")
                  if getattr(args, k) is not None]
         given += [f for f, on in (("--no-pbd", args.no_pbd), ("--stains", args.stains),
                                   ("--no-trajectory", args.no_trajectory)) if on]
@@ -215,8 +221,10 @@ def _run_command(args: argparse.Namespace) -> int:
         params = Params.from_toml(args.params) if args.params else Params()
         scene_kw = {"seed": args.seed} | ({"n_faces": args.faces} if args.faces is not None
                                           else {})
-        film = (meshmod.load(args.mesh) if args.mesh
+        film = (meshmod.load(args.mesh, unit=args.unit or DEFAULT_UNIT) if args.mesh
                 else _scene(args.scene or "plate", **scene_kw))
+        if args.unit and not args.mesh:
+            film = dataclasses.replace(film, unit=check_unit(args.unit))
         if args.remesh is not None:
             film = meshmod.remesh(film, args.remesh)
         out.mkdir(parents=True, exist_ok=True)
@@ -226,9 +234,10 @@ def _run_command(args: argparse.Namespace) -> int:
 
             stains = make_params()
         seed = args.seed
-        print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed "
-              f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}, "
-              f"{n_threads} CPU thread{'s' if n_threads > 1 else ''}")
+        pbd = "off" if args.no_pbd else f"{args.solver} x {args.iterations}"
+        print(f"jaxfilm run: {film.name} (in {film.unit}), {film.n_faces} faces, {args.steps} "
+              f"steps, seed {seed}, PBD {pbd}, {n_threads} CPU "
+              f"thread{'s' if n_threads > 1 else ''}")
         _check_ctrl_c()
         result = simulate(film, params, steps=args.steps, seed=seed,
                           save_every=args.save_every, settings=settings,
@@ -271,7 +280,9 @@ def _analyze_command(args: argparse.Namespace) -> int:
         print(f"{t.path}: {t.geometry.name}, {t.geometry.faces.shape[0]} faces, {len(t)} "
               f"frames, steps {int(t.steps[0])} .. {t.last_step} of {t.run['steps']}"
               f"{'' if t.complete else ' (incomplete: resume with jaxfilm run --resume)'}")
-        print(analysis.format_table(rows))
+        print(f"lengths in {t.geometry.unit} (crack/{t.geometry.unit}: crack length per film "
+              f"area; crack/edge: per mean edge length)")
+        print(analysis.format_table(rows, unit=t.geometry.unit))
         out = pathlib.Path(args.out) if args.out else t.path.with_name(t.path.stem +
                                                                          "_analysis.png")
         try:
@@ -360,7 +371,9 @@ def _fit_command(args: argparse.Namespace) -> int:
     if args.out and pathlib.Path(args.out).exists() and not args.overwrite:
         raise JaxfilmError(f"{args.out} exists; pass --overwrite to replace it")
     film = fit.request_film(req)
-    print(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces, fitting "
+    if args.unit:
+        film = dataclasses.replace(film, unit=check_unit(args.unit))
+    print(f"jaxfilm fit: {fit.describe_film(req)} (in {film.unit}), {film.n_faces} faces, fitting "
           f"{', '.join(req['names'])} ({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
     result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
                      seeds=range(req["seeds"]), iterations=req["iterations"],
@@ -370,8 +383,10 @@ def _fit_command(args: argparse.Namespace) -> int:
         print(f"  {name} = {getattr(result.params, name):.6g}")
     print("hard model on fresh seeds (mean +- std) against the targets:")
     for (step, q), row in result.check.items():
-        print(f"  step {step:5d} {q:24s} target {row['target']:.4g}  achieved {row['mean']:.4g}"
-              f" +- {row['std']:.2g}  ({100 * row['relative_error']:.1f} % off)")
+        u = f" {film.unit}" if q == "crack_spacing" else ""
+        print(f"  step {step:5d} {q:24s} target {row['target']:.4g}{u}  achieved "
+              f"{row['mean']:.4g}{u} +- {row['std']:.2g}{u}  ({100 * row['relative_error']:.1f} "
+              "% off)")
     _print_identifiability(result.identifiability)
     if args.out:
         lines = [f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}"
@@ -523,6 +538,9 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{MAX_FACES:,})")
     p.add_argument("--size", type=float, help="size (plate side, sphere radius) of a scene")
     p.add_argument("--seed", type=int, default=0, help="random seed of a generated scene")
+    p.add_argument("--unit", choices=list(UNITS), help="length unit of the coordinates (default "
+                   f"{DEFAULT_UNIT}: the built-in scenes are in metres; a mesh file records "
+                   "none, so say it)")
     p.add_argument("--remesh", type=int, metavar="N", help="remesh to about N faces")
     p.add_argument("-o", "--output", help="output mesh file (default: <name>.obj here)")
     p.set_defaults(func=_mesh_command)
@@ -537,6 +555,9 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{MAX_FACES:,})")
     r.add_argument("--mesh", help="mesh file to weather instead of a scene")
     r.add_argument("--remesh", type=int, metavar="N", help="remesh the input to about N faces")
+    r.add_argument("--unit", choices=list(UNITS), help="length unit of the film's coordinates, "
+                   f"recorded in the trajectory (default {DEFAULT_UNIT}; a mesh file records "
+                   "none); USD export writes metersPerUnit from it")
     r.add_argument("--steps", type=int, help="steps to run (default 1000; with --resume: the "
                    "file's target)")
     r.add_argument("--seed", type=int, help="random seed, 0 .. 2**63 - 1 (default 0)")
@@ -608,7 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("request", nargs="?", help="TOML/JSON request (see fitting/plate_look.toml)")
     f.add_argument("--crack-density", type=float, help="crack density per mean edge length")
     f.add_argument("--crack-spacing", type=float, help="crack spacing 2 / crack density, in "
-                   "the mesh's length units")
+                   "the mesh's length unit (the built-in scenes: metres; a mesh file: --unit)")
     f.add_argument("--separated-fraction", type=float)
     f.add_argument("--flaked-fraction", type=float)
     f.add_argument("--steps", type=int, default=600, help="run length")
@@ -618,6 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--scene-seed", type=int, help="seed of the built-in scene's generator")
     f.add_argument("--mesh", help="fit on this mesh file instead of a built-in scene")
     f.add_argument("--remesh", type=int, help="remesh the film to about this many faces")
+    f.add_argument("--unit", choices=list(UNITS), help="length unit of the film's coordinates "
+                   f"(default {DEFAULT_UNIT}), in which --crack-spacing is given and printed")
     f.add_argument("--fit", help="comma-separated parameter names")
     f.add_argument("--seeds", type=int, help="seeds per fitting batch (default 2)")
     f.add_argument("--iterations", type=int, help="optimiser iterations (default 8)")

@@ -75,7 +75,8 @@ class Target:
     """What the film should look like after ``step`` steps (None: not constrained).
 
     crack_density_per_edge: torn edge length per film area, times the mean edge length.
-    crack_spacing: ``2 / crack density`` in the mesh's own length units (the distance between
+    crack_spacing: ``2 / crack density`` in the mesh's length unit (:attr:`jaxfilm.mesh.Mesh.unit`:
+      metres for the built-in scenes; the distance between
       parallel cracks that density would give), the seed mean; what a photo or a ruler
       measures, and what ``relief_length`` sets.
     separated_fraction, flaked_fraction: area fractions in [0, 1].

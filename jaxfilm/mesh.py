@@ -17,6 +17,7 @@ import scipy.sparse.csgraph
 
 from . import scenes as _scenes
 from .errors import MeshError, SceneError
+from .units import DEFAULT_UNIT, check_unit
 from .topology import (
     TopologyError,
     _directed_twins,
@@ -53,12 +54,15 @@ class Mesh:
     faces: (F, 3) int64 vertex indices, wound counter-clockwise seen from the film's outside.
     name: where it came from (scene name or file name).
     repairs: what :func:`prepare` changed to make the input simulable.
+    unit: the length unit of the coordinates (a key of :data:`jaxfilm.units.UNITS`; the
+    built-in scenes are in metres, :data:`jaxfilm.scenes.UNIT`).
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     name: str = "mesh"
     repairs: tuple[str, ...] = ()
+    unit: str = DEFAULT_UNIT
 
     @property
     def n_vertices(self) -> int:
@@ -87,7 +91,9 @@ def scene(name: str = "plate", **settings) -> Mesh:
     Settings are the generator's keywords: ``n_faces``, ``size``/``radius``, ``seed``, ...
     ``"bunny"`` is the Stanford Bunny shipped with the package (9,745 faces, z up, standing on
     z = 0, about 0.15 units tall); ``n_faces`` other than that remeshes it (:func:`remesh`);
-    ``seed`` is accepted and unused (the shipped mesh is fixed).
+    ``seed`` is accepted and unused (the shipped mesh is fixed). Every built-in scene is in
+    metres (:data:`jaxfilm.scenes.UNIT`): the default plate is 1 m square, the bunny 0.15 m
+    tall.
     """
     if name in _SCENE_FILES:
         return _file_scene(name, **settings)
@@ -99,7 +105,8 @@ def scene(name: str = "plate", **settings) -> Mesh:
         raise SceneError(f"scene {name!r}: {exc}") from None
     except ValueError as exc:
         raise SceneError(f"scene {name!r}: {exc}") from None
-    return reorder(Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), name=name))
+    return reorder(Mesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), name=name,
+                        unit=_scenes.UNIT))
 
 
 def _file_scene(name: str, n_faces: int | None = None, seed=None, **unknown) -> Mesh:
@@ -111,7 +118,7 @@ def _file_scene(name: str, n_faces: int | None = None, seed=None, **unknown) -> 
                          "accepted: n_faces, seed")
     file, count = _SCENE_FILES[name]
     with importlib.resources.as_file(importlib.resources.files("jaxfilm") / "data" / file) as p:
-        film = dataclasses.replace(load(p), name=name)
+        film = dataclasses.replace(load(p, unit=_scenes.UNIT), name=name)
     if n_faces is None or n_faces == count:
         return film
     try:
@@ -145,17 +152,19 @@ def reorder(mesh: Mesh) -> Mesh:
                                faces=new_index[faces])
 
 
-def prepare(vertices, faces, name: str = "mesh", repair: bool = True) -> Mesh:
+def prepare(vertices, faces, name: str = "mesh", repair: bool = True,
+            unit: str = DEFAULT_UNIT) -> Mesh:
     """Validate a triangle mesh and apply the repairs that are safe.
 
     Safe repairs (reported in ``Mesh.repairs``): merge duplicate vertices, drop degenerate and
     duplicate faces, drop unreferenced vertices, unify the winding. Refused with a
     :class:`MeshError` naming the offending elements: NaN/Inf coordinates, no faces,
     non-manifold edges or vertices, and a non-orientable surface (more than one film
-    orientation).
+    orientation). ``unit``: the length unit of the coordinates (:data:`jaxfilm.units.UNITS`).
     """
     import trimesh
 
+    length_unit = check_unit(unit)   # (``unit`` below is the mesh scaled to a unit box)
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces)
     if vertices.ndim != 2 or vertices.shape[1] != 3:
@@ -238,13 +247,16 @@ def prepare(vertices, faces, name: str = "mesh", repair: bool = True) -> Mesh:
             f"{name}: {bad.size} non-manifold vertices (several separate face fans meet "
             f"there), vertices {_listed(bad)}"
         )
-    return Mesh(V, F, name=name, repairs=tuple(repairs))
+    return Mesh(V, F, name=name, repairs=tuple(repairs), unit=length_unit)
 
 
-def load(path: str | os.PathLike, repair: bool = True) -> Mesh:
-    """Load any mesh file trimesh reads (OBJ, PLY, STL, OFF, GLB, ...) and :func:`prepare` it."""
+def load(path: str | os.PathLike, repair: bool = True, unit: str = DEFAULT_UNIT) -> Mesh:
+    """Load any mesh file trimesh reads (OBJ, PLY, STL, OFF, GLB, ...) and :func:`prepare` it.
+    ``unit``: the length unit of the file's coordinates (mesh files do not say; default
+    metres, :data:`jaxfilm.units.DEFAULT_UNIT`)."""
     import trimesh
 
+    unit = check_unit(unit)
     path = pathlib.Path(path)
     if not path.exists():
         raise MeshError(f"{path}: no such file")
@@ -258,7 +270,8 @@ def load(path: str | os.PathLike, repair: bool = True) -> Mesh:
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
     if faces.size == 0:
         raise MeshError(f"{path}: the file holds no triangle faces")
-    return prepare(vertices.reshape(-1, 3), faces.reshape(-1, 3), name=path.name, repair=repair)
+    return prepare(vertices.reshape(-1, 3), faces.reshape(-1, 3), name=path.name, repair=repair,
+                   unit=unit)
 
 
 def remesh(mesh: Mesh, n_faces: int, iterations: int = 10) -> Mesh:
@@ -282,7 +295,7 @@ def remesh(mesh: Mesh, n_faces: int, iterations: int = 10) -> Mesh:
         h=h,
         project=True,
     )
-    return reorder(prepare(V, F, name=f"{mesh.name} remeshed to {len(F)} faces"))
+    return reorder(prepare(V, F, name=f"{mesh.name} remeshed to {len(F)} faces", unit=mesh.unit))
 
 
 def save(mesh: Mesh, path: str | os.PathLike) -> None:
@@ -341,6 +354,7 @@ class MeshReport:
     homogeneity: dict
     repairs: tuple[str, ...]
     problems: tuple[str, ...]
+    unit: str = DEFAULT_UNIT
 
     def format(self) -> str:
         h = self.homogeneity
@@ -354,8 +368,9 @@ class MeshReport:
             ("components", self.n_components),
             ("Euler characteristic", self.euler_characteristic),
             ("genus", self.genus),
-            ("area", f"{self.area:.6g}"),
-            ("mean edge length", f"{h['mean_edge_length']:.6g}"),
+            ("unit", self.unit),
+            ("area", f"{self.area:.6g} {self.unit}^2"),
+            ("mean edge length", f"{h['mean_edge_length']:.6g} {self.unit}"),
             ("edge length CV", f"{h['edge_cv']:.3f}  (homogeneous: <= 0.25)"),
             ("min angle, 1st pct", f"{h['min_angle_p1']:.1f} deg  (homogeneous: >= 20)"),
             ("interior valence-6 share", f"{h['valence6_fraction']:.2f}  (grid-like: > 0.8)"),
@@ -427,6 +442,7 @@ def check(mesh: Mesh) -> MeshReport:
 
     return MeshReport(
         name=mesh.name,
+        unit=mesh.unit,
         n_vertices=mesh.n_vertices,
         n_faces=n_f,
         n_edges=topo.n_edges,

@@ -17,6 +17,7 @@ from functools import cached_property
 import numpy as np
 
 from .errors import JaxfilmError
+from .units import DEFAULT_UNIT, UNITS, check_unit
 
 __all__ = ["TrajectoryError", "Trajectory", "Frame", "FilmGeometry", "open_trajectory",
            "appearance", "vertex_normals", "FACE_FILL", "EVENT_KINDS", "PAINT", "METAL", "RUST",
@@ -117,6 +118,8 @@ class FilmGeometry:
 
     vertices: (V, 3), faces: (F, 3) mesh vertices; edges: (E, 2) mesh vertices of each edge;
     edge_faces: (E, 2) the faces on either side (-1: none, a boundary edge).
+    unit: the length unit of the coordinates (a key of :data:`jaxfilm.units.UNITS`; metres for
+    a trajectory written before units were recorded).
     """
 
     vertices: np.ndarray
@@ -124,9 +127,11 @@ class FilmGeometry:
     edges: np.ndarray
     edge_faces: np.ndarray
     name: str = "mesh"
+    unit: str = DEFAULT_UNIT
 
     @classmethod
-    def from_mesh(cls, vertices, faces, name: str = "mesh") -> "FilmGeometry":
+    def from_mesh(cls, vertices, faces, name: str = "mesh",
+                  unit: str = DEFAULT_UNIT) -> "FilmGeometry":
         """Edges in the simulation's order, from the half-edge topology."""
         from .topology import build_topology
 
@@ -135,7 +140,7 @@ class FilmGeometry:
         twin = np.asarray(topo.twin)[he]
         ef = np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)], 1)
         return cls(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
-                   np.asarray(topo.edges, np.int64), ef.astype(np.int64), name)
+                   np.asarray(topo.edges, np.int64), ef.astype(np.int64), name, unit)
 
     @cached_property
     def edge_length(self) -> np.ndarray:
@@ -336,7 +341,8 @@ class Trajectory:
             self.geometry = FilmGeometry(m["vertices"][:], m["faces"][:],
                                          m["edges"][:].astype(np.int64),
                                          m["edge_faces"][:].astype(np.int64),
-                                         str(m.attrs.get("name", "mesh")))
+                                         str(m.attrs.get("name", "mesh")),
+                                         self._unit_attr(m))
             self._check_shapes()
             n = self.n_frames
             self.steps = self.f["particles/film/position/step"][:n]
@@ -390,6 +396,16 @@ class Trajectory:
             raise self._bad(f"/{group.name.strip('/')} attribute {key} = {_shown(v)}, not true "
                             "or false")
         return bool(v)
+
+    def _unit_attr(self, group):
+        """The mesh's length unit; :data:`DEFAULT_UNIT` (metres) for a file written before
+        units were recorded."""
+        v = group.attrs.get("unit", DEFAULT_UNIT)
+        try:
+            return check_unit(v)
+        except JaxfilmError:
+            raise self._bad(f"/parameters/mesh attribute unit = {_shown(v)}, not one of "
+                            f"{', '.join(UNITS)}") from None
 
     def _dtype_attr(self, group):
         v = group.attrs["dtype"]

@@ -223,9 +223,9 @@ def _resume_run(path, steps):
                                           f"solver settings: {exc})") from None
         _check_dtype(run["dtype"], f"{path}: the run's dtype")
         g = t.geometry
-        _check_mesh(meshmod.Mesh(g.vertices, g.faces, name=g.name))
+        _check_mesh(meshmod.Mesh(g.vertices, g.faces, name=g.name, unit=g.unit))
         g = t.geometry
-        mesh = meshmod.Mesh(g.vertices, g.faces, name=g.name)
+        mesh = meshmod.Mesh(g.vertices, g.faces, name=g.name, unit=g.unit)
         state = t.state()
         per_step = t.per_step
         frames = t.observables

@@ -23,6 +23,10 @@ face angle ~38 degrees, ~60 % of interior vertices of valence 6 (the rest 5
 and 7, a few 4 and 8).  Output is deterministic for a given ``seed`` (anything accepted by
 :func:`numpy.random.default_rng`).
 
+Units: every scene is in metres (:data:`UNIT`; ``size`` and ``radius`` are in metres): the
+default plate is a 1 m square, the default sphere 0.5 m in radius. :func:`jaxfilm.mesh.scene`
+gives its meshes that unit, which trajectories record and exports declare.
+
 Scenes (see :data:`SCENES` and :func:`make_scene`):
 
 ``"plate"``
@@ -52,7 +56,11 @@ __all__ = [
     "capped_pipe",
     "SCENES",
     "make_scene",
+    "UNIT",
 ]
+
+#: the length unit of every built-in scene's coordinates (a key of jaxfilm.units.UNITS)
+UNIT = "m"
 
 MIN_FACES = 8
 MAX_FACES = 5_000_000

@@ -13,7 +13,10 @@ H5MD group holding ``step`` (N,), ``time`` (N,) and ``value`` (N, ...)::
                                  save_every, with_pbd, split_budget, dtype, solver_settings and
                                  stains (JSON; null for a run without stains)
     /parameters/mesh             vertices (V, 3) f8, faces (F, 3) i8, edges (E, 2) i4 (mesh
-                                 vertices, topology edge order), edge_faces (E, 2) i4 (-1: none)
+                                 vertices, topology edge order), edge_faces (E, 2) i4 (-1: none);
+                                 attrs: name, unit (the coordinates' length unit, a key of
+                                 jaxfilm.units.UNITS; files written before it existed have none
+                                 and read as metres, what USD export always assumed)
     /particles/film/box          dimension 3, boundary none
     /particles/film/position     (N, S, 3) positions of the live slots, NaN beyond them
     /particles/film/vertex       (N, S) i4 mesh vertex of each slot, -1 unused
@@ -78,6 +81,7 @@ import time
 
 import numpy as np
 
+from .units import DEFAULT_UNIT, check_unit
 from .reader import (ATTACHED_RGBA, EVENT_KINDS, FACE_FILL, FLOAT_OBSERVABLES,  # noqa: F401
                      H5MD_VERSION, LAYOUT_VERSION, SEPARATED_RGBA, STAINS, _REQUIRED, _SIG,
                      FilmGeometry, Frame, Trajectory, TrajectoryError, _arrays, _h5py,
@@ -384,6 +388,7 @@ class TrajectoryWriter:
                 p.attrs[k] = json.dumps(v) if isinstance(v, dict) or v is None else v
             m = p.create_group("mesh")
             m.attrs["name"] = mesh.name
+            m.attrs["unit"] = check_unit(getattr(mesh, "unit", DEFAULT_UNIT))
             m.create_dataset("vertices", data=np.asarray(mesh.vertices, np.float64), **_GZ)
             m.create_dataset("faces", data=np.asarray(mesh.faces, np.int64), **_GZ)
             m.create_dataset("edges", data=np.asarray(edges, np.int32), **_GZ)

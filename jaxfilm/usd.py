@@ -34,9 +34,11 @@ vertex splits), ``rust`` and ``dust`` (the stain amounts; zeros for a run withou
 Houdini calls rest).
 
 Units: ``upAxis`` is Z (jaxfilm's scenes are Z-up: the plate lies in z = 0 facing +z, the
-bunny stands on z = 0) and
-``metersPerUnit`` 1.0: the built-in scenes and trajectories do not declare a unit yet, so one
-world unit is written as one metre.
+bunny stands on z = 0) and ``metersPerUnit`` is that of the trajectory's length unit
+(:attr:`jaxfilm.reader.FilmGeometry.unit`, :func:`jaxfilm.units.meters_per_unit`: 1.0 for the
+built-in scenes, which are in metres, 0.01 for a mesh run with ``--unit cm``); a trajectory
+written before units were recorded reads as metres, so it exports with 1.0 as before. The
+unit is also in the layer's ``customLayerData`` (``jaxfilm:unit``).
 
 ``pxr`` (the ``usd-core`` package: ``pip install 'jaxfilm[usd]'``) is imported only when a file
 is written, so this module imports without it.
@@ -55,6 +57,7 @@ from .errors import JaxfilmError
 from .reader import (DUST, METAL, PAINT, RUST, SEPARATED_SHADE,  # noqa: F401 (re-exported)
                      Frame, Trajectory, appearance, open_trajectory, vertex_normals)
 from .render import inset_points
+from .units import meters_per_unit
 
 __all__ = ["export_usd", "UsdExport", "USD_SUFFIXES", "texture_coordinates",
            "TIME_CODES_PER_SECOND"]
@@ -199,7 +202,7 @@ def _build_stage(pxr, t: Trajectory, indices, timed: bool):
     g = t.geometry
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit(g.unit))
     stage.SetTimeCodesPerSecond(TIME_CODES_PER_SECOND)
     stage.SetFramesPerSecond(TIME_CODES_PER_SECOND)
     world = UsdGeom.Xform.Define(stage, "/World")
@@ -251,7 +254,7 @@ def _build_stage(pxr, t: Trajectory, indices, timed: bool):
                               "jaxfilm:step" if timed else
                               f"frame {written[0]} (step {steps[0]}) alone"))
     layer.customLayerData = {"jaxfilm": {
-        "version": __version__, "trajectory": t.path.name, "mesh": g.name,
+        "version": __version__, "trajectory": t.path.name, "mesh": g.name, "unit": g.unit,
         "frames": Vt.IntArray(written), "steps": Vt.IntArray(steps),
         "timeCode": "frame index" if timed else "none (one frame, default values)"}}
 
