@@ -69,6 +69,7 @@ nav:
   - Getting started: getting-started.md
   - The model: model.md
   - Command line: cli.md
+  - Rendering, units, DCC tools: rendering.md
   - Notebooks:
       - Overview: notebooks/README.md
       - Quickstart: notebooks/quickstart.ipynb
@@ -93,6 +94,8 @@ nav:
       - jaxfilm.analysis: api/analysis.md
       - jaxfilm.usd: api/usd.md
       - jaxfilm.render: api/render.md
+      - jaxfilm.pbr: api/pbr.md
+      - jaxfilm.units: api/units.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md
       - jaxfilm.threads: api/threads.md
