@@ -63,8 +63,9 @@ def main(argv=None):
                 print(rows[-1], flush=True)
     w, h = args.size
     notes = (f"Last frame of a {args.steps}-step stained run (bend simulation on, default "
-             f"parameters, seed 0) per scene, rendered at {w} x {h}; {threads} XLA thread(s) "
-             f"for the runs (Mitsuba uses its own thread pool on every core). Variant chosen by "
+             f"parameters, seed 0) per scene, rendered at {w} x {h}; the process pinned to "
+             f"{threads} core(s) (`--threads {args.threads}`), so Mitsuba's thread pool ran on "
+             f"those too. Variant chosen by "
              f"`--variant {args.variant}`: {variant}; the probe that chose it (a tiny render of "
              f"llvm_ad_rgb in a child process) took {probe_s:.1f} s.")
     write_table(args.out, "Seconds per picture", ["scene", "faces", "engine", "spp", "seconds"],
