@@ -30,7 +30,7 @@ def main(argv=None):
     ap.add_argument("--size", type=int, nargs=2, default=(800, 600))
     ap.add_argument("--variant", default="auto")
     ap.add_argument("--out", default=str(RESULTS / "render.md"))
-    _common.add_threads_option(ap)
+    _common.add_threads_option(ap, default="all")   # Mitsuba renders on the same cores
     args = ap.parse_args(argv)
     threads = _common.apply_threads(args.threads)
     import jaxfilm

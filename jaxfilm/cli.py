@@ -437,8 +437,9 @@ def _render_command(args: argparse.Namespace) -> int:
     from .trajectory import open_trajectory
 
     render.check_size(args.size)
-    if args.engine == "preview" and (args.spp is not None or args.variant != "auto"):
-        raise JaxfilmError("--spp and --variant are for --engine mitsuba")
+    if args.engine == "preview" and (args.spp is not None or args.variant != "auto"
+                                     or args.seed is not None):
+        raise JaxfilmError("--spp, --variant and --seed are for --engine mitsuba")
     pbr = None
     if args.engine == "mitsuba":
         from . import pbr
@@ -459,7 +460,7 @@ def _render_command(args: argparse.Namespace) -> int:
         done["image"] = pbr.render_frame(frame, p, size=tuple(args.size),
                                          spp=args.spp,
                                          elev=args.elev, azim=args.azim, variant=args.variant,
-                                         seed=args.seed)
+                                         seed=args.seed or 0)
 
     _write_output(args.output, write)
     r = done["image"]
@@ -667,15 +668,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--elev", type=float, default=35.0, help="camera elevation, degrees")
     g.add_argument("--azim", type=float, default=-60.0, help="camera azimuth, degrees")
     g.add_argument("--engine", choices=["preview", "mitsuba"], default="preview",
-                   help="preview: matplotlib, about a second (default); mitsuba: physically "
-                   "based, path traced")
+                   help="preview: matplotlib, a few seconds (default); mitsuba: physically "
+                   "based, path traced, a minute or more at the defaults")
     g.add_argument("--spp", type=int, help=f"mitsuba: samples per pixel (default "
                    f"{DEFAULT_SPP}; noise falls as 1 / sqrt(spp), time grows with it)")
     g.add_argument("--variant", default="auto", choices=["auto", "llvm_ad_rgb", "scalar_rgb",
                                                          "cuda_ad_rgb"],
                    help="mitsuba: auto (default) takes llvm_ad_rgb when a test render in a "
                    "child process works, else scalar_rgb")
-    g.add_argument("--seed", type=int, default=0, help="mitsuba: sampler seed")
+    g.add_argument("--seed", type=int, help="mitsuba: sampler seed (default 0)")
     g.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     g.set_defaults(func=_render_command)
 

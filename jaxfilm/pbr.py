@@ -271,6 +271,9 @@ def render_frame(frame: Frame, path=None, *, size=(800, 600), spp: int = DEFAULT
     Raises :class:`jaxfilm.errors.JaxfilmError` when Mitsuba is not installed."""
     w, h = check_size(size)
     spp = check_spp(spp)
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) \
+            or not 0 <= seed < 2 ** 32:
+        raise JaxfilmError(f"sampler seed must be a whole number in 0 .. 2**32 - 1, got {seed!r}")
     mi = require_mitsuba()
     chosen = choose_variant(variant)
     mi.set_variant(chosen)

@@ -100,8 +100,10 @@ def test_cli_errors(run, tmp_path, capsys):
              (["render", str(run), str(tmp_path), *base], "is a folder"),
              (["render", str(run), str(tmp_path / "x.png"), "--engine", "mitsuba", "--spp",
                "0"], "samples per pixel"),
+             (["render", str(run), str(tmp_path / "x.png"), *base, "--seed", "-1"],
+              "sampler seed must be"),
              (["render", str(run), str(tmp_path / "x.png"), "--spp", "4"],
-              "--spp and --variant are for --engine mitsuba")]
+              "--spp, --variant and --seed are for --engine mitsuba")]
     for argv, msg in cases:
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
