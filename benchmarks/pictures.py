@@ -8,7 +8,7 @@ the paper's Figures 1 and 6), rendered from the default 1,000-step runs.
 With ``--engine mitsuba`` the pictures are path traced with Mitsuba 3 (:mod:`jaxfilm.pbr`,
 ``--spp`` samples per pixel, ``--size``) and written as JPEG (quality 88: path-traced noise makes
 PNGs ten times larger); the seconds and the variant of every picture are printed and written
-to ``pbr_times.md`` beside them.
+to ``benchmarks/results/pictures_pbr.md``.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from jaxfilm import mesh as meshmod
 from jaxfilm import render, stains
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
 VIEWS = {"plate": dict(elev=40, azim=-60), "curved_plate": dict(elev=30, azim=-30),
          "bunny": dict(elev=10, azim=-70)}
 
@@ -73,7 +74,11 @@ def main(argv=None):
         lines = ["| picture | variant | size | spp | seconds |", "|---|---|---|---|---|"]
         lines += [f"| {p.name} | {v} | {size[0]} x {size[1]} | {spp} | {s:.1f} |"
                   for p, v, spp, s in times]
-        (out / "pbr_times.md").write_text("\n".join(lines) + "\n")
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / "pictures_pbr.md").write_text(
+            "# Physically based pictures\n\nSeconds per picture of `python "
+            "benchmarks/pictures.py --engine mitsuba` (scene build and sampling).\n\n"
+            + "\n".join(lines) + "\n")
         print("\n".join(lines))
 
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import pathlib
 import subprocess
 import sys
 import time
@@ -236,9 +237,12 @@ def variant_works(variant: str, timeout: float = 120.0) -> bool:
         return True
     if variant not in _WORKS:
         code = f"import jaxfilm.pbr as p; p.smoke_render({variant!r})"
+        here = str(pathlib.Path(__file__).resolve().parents[1])   # this jaxfilm, in the child
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [here] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
         try:
             r = subprocess.run([sys.executable, "-c", code], capture_output=True,
-                               timeout=timeout, env=dict(os.environ))
+                               timeout=timeout, env=env)
             _WORKS[variant] = r.returncode == 0
         except (subprocess.TimeoutExpired, OSError):
             _WORKS[variant] = False
