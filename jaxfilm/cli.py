@@ -235,8 +235,8 @@ def _run_command(args: argparse.Namespace) -> int:
             stains = make_params()
         seed = args.seed
         pbd = "off" if args.no_pbd else f"{args.solver} x {args.iterations}"
-        print(f"jaxfilm run: {film.name} (in {film.unit}), {film.n_faces} faces, {args.steps} "
-              f"steps, seed {seed}, PBD {pbd}, {n_threads} CPU "
+        print(f"jaxfilm run: {film.name}, {film.n_faces} faces (lengths in {film.unit}), "
+              f"{args.steps} steps, seed {seed}, PBD {pbd}, {n_threads} CPU "
               f"thread{'s' if n_threads > 1 else ''}")
         _check_ctrl_c()
         result = simulate(film, params, steps=args.steps, seed=seed,
@@ -373,8 +373,9 @@ def _fit_command(args: argparse.Namespace) -> int:
     film = fit.request_film(req)
     if args.unit:
         film = dataclasses.replace(film, unit=check_unit(args.unit))
-    print(f"jaxfilm fit: {fit.describe_film(req)} (in {film.unit}), {film.n_faces} faces, fitting "
-          f"{', '.join(req['names'])} ({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
+    print(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces (lengths in "
+          f"{film.unit}), fitting {', '.join(req['names'])} ({n_threads} CPU "
+          f"thread{'s' if n_threads > 1 else ''})")
     result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
                      seeds=range(req["seeds"]), iterations=req["iterations"],
                      progress=not args.quiet)
