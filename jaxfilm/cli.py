@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import pathlib
 import sys
 import time
 
 from .errors import JaxfilmError
+from .units import DEFAULT_UNIT, UNITS, check_unit
 
 
 def _mesh_command(args: argparse.Namespace) -> int:
@@ -21,7 +23,7 @@ def _mesh_command(args: argparse.Namespace) -> int:
     if args.file is not None:
         if args.scene is not None:
             raise JaxfilmError("give either a mesh FILE or --scene, not both")
-        m = meshmod.load(args.file)
+        m = meshmod.load(args.file, unit=args.unit or DEFAULT_UNIT)
     else:
         settings = {"seed": args.seed}
         if args.faces is not None:
@@ -29,6 +31,8 @@ def _mesh_command(args: argparse.Namespace) -> int:
         if args.size is not None:
             settings["size" if (args.scene or "plate") != "sphere" else "radius"] = args.size
         m = _scene(args.scene or "plate", **settings)
+        if args.unit:
+            m = dataclasses.replace(m, unit=check_unit(args.unit))
     print(meshmod.check(m).format())
     if args.remesh is not None:
         print(f"\nremeshing to about {args.remesh} faces ...")
@@ -39,8 +43,10 @@ def _mesh_command(args: argparse.Namespace) -> int:
         stem = pathlib.Path(args.file).stem if args.file else (args.scene or "plate")
         out = f"{stem}{'_remeshed' if args.remesh else ''}.obj"
     meshmod.save(m, out)
-    print(f"\nwrote {out} ({m.n_vertices} vertices, {m.n_faces} faces) "
-          f"in {time.perf_counter() - t0:.2f} s")
+    print(f"\nwrote {out} ({m.n_vertices} vertices, {m.n_faces} faces, coordinates in "
+          f"{m.unit}) in {time.perf_counter() - t0:.2f} s")
+    if m.unit != DEFAULT_UNIT:
+        print(f"(mesh files record no unit: pass --unit {m.unit} again when you run it)")
     return 0
 
 
@@ -159,7 +165,7 @@ def _run_command(args: argparse.Namespace) -> int:
     if args.resume:
         given = [f"--{k.replace('_', '-')}" for k in ("scene", "mesh", "remesh", "params", "faces",
                                                       "seed", "save_every", "solver",
-                                                      "iterations", "trajectory")
+                                                      "iterations", "trajectory", "unit")
                  if getattr(args, k) is not None]
         given += [f for f, on in (("--no-pbd", args.no_pbd), ("--stains", args.stains),
                                   ("--no-trajectory", args.no_trajectory)) if on]
@@ -215,8 +221,10 @@ def _run_command(args: argparse.Namespace) -> int:
         params = Params.from_toml(args.params) if args.params else Params()
         scene_kw = {"seed": args.seed} | ({"n_faces": args.faces} if args.faces is not None
                                           else {})
-        film = (meshmod.load(args.mesh) if args.mesh
+        film = (meshmod.load(args.mesh, unit=args.unit or DEFAULT_UNIT) if args.mesh
                 else _scene(args.scene or "plate", **scene_kw))
+        if args.unit and not args.mesh:
+            film = dataclasses.replace(film, unit=check_unit(args.unit))
         if args.remesh is not None:
             film = meshmod.remesh(film, args.remesh)
         out.mkdir(parents=True, exist_ok=True)
@@ -226,9 +234,10 @@ def _run_command(args: argparse.Namespace) -> int:
 
             stains = make_params()
         seed = args.seed
-        print(f"jaxfilm run: {film.name}, {film.n_faces} faces, {args.steps} steps, seed "
-              f"{seed}, PBD {'off' if args.no_pbd else f'{args.solver} x {args.iterations}'}, "
-              f"{n_threads} CPU thread{'s' if n_threads > 1 else ''}")
+        pbd = "off" if args.no_pbd else f"{args.solver} x {args.iterations}"
+        print(f"jaxfilm run: {film.name}, {film.n_faces} faces (lengths in {film.unit}), "
+              f"{args.steps} steps, seed {seed}, PBD {pbd}, {n_threads} CPU "
+              f"thread{'s' if n_threads > 1 else ''}")
         _check_ctrl_c()
         result = simulate(film, params, steps=args.steps, seed=seed,
                           save_every=args.save_every, settings=settings,
@@ -271,7 +280,9 @@ def _analyze_command(args: argparse.Namespace) -> int:
         print(f"{t.path}: {t.geometry.name}, {t.geometry.faces.shape[0]} faces, {len(t)} "
               f"frames, steps {int(t.steps[0])} .. {t.last_step} of {t.run['steps']}"
               f"{'' if t.complete else ' (incomplete: resume with jaxfilm run --resume)'}")
-        print(analysis.format_table(rows))
+        print(f"lengths in {t.geometry.unit} (crack/{t.geometry.unit}: crack length per film "
+              f"area; crack/edge: per mean edge length)")
+        print(analysis.format_table(rows, unit=t.geometry.unit))
         out = pathlib.Path(args.out) if args.out else t.path.with_name(t.path.stem +
                                                                          "_analysis.png")
         try:
@@ -360,8 +371,11 @@ def _fit_command(args: argparse.Namespace) -> int:
     if args.out and pathlib.Path(args.out).exists() and not args.overwrite:
         raise JaxfilmError(f"{args.out} exists; pass --overwrite to replace it")
     film = fit.request_film(req)
-    print(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces, fitting "
-          f"{', '.join(req['names'])} ({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
+    if args.unit:
+        film = dataclasses.replace(film, unit=check_unit(args.unit))
+    print(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces (lengths in "
+          f"{film.unit}), fitting {', '.join(req['names'])} ({n_threads} CPU "
+          f"thread{'s' if n_threads > 1 else ''})")
     result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
                      seeds=range(req["seeds"]), iterations=req["iterations"],
                      progress=not args.quiet)
@@ -370,8 +384,10 @@ def _fit_command(args: argparse.Namespace) -> int:
         print(f"  {name} = {getattr(result.params, name):.6g}")
     print("hard model on fresh seeds (mean +- std) against the targets:")
     for (step, q), row in result.check.items():
-        print(f"  step {step:5d} {q:24s} target {row['target']:.4g}  achieved {row['mean']:.4g}"
-              f" +- {row['std']:.2g}  ({100 * row['relative_error']:.1f} % off)")
+        u = f" {film.unit}" if q == "crack_spacing" else ""
+        print(f"  step {step:5d} {q:24s} target {row['target']:.4g}{u}  achieved "
+              f"{row['mean']:.4g}{u} +- {row['std']:.2g}{u}  ({100 * row['relative_error']:.1f} "
+              "% off)")
     _print_identifiability(result.identifiability)
     if args.out:
         lines = [f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}"
@@ -401,16 +417,58 @@ def _print_identifiability(ident) -> None:
                       "the targets fix a combination of them")
 
 
+def _check_writable(path, overwrite: bool) -> pathlib.Path:
+    """Refuse an output file that cannot be written (a folder, a missing or read-only folder)
+    or that exists without ``overwrite``, before any work is done."""
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise JaxfilmError(f"{path}: is a folder, not a file name")
+    if path.exists() and not overwrite:
+        raise JaxfilmError(f"{path} exists; pass --overwrite to replace it")
+    parent = path.parent if str(path.parent) else pathlib.Path(".")
+    if not parent.is_dir():
+        raise JaxfilmError(f"{path}: cannot write it (no such folder {parent})")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise JaxfilmError(f"{path}: cannot write it (permission denied)")
+    return path
+
+
 def _render_command(args: argparse.Namespace) -> int:
     from . import render
     from .trajectory import open_trajectory
 
     render.check_size(args.size)
+    if args.engine == "preview" and (args.spp is not None or args.variant != "auto"
+                                     or args.seed is not None):
+        raise JaxfilmError("--spp, --variant and --seed are for --engine mitsuba")
+    pbr = None
+    if args.engine == "mitsuba":
+        from . import pbr
+
+        args.spp = pbr.check_spp(pbr.DEFAULT_SPP if args.spp is None else args.spp)
+        pbr.require_mitsuba()
+    _check_writable(args.output, args.overwrite)
     with open_trajectory(args.file) as t:
         frame = t.frame(args.frame)
-    _write_output(args.output, lambda p: render.render_frame(
-        frame, p, size=tuple(args.size), elev=args.elev, azim=args.azim))
-    print(f"wrote {args.output}: frame {frame.index} (step {frame.step})")
+    if pbr is None:
+        _write_output(args.output, lambda p: render.render_frame(
+            frame, p, size=tuple(args.size), elev=args.elev, azim=args.azim))
+        print(f"wrote {args.output}: frame {frame.index} (step {frame.step})")
+        return 0
+    done = {}
+
+    def write(p):
+        done["image"] = pbr.render_frame(frame, p, size=tuple(args.size),
+                                         spp=args.spp,
+                                         elev=args.elev, azim=args.azim, variant=args.variant,
+                                         seed=args.seed or 0)
+
+    _write_output(args.output, write)
+    r = done["image"]
+    w, h = args.size
+    print(f"wrote {args.output}: frame {frame.index} (step {frame.step}), Mitsuba {r.variant}, "
+          f"{w} x {h} at {r.spp} spp in {r.seconds:.1f} s "
+          f"({r.seconds / r.spp * 1e3:.0f} ms per sample)")
     return 0
 
 
@@ -482,6 +540,9 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{MAX_FACES:,})")
     p.add_argument("--size", type=float, help="size (plate side, sphere radius) of a scene")
     p.add_argument("--seed", type=int, default=0, help="random seed of a generated scene")
+    p.add_argument("--unit", choices=list(UNITS), help="length unit of the coordinates (default "
+                   f"{DEFAULT_UNIT}: the built-in scenes are in metres; a mesh file records "
+                   "none, so say it)")
     p.add_argument("--remesh", type=int, metavar="N", help="remesh to about N faces")
     p.add_argument("-o", "--output", help="output mesh file (default: <name>.obj here)")
     p.set_defaults(func=_mesh_command)
@@ -496,6 +557,9 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{MAX_FACES:,})")
     r.add_argument("--mesh", help="mesh file to weather instead of a scene")
     r.add_argument("--remesh", type=int, metavar="N", help="remesh the input to about N faces")
+    r.add_argument("--unit", choices=list(UNITS), help="length unit of the film's coordinates, "
+                   f"recorded in the trajectory (default {DEFAULT_UNIT}; a mesh file records "
+                   "none); USD export writes metersPerUnit from it")
     r.add_argument("--steps", type=int, help="steps to run (default 1000; with --resume: the "
                    "file's target)")
     r.add_argument("--seed", type=int, help="random seed, 0 .. 2**63 - 1 (default 0)")
@@ -567,7 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("request", nargs="?", help="TOML/JSON request (see fitting/plate_look.toml)")
     f.add_argument("--crack-density", type=float, help="crack density per mean edge length")
     f.add_argument("--crack-spacing", type=float, help="crack spacing 2 / crack density, in "
-                   "the mesh's length units")
+                   "the mesh's length unit (the built-in scenes: metres; a mesh file: --unit)")
     f.add_argument("--separated-fraction", type=float)
     f.add_argument("--flaked-fraction", type=float)
     f.add_argument("--steps", type=int, default=600, help="run length")
@@ -577,6 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--scene-seed", type=int, help="seed of the built-in scene's generator")
     f.add_argument("--mesh", help="fit on this mesh file instead of a built-in scene")
     f.add_argument("--remesh", type=int, help="remesh the film to about this many faces")
+    f.add_argument("--unit", choices=list(UNITS), help="length unit of the film's coordinates "
+                   f"(default {DEFAULT_UNIT}), in which --crack-spacing is given and printed")
     f.add_argument("--fit", help="comma-separated parameter names")
     f.add_argument("--seeds", type=int, help="seeds per fitting batch (default 2)")
     f.add_argument("--iterations", type=int, help="optimiser iterations (default 8)")
@@ -587,8 +653,14 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default 1, as jaxfilm run)")
     f.set_defaults(func=_fit_command)
 
+    from .pbr import DEFAULT_SPP
+
     g = sub.add_parser("render", help="render frame N of a trajectory to a PNG",
-                       description="Draw frame N of FILE (lit film over the bare metal).")
+                       description="Draw frame N of FILE (lit film over the bare metal): a fast "
+                       "matplotlib preview (default), or with --engine mitsuba a physically "
+                       "based picture (Mitsuba 3: principled paint and primer with the "
+                       "rust, dust and roughness channels, rough iron, an area light, a soft "
+                       "environment and a ground plane; needs pip install 'jaxfilm[render]').")
     g.add_argument("file", help="trajectory (.h5) written by jaxfilm run")
     g.add_argument("output", metavar="OUT.png")
     g.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
@@ -596,6 +668,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="image size in pixels, each 16 .. 8192 (default 800 600)")
     g.add_argument("--elev", type=float, default=35.0, help="camera elevation, degrees")
     g.add_argument("--azim", type=float, default=-60.0, help="camera azimuth, degrees")
+    g.add_argument("--engine", choices=["preview", "mitsuba"], default="preview",
+                   help="preview: matplotlib, a few seconds (default); mitsuba: physically "
+                   "based, path traced, a minute or more at the defaults")
+    g.add_argument("--spp", type=int, help=f"mitsuba: samples per pixel (default "
+                   f"{DEFAULT_SPP}; noise falls as 1 / sqrt(spp), time grows with it)")
+    g.add_argument("--variant", default="auto", choices=["auto", "llvm_ad_rgb", "scalar_rgb",
+                                                         "cuda_ad_rgb"],
+                   help="mitsuba: auto (default) takes llvm_ad_rgb when a test render in a "
+                   "child process works, else scalar_rgb")
+    g.add_argument("--seed", type=int, help="mitsuba: sampler seed (default 0)")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
     g.set_defaults(func=_render_command)
 
     q = sub.add_parser("params", help="list every parameter with its default, range and unit")
