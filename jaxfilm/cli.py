@@ -321,7 +321,10 @@ def _export_command(args: argparse.Namespace) -> int:
 
 def _fit_command(args: argparse.Namespace) -> int:
     n_threads = _threads(args.threads)
-    from . import fit
+    from . import distributed, fit
+
+    # checked before anything else, so that every process of a bad run stops at once
+    across = distributed.settings(args.coordinator, args.num_processes, args.process_id)
 
     if args.request:
         req = fit.load_request(args.request)
@@ -359,19 +362,28 @@ def _fit_command(args: argparse.Namespace) -> int:
         raise JaxfilmError(f"--steps must be at least 1, got {req['steps']!r}")
     if args.out and pathlib.Path(args.out).exists() and not args.overwrite:
         raise JaxfilmError(f"{args.out} exists; pass --overwrite to replace it")
+    if across is not None:
+        distributed.initialize(**across)
+    # across processes every one fits the same parameters; process 0 alone prints and writes
+    say = print if distributed.is_main() else (lambda *a, **k: None)
     film = fit.request_film(req)
-    print(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces, fitting "
-          f"{', '.join(req['names'])} ({n_threads} CPU thread{'s' if n_threads > 1 else ''})")
+    where = "" if across is None else (f", process {across['process_id']} of "
+                                       f"{across['num_processes']}")
+    say(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces, fitting "
+        f"{', '.join(req['names'])} ({n_threads} CPU thread{'s' if n_threads > 1 else ''}"
+        f"{where})")
     result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
                      seeds=range(req["seeds"]), iterations=req["iterations"],
                      progress=not args.quiet)
-    print(f"fitted in {result.seconds:.1f} s ({result.simulations} relaxed simulations)")
+    if not distributed.is_main():
+        return 0
+    say(f"fitted in {result.seconds:.1f} s ({result.simulations} relaxed simulations)")
     for name in req["names"]:
-        print(f"  {name} = {getattr(result.params, name):.6g}")
-    print("hard model on fresh seeds (mean +- std) against the targets:")
+        say(f"  {name} = {getattr(result.params, name):.6g}")
+    say("hard model on fresh seeds (mean +- std) against the targets:")
     for (step, q), row in result.check.items():
-        print(f"  step {step:5d} {q:24s} target {row['target']:.4g}  achieved {row['mean']:.4g}"
-              f" +- {row['std']:.2g}  ({100 * row['relative_error']:.1f} % off)")
+        say(f"  step {step:5d} {q:24s} target {row['target']:.4g}  achieved {row['mean']:.4g}"
+            f" +- {row['std']:.2g}  ({100 * row['relative_error']:.1f} % off)")
     _print_identifiability(result.identifiability)
     if args.out:
         lines = [f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}"
@@ -585,6 +597,14 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--quiet", action="store_true")
     f.add_argument("--threads", default="1", help="CPU threads for XLA: a count or 'all' "
                    "(default 1, as jaxfilm run)")
+    f.add_argument("--coordinator", metavar="HOST:PORT", help="fit across processes "
+                   "(jax.distributed): the address of process 0, which every process names "
+                   "(default: $JAXFILM_COORDINATOR); the seeds are shared out, every process "
+                   "fits the same parameters, process 0 prints and writes")
+    f.add_argument("--num-processes", metavar="N", help="processes in the run (default: "
+                   "$JAXFILM_NUM_PROCESSES, else 1)")
+    f.add_argument("--process-id", metavar="I", help="this process's number, 0 .. N-1 "
+                   "(default: $JAXFILM_PROCESS_ID)")
     f.set_defaults(func=_fit_command)
 
     g = sub.add_parser("render", help="render frame N of a trajectory to a PNG",

@@ -18,13 +18,14 @@ import dataclasses
 import math
 import pathlib
 import time
+import typing
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import fracture, relaxed, tearing as tearlaw
+from . import distributed, fracture, relaxed, stress as stressmod, tearing as tearlaw
 from . import mesh as meshmod
 from .cache import compile_cache
 from .errors import JaxfilmError
@@ -32,7 +33,7 @@ from .params import Params
 
 __all__ = ["Target", "FitError", "FitResult", "identifiability", "BOUNDS", "QUANTITIES", "spacing", "FILM_KEYS", "check_film", "request_film",
            "describe_film", "fittable", "default_names", "fit",
-           "random_search", "hard_check"]
+           "random_search", "cmaes", "hard_check", "SeedBatch", "SearchResult"]
 
 # fitting bounds (narrower than the validity ranges: where the look changes)
 BOUNDS = {
@@ -168,8 +169,31 @@ def check_targets(targets, steps, max_density):
                            "torn")
 
 
+class SeedBatch(typing.NamedTuple):
+    """What the seeds of a fit draw, stacked along a seed axis that is sharded over every
+    process's devices (padded to a multiple of the device count; padding has weight 0):
+    defects (n, E) bool, bond_scales (n, E), offsets (n, 3) noise offsets, weight (n,)."""
+
+    defects: typing.Any
+    bond_scales: typing.Any
+    offsets: typing.Any
+    weight: typing.Any
+
+
+class SearchResult(typing.NamedTuple):
+    """A gradient-free search's outcome: the best parameters, the best loss after each batch
+    (or generation), the simulations run (candidates x seeds) and the seconds taken."""
+
+    params: Params
+    history: list
+    simulations: int
+    seconds: float
+
+
 class _Problem:
-    """Everything fixed during a fit: mesh, seeds, targets, which parameters move."""
+    """Everything fixed during a fit: mesh, seeds, targets, which parameters move. The seed
+    fields live in :attr:`batch` (a :class:`SeedBatch`), passed to the jitted functions as an
+    argument (a closure cannot hold an array spanning other processes' devices)."""
 
     def __init__(self, film, base: Params, names, targets, steps, seeds, weights=None,
                  dtype=jnp.float32, coupled_gradient=True):
@@ -194,17 +218,33 @@ class _Problem:
         self.lo = jnp.asarray([BOUNDS[n][0] for n in names], dtype)
         self.hi = jnp.asarray([BOUNDS[n][1] for n in names], dtype)
         self.weights = weights or {}
+        self.hard_start = None
         self.set_seeds(seeds)
 
     def set_seeds(self, seeds):
+        """Draw the seeds' fields into :attr:`batch`; each process draws only its shards."""
         seeds = list(seeds)
+        self.n_seeds = len(seeds)
+        padded = seeds + seeds[-1:] * (-len(seeds) % len(jax.devices()))
         interior = np.asarray(self.model.interior)
-        fields = [tearlaw.seed_fields(self.film.vertices, self.topo.faces, self.topo.he_edge,
-                                      self.topo.edge_he, interior, self.base, s) for s in seeds]
-        offsets = np.stack([np.random.default_rng([s, 1]).uniform(0.0, 256.0, 3) for s in seeds])
-        self.defects = _shard(jnp.asarray(np.stack([d for d, _ in fields])))
-        self.bond_scales = _shard(jnp.asarray(np.stack([b for _, b in fields]), self.dtype))
-        self.offsets = _shard(jnp.asarray(offsets, self.dtype))
+        drawn = {}
+
+        def fields(i):
+            if i not in drawn:
+                drawn[i] = tearlaw.seed_fields(self.film.vertices, self.topo.faces,
+                                               self.topo.he_edge, self.topo.edge_he, interior,
+                                               self.base, padded[i])
+            return drawn[i]
+
+        n = len(padded)
+        offset = lambda i: np.random.default_rng([padded[i], 1]).uniform(0.0, 256.0, 3)  # noqa: E731
+        self.batch = SeedBatch(
+            defects=distributed.seed_array(n, lambda i: fields(i)[0],
+                                           jax.dtypes.canonicalize_dtype(fields(0)[0].dtype)),
+            bond_scales=distributed.seed_array(n, lambda i: fields(i)[1], self.dtype),
+            offsets=distributed.seed_array(n, offset, self.dtype),
+            weight=distributed.seed_array(n, lambda i: np.asarray(float(i < len(seeds))),
+                                          self.dtype))
 
     # parameters <-> unconstrained vector
     def to_u(self, params: Params):
@@ -219,37 +259,94 @@ class _Problem:
         vals = np.asarray(self.from_u(u), np.float64)
         return self.base.replace(**{n: float(v) for n, v in zip(self.names, vals)})
 
-    def predict(self, u, temperature):
-        """Expected observables at the target steps: dict of (n_steps,) arrays (seed mean)."""
-        p = dict(zip(self.names, self.from_u(u)))
-        get = lambda n: p.get(n, jnp.asarray(getattr(self.base, n), self.dtype))  # noqa: E731
-        forces = fracture.Forces(**{n: get(n) for n in FORCE_NAMES})
+    def predict(self, u, temperature, batch: SeedBatch):
+        """Expected observables at the target steps: dict of (n_steps,) arrays (the weighted
+        seed mean over ``batch``, :attr:`batch`)."""
+        get, forces = self._values(u)
 
         def one(defect, bond_scale, offset):
             model = dataclasses.replace(self.model, defect=defect, bond_scale=bond_scale)
             su = dataclasses.replace(self.su, model=model)
-            a0 = relaxed.adhesion(su.points, su.live, adhesion=get("adhesion"),
-                                  noise_amplitude=get("noise_amplitude"),
-                                  noise_size=get("noise_size"),
-                                  persistence=get("noise_persistence"), offset=offset,
-                                  octaves=int(self.base.noise_octaves),
-                                  lacunarity=self.base.noise_lacunarity)
-            _, obs = relaxed.run(su, forces, a0, self.steps, temperature, self.record,
-                                 int(self.model.tear_rounds), self.coupled_gradient)
+            _, obs = relaxed.run(su, forces, self._adhesion(get, offset), self.steps,
+                                 temperature, self.record, int(self.model.tear_rounds),
+                                 self.coupled_gradient)
             return obs
 
-        obs = jax.vmap(one)(self.defects, self.bond_scales, self.offsets)
+        return self._seed_mean(jax.vmap(one)(batch.defects, batch.bond_scales, batch.offsets),
+                               batch)
+
+    def _values(self, u):
+        """``get(name)`` -> each parameter's value at ``u`` (the base's where not fitted), and
+        the :class:`jaxfilm.fracture.Forces`."""
+        p = dict(zip(self.names, self.from_u(u)))
+        get = lambda n: p.get(n, jnp.asarray(getattr(self.base, n), self.dtype))  # noqa: E731
+        return get, fracture.Forces(**{n: get(n) for n in FORCE_NAMES})
+
+    def _adhesion(self, get, offset):
+        """(V,) the initial adhesion of one seed's noise offset."""
+        return relaxed.adhesion(self.su.points, self.su.live, adhesion=get("adhesion"),
+                                noise_amplitude=get("noise_amplitude"),
+                                noise_size=get("noise_size"),
+                                persistence=get("noise_persistence"), offset=offset,
+                                octaves=int(self.base.noise_octaves),
+                                lacunarity=self.base.noise_lacunarity)
+
+    @staticmethod
+    def _seed_mean(obs, batch):
         obs["crack_spacing"] = spacing(obs["crack_density"])
-        return {k: v.mean(axis=0) for k, v in obs.items()}
+        return {k: batch.weight @ v / batch.weight.sum() for k, v in obs.items()}
+
+    def hard_predict(self, u, batch: SeedBatch):
+        """The hard model's observables at the target steps (seed means over ``batch``, as
+        :meth:`predict`) at one parameter vector ``u``; jit- and vmap-able over ``u``.
+
+        The hard model is :func:`jaxfilm.fracture.step` (fracture only, as
+        :func:`hard_check`), started with a vertex slot for every face corner, so no run
+        outgrows its slots (``simulate`` grows them between chunks instead, to the same film)
+        and the whole run is one traced scan. The initial stress is settled at each ``u``
+        (it depends on ``relief_length``), as ``fracture.init`` does."""
+        if self.hard_start is None:  # built on the host, also when first called in a trace
+            F, V = self.film.n_faces, self.film.n_vertices
+            with jax.ensure_compile_time_eval():
+                _, model, state = fracture.build(self.film.vertices, self.film.faces, self.base,
+                                                 seed=0, split_budget=3 * F - V,
+                                                 with_pbd=False, dtype=self.dtype)
+            self.hard_start = (model, state)
+        model0, state0 = self.hard_start
+        get, forces = self._values(u)
+        model0 = dataclasses.replace(model0, forces=forces)
+        stress0 = None if state0.stress is None else fracture.settle_stress(
+            model0, stressmod.identity(state0.stress.shape[0], self.dtype))
+        at = np.asarray(self.record) - 1
+
+        def one(defect, bond_scale, offset):
+            model = dataclasses.replace(model0, defect=defect, bond_scale=bond_scale)
+            a0 = self._adhesion(get, offset)
+            state = dataclasses.replace(state0, stress=stress0,
+                                        adhesion0=state0.adhesion0.at[:a0.shape[0]].set(a0))
+
+            def body(s, _):
+                s = fracture.step(model, s)
+                return s, fracture.observables(model, s)
+
+            _, obs = jax.lax.scan(body, state, None, length=self.steps)
+            return {k: v[at] for k, v in obs.items()}
+
+        return self._seed_mean(jax.vmap(one)(batch.defects, batch.bond_scales, batch.offsets),
+                               batch)
 
     def keys(self):
         """(step, quantity) of each residual, in order."""
         return [(t.step, q) for t in self.targets for q in t.values()]
 
-    def residuals(self, u, temperature):
+    def residuals(self, u, temperature, batch: SeedBatch):
         """(R,) weighted log misfits ``sqrt(w) (log(pred + eps) - log(target + eps))``, one per
         target quantity (:meth:`keys`); eps = 1e-3, none for the crack spacing (a length)."""
-        pred = self.predict(u, temperature)
+        return self.misfits(self.predict(u, temperature, batch))
+
+    def misfits(self, pred):
+        """(R,) the residuals of predictions ``pred`` (dict of (n_steps,) arrays at
+        :attr:`record`), from either model."""
         out = []
         for t in self.targets:
             i = self.record.index(t.step)
@@ -259,26 +356,22 @@ class _Problem:
                            * (jnp.log(pred[q][i] + eps) - jnp.log(v + eps)))
         return jnp.stack(out)
 
-    def loss(self, u, temperature):
-        return jnp.sum(self.residuals(u, temperature) ** 2)
+    def loss(self, u, temperature, batch: SeedBatch):
+        return jnp.sum(self.residuals(u, temperature, batch) ** 2)
 
-    def log_jacobian(self, u, temperature):
+    def log_jacobian(self, u, temperature, batch: SeedBatch):
         """(R, P) derivatives of the residuals with respect to the log of each fitted
         parameter (forward mode, P tangents), at ``u``."""
-        jac = jax.jacfwd(self.residuals)(u, temperature)
+        jac = _local(jax.jit(jax.jacfwd(self.residuals))(u, temperature, batch))
         sig = jax.nn.sigmoid(u)
         p = self.from_u(u)
         return jac * (p / ((self.hi - self.lo) * sig * (1.0 - sig)))[None, :]
 
 
-def _shard(batch):
-    """Shard the seed axis across all devices when it divides evenly (one device: as is)."""
-    devices = jax.devices()
-    if len(devices) < 2 or batch.shape[0] % len(devices):
-        return batch
-    mesh = jax.sharding.Mesh(np.asarray(devices), ("seeds",))
-    spec = jax.sharding.PartitionSpec("seeds", *([None] * (batch.ndim - 1)))
-    return jax.device_put(batch, jax.sharding.NamedSharding(mesh, spec))
+def _local(x):
+    """A replicated result (the same on every process) as a process-local array, so host-side
+    updates never mix arrays that span other processes with local ones."""
+    return jnp.asarray(np.asarray(x))
 
 
 def _as_mesh(scene):
@@ -353,7 +446,12 @@ def fit(scene, targets, names=None, *,
     iterations (for benchmarks; the extra evaluations are not counted as simulations).
     ``identify`` adds :func:`identifiability` at the optimum (``FitResult.identifiability``:
     one forward-mode pass with a tangent per fitted parameter, at the first temperature, where
-    the relaxed model has derivatives), with the check's seed spread as the noise."""
+    the relaxed model has derivatives), with the check's seed spread as the noise.
+
+    Under ``jax.distributed`` (:func:`jaxfilm.distributed.initialize`) every process calls
+    this with the same arguments: the seeds are sharded over all processes' devices, the hard
+    check's seeds split between the processes, and every process returns the same result
+    (only process 0 shows the progress bar)."""
     names = default_names(base) if names is None else names
     targets, seeds = _check_request(targets, names, base, steps, seeds, iterations,
                                     check_seeds)
@@ -365,11 +463,12 @@ def fit(scene, targets, names=None, *,
     opt = optax.adam(learning_rate)
     state = opt.init(u)
     grad = jax.jit(jax.value_and_grad(prob.loss))
+    batch = prob.batch
     t0, t1 = temperatures
     history = []
     start = time.perf_counter()
     bar = None
-    if progress:
+    if progress and distributed.is_main():
         from tqdm.auto import tqdm  # a widget in notebooks, text in a terminal
 
         bar = tqdm(total=iterations, desc="fit", unit="it")
@@ -379,10 +478,10 @@ def fit(scene, targets, names=None, *,
     for k in range(iterations):
         if trace_every and k % trace_every == 0:
             trace.append((k, time.perf_counter() - start,
-                          float(final_loss(u, jnp.asarray(t1, dtype)))))
+                          float(final_loss(u, jnp.asarray(t1, dtype), batch))))
         temp = t0 * (t1 / t0) ** (k / max(iterations - 1, 1))
-        value, g = grad(u, jnp.asarray(temp, dtype))
-        value = float(value)
+        value, g = grad(u, jnp.asarray(temp, dtype), batch)
+        value, g = float(value), _local(g)
         history.append(value)
         if value < best[0] and k >= iterations // 2:
             best = (value, u)
@@ -398,7 +497,8 @@ def fit(scene, targets, names=None, *,
     seconds = time.perf_counter() - start
     check = hard_check(film, fitted, targets, steps, check_seeds)
     if trace_every:
-        trace.append((iterations, seconds, float(final_loss(u, jnp.asarray(t1, dtype)))))
+        trace.append((iterations, seconds, float(final_loss(u, jnp.asarray(t1, dtype),
+                                                            batch))))
     ident = None
     if identify:
         # the seed noise of the fit's mean in log units, from the check's spread
@@ -407,26 +507,35 @@ def fit(scene, targets, names=None, *,
                  for k in prob.keys()]
         # derivatives of the smoothed model (the first temperature's): at the last one the
         # relaxed model is the hard one, whose thresholds have no useful derivatives
-        ident = identifiability(names, prob.log_jacobian(u, jnp.asarray(t0, dtype)), noise)
+        ident = identifiability(names, prob.log_jacobian(u, jnp.asarray(t0, dtype), batch),
+                                noise)
     return FitResult(params=fitted, loss_history=history,
                      simulations=iterations * len(list(seeds)), seconds=seconds, check=check,
                      trace=trace, identifiability=ident)
 
 
 def hard_check(film, params: Params, targets, steps, seeds) -> dict:
-    """The hard model at ``params`` on ``seeds``: achieved mean and spread vs each target."""
+    """The hard model at ``params`` on ``seeds``: achieved mean and spread vs each target.
+    Across processes each runs every P-th seed and the values are gathered (the same report
+    everywhere)."""
     from .rollout import simulate
 
-    runs = [simulate(film, params, steps=steps, seed=s, save_every=steps, with_pbd=False)
-            for s in seeds]
+    seeds = list(seeds)
+    keys = [(t.step, q) for t in targets for q in t.values()]
+    n_proc, me = jax.process_count(), jax.process_index()
+    rows = np.full((-(-len(seeds) // n_proc), len(keys)), np.nan)
+    for i, s in enumerate(seeds[me::n_proc]):
+        r = simulate(film, params, steps=steps, seed=s, save_every=steps, with_pbd=False)
+        for j, (step, q) in enumerate(keys):
+            rows[i, j] = float(spacing(np.asarray(r.observables["crack_density"][step - 1]))) \
+                if q == "crack_spacing" else r.observables[q][step - 1]
+    gathered = distributed.gather_rows(rows)  # (P, k, R); seed j ran on process j % P
+    per_seed = np.stack([gathered[j % n_proc, j // n_proc] for j in range(len(seeds))]) \
+        if seeds else np.zeros((0, len(keys)))
     report = {}
     for t in targets:
         for q, v in t.values().items():
-            if q == "crack_spacing":
-                got = np.array([float(spacing(np.asarray(r.observables["crack_density"]
-                                                         [t.step - 1]))) for r in runs])
-            else:
-                got = np.array([r.observables[q][t.step - 1] for r in runs])
+            got = per_seed[:, keys.index((t.step, q))]
             report[(t.step, q)] = {"target": v, "mean": float(got.mean()),
                                    "std": float(got.std()),
                                    "relative_error": float(abs(got.mean() - v) / max(v, 1e-9))}
@@ -435,9 +544,10 @@ def hard_check(film, params: Params, targets, steps, seeds) -> dict:
 
 def random_search(scene, targets, names=None, *,
                   base: Params = Params(), steps=None, seeds=range(4), samples=64, batch=8,
-                  temperature=0.01, seed=0, dtype=jnp.float32):
+                  temperature=0.01, seed=0, dtype=jnp.float32) -> SearchResult:
     """Gradient-free baseline on the same loss: uniform samples in the bounds, evaluated in
-    vmapped batches. Returns (best params, best-loss history per batch, simulations, seconds)."""
+    vmapped batches of the relaxed model at ``temperature``. Returns a
+    :class:`SearchResult` (best params, best-loss history per batch, simulations, seconds)."""
     names = default_names(base) if names is None else names
     targets, seeds = _check_request(targets, names, base, steps, seeds)
     _positive_int("samples", samples)
@@ -446,20 +556,81 @@ def random_search(scene, targets, names=None, *,
     steps = steps or max(t.step for t in targets)
     prob = _Problem(film, base, names, targets, steps, seeds, None, dtype)
     rng = np.random.default_rng(seed)
-    loss = jax.jit(jax.vmap(lambda u: prob.loss(u, jnp.asarray(temperature, dtype))))
+    loss = jax.jit(jax.vmap(lambda u, b: prob.loss(u, jnp.asarray(temperature, dtype), b),
+                            in_axes=(0, None)))
     best, best_u, history = np.inf, None, []
     start = time.perf_counter()
     for _ in range(max(1, samples // batch)):
         frac = rng.uniform(1e-3, 1 - 1e-3, (batch, len(names)))
         u = jnp.asarray(np.log(frac) - np.log1p(-frac), dtype)
-        values = np.asarray(loss(u))
+        values = np.asarray(loss(u, prob.batch))
         i = int(np.argmin(values))
         if values[i] < best:
             best, best_u = float(values[i]), u[i]
         history.append(best)
     n_seeds = len(list(seeds))
-    return prob.params_of(best_u), history, len(history) * batch * n_seeds, \
-        time.perf_counter() - start
+    return SearchResult(prob.params_of(best_u), history, len(history) * batch * n_seeds,
+                        time.perf_counter() - start)
+
+
+def cmaes(scene, targets, names=None, *,
+          base: Params = Params(), steps=None, seeds=range(4), samples=64, population=8,
+          sigma=1.0, seed=0, weights=None, on_generation=None,
+          dtype=jnp.float32) -> SearchResult:
+    """Gradient-free fit with CMA-ES (the ``cma`` package: ``pip install 'jaxfilm[fit]'``) on
+    the hard model (fracture only, as :func:`hard_check` runs it, batched): the same loss as :func:`fit` (squared log
+    misfits of the seed means) and the same bounds, searched in the same logit-of-bounds
+    coordinates, from the same start (``base``); ``samples`` candidates in all, in
+    generations of ``population`` whose runs (candidates x seeds) are one vmapped batch.
+    ``sigma`` is the initial step in those coordinates; ``seed`` the search's random seed.
+    ``on_generation(generation, simulations, seconds, best loss)`` is called after each.
+    Returns a :class:`SearchResult` (history: best loss per generation)."""
+    try:
+        import cma
+    except ImportError:
+        raise FitError("jaxfilm.fit.cmaes needs the cma package: pip install 'jaxfilm[fit]'") \
+            from None
+    names = default_names(base) if names is None else names
+    targets, seeds = _check_request(targets, names, base, steps, seeds)
+    _positive_int("samples", samples)
+    _positive_int("population", population)
+    if population < 2 or samples < population:
+        raise FitError(f"population must be at least 2 and at most samples ({samples}), got "
+                       f"{population}")
+    if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) \
+            or not (math.isfinite(sigma) and sigma > 0):
+        raise FitError(f"sigma must be a positive number (logit units), got {sigma!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise FitError(f"seed must be a non-negative integer, got {seed!r}")
+    film = _as_mesh(scene)
+    steps = steps or max(t.step for t in targets)
+    compile_cache()
+    prob = _Problem(film, base, names, targets, steps, seeds, weights, dtype)
+    loss = jax.jit(jax.vmap(lambda u, b: jnp.sum(prob.misfits(prob.hard_predict(u, b)) ** 2),
+                            in_axes=(0, None)))
+    # cma reads a seed of 0 as "from the clock"
+    es = cma.CMAEvolutionStrategy(np.asarray(prob.to_u(base), np.float64), float(sigma),
+                                  {"popsize": population, "seed": int(seed) + 1,
+                                   "verbose": -9})
+    best, best_u, history = np.inf, None, []
+    n_seeds = len(seeds)
+    start = time.perf_counter()
+    for g in range(samples // population):
+        xs = es.ask()
+        values = np.asarray(loss(jnp.asarray(np.stack(xs), dtype), prob.batch), np.float64)
+        values = np.where(np.isfinite(values), values, np.inf)
+        es.tell(xs, np.minimum(values, 1e300).tolist())
+        i = int(np.argmin(values))
+        if values[i] < best:
+            best, best_u = float(values[i]), jnp.asarray(xs[i], dtype)
+        history.append(best)
+        if on_generation is not None:
+            on_generation(g + 1, (g + 1) * population * n_seeds, time.perf_counter() - start,
+                          best)
+    if best_u is None:
+        raise FitError("no candidate gave a finite loss")
+    return SearchResult(prob.params_of(best_u), history, len(history) * population * n_seeds,
+                        time.perf_counter() - start)
 
 
 def load_request(path) -> dict:

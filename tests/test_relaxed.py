@@ -58,12 +58,12 @@ def test_gradients_match_finite_differences_for_every_fittable_parameter():
                         dtype=jnp.float64)
     u = prob.to_u(base)
     temperature = 0.3
-    g = np.asarray(jax.jit(jax.grad(prob.loss))(u, temperature))
+    g = np.asarray(jax.jit(jax.grad(prob.loss))(u, temperature, prob.batch))
     loss = jax.jit(prob.loss)
     for i, name in enumerate(prob.names):
         h = 1e-6
-        fd = (float(loss(u.at[i].add(h), temperature)) - float(loss(u.at[i].add(-h),
-                                                                     temperature))) / (2 * h)
+        fd = (float(loss(u.at[i].add(h), temperature, prob.batch))
+              - float(loss(u.at[i].add(-h), temperature, prob.batch))) / (2 * h)
         assert abs(fd) > 1e-8, name  # the parameter matters at this horizon
         assert g[i] == pytest.approx(fd, rel=1e-3, abs=1e-7), name
 
@@ -97,23 +97,28 @@ film = mesh.scene("plate", n_faces=200, seed=0)
 # compiles in a fraction of the shear-lag one's time (two interpreters compile it here)
 p = jaxfilm.Params.paper_literal(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
 prob = fit._Problem(film, p, ("tension_growth", "bond_decay"),
-                    [fit.Target(30, crack_density_per_edge=0.2)], 30, range(4), dtype=jnp.float64)
+                    [fit.Target(30, crack_density_per_edge=0.2)], 30, range(int(sys.argv[1])),
+                    dtype=jnp.float64)
 u = prob.to_u(p)
-value, grad = jax.jit(jax.value_and_grad(prob.loss))(u, 0.3)
-print(json.dumps({"devices": len(jax.devices()), "sharded": len(prob.defects.sharding.device_set),
+value, grad = jax.jit(jax.value_and_grad(prob.loss))(u, 0.3, prob.batch)
+print(json.dumps({"devices": len(jax.devices()),
+                  "sharded": len(prob.batch.defects.sharding.device_set),
                   "value": float(value), "grad": [float(g) for g in grad]}))
 """
 
 
-def _run(devices):
+def _run(devices, seeds):
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-    out = subprocess.run([sys.executable, "-c", _SHARDED], env=env, capture_output=True,
-                         text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", _SHARDED, str(seeds)], env=env,
+                         capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_two_device_sharded_batch_equals_one_device():
-    one, two = _run(1), _run(2)
+@pytest.mark.parametrize("seeds", [4, 3])
+def test_two_device_sharded_batch_equals_one_device(seeds):
+    """Sharded over two devices the seed mean is the one-device one; an odd seed count is
+    padded with a weight-0 copy, so it is sharded too and still the same mean."""
+    one, two = _run(1, seeds), _run(2, seeds)
     assert one["devices"] == 1 and two["devices"] == 2 and two["sharded"] == 2
     assert two["value"] == pytest.approx(one["value"], rel=1e-12)
     np.testing.assert_allclose(two["grad"], one["grad"], rtol=1e-10)
