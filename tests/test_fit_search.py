@@ -1,0 +1,66 @@
+"""CMA-ES on the hard model (jaxfilm.fit.cmaes): it lowers the loss from the start, its
+batched hard model is the one jaxfilm.simulate runs, and bad arguments are named."""
+
+import numpy as np
+import pytest
+
+import jaxfilm
+from jaxfilm import fit
+from jaxfilm import mesh as meshmod
+
+NAMES = ("relief_length", "tension_growth")
+STEPS = 30
+
+
+def _loss(check):
+    """The fit's loss from a hard_check report: squared log misfits of the seed means."""
+    return sum((np.log(r["mean"] + 1e-3) - np.log(r["target"] + 1e-3)) ** 2
+               for r in check.values())
+
+
+@pytest.fixture(scope="module")
+def problem():
+    film = meshmod.scene("plate", n_faces=300, seed=0)
+    hidden = jaxfilm.Params(relief_length=0.05, tension_growth=0.004)
+    made = fit.hard_check(film, hidden, [fit.Target(STEPS, crack_density_per_edge=1.0,
+                                                    separated_fraction=1.0)],
+                          STEPS, range(50, 54))
+    return film, [fit.Target(STEPS, **{q: r["mean"] for (_, q), r in made.items()})]
+
+
+def test_cmaes_lowers_the_hard_models_loss(problem):
+    film, targets = problem
+    base = jaxfilm.Params()
+    start = _loss(fit.hard_check(film, base, targets, STEPS, range(2)))
+    seen = []
+    res = fit.cmaes(film, targets, NAMES, base=base, seeds=range(2), samples=16, population=4,
+                    on_generation=lambda *a: seen.append(a))
+    assert res.simulations == 16 * 2 and len(res.history) == 4 == len(seen)
+    assert [s[1] for s in seen] == [8, 16, 24, 32]
+    assert all(b <= a for a, b in zip(res.history, res.history[1:]))
+    assert res.history[-1] < 0.25 * start, (start, res.history)
+    # its batched hard model is simulate's: the best candidate's loss is what hard_check of
+    # the returned parameters gives (away from the base: relief_length moved, so the initial
+    # stress was settled again for it)
+    assert abs(res.params.relief_length - base.relief_length) > 1e-3
+    again = _loss(fit.hard_check(film, res.params, targets, STEPS, range(2)))
+    assert res.history[-1] == pytest.approx(again, rel=1e-4, abs=1e-7)
+    lo, hi = fit.BOUNDS["relief_length"]
+    assert lo < res.params.relief_length < hi
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"population": 1}, "population must be at least 2"),
+    ({"samples": 2, "population": 4}, "at most samples"),
+    ({"sigma": 0.0}, "sigma must be a positive number"),
+    ({"sigma": float("nan")}, "sigma must be a positive number"),
+    ({"seed": -1}, "seed must be a non-negative integer"),
+    ({"samples": 0}, "samples must be a positive integer"),
+    ({"names": ("wobble",)}, "cannot fit"),
+    ({"seeds": []}, "at least one seed"),
+])
+def test_cmaes_refuses_bad_arguments(problem, kw, message):
+    film, targets = problem
+    kw = {"names": NAMES, **kw}
+    with pytest.raises(fit.FitError, match=message):
+        fit.cmaes(film, targets, kw.pop("names"), steps=STEPS, **kw)
