@@ -296,9 +296,11 @@ class _Problem:
         obs["crack_spacing"] = spacing(obs["crack_density"])
         return {k: batch.weight @ v / batch.weight.sum() for k, v in obs.items()}
 
-    def hard_predict(self, u, batch: SeedBatch):
+    def hard_predict(self, u, batch: SeedBatch, vectorize: bool = True):
         """The hard model's observables at the target steps (seed means over ``batch``, as
-        :meth:`predict`) at one parameter vector ``u``; jit- and vmap-able over ``u``.
+        :meth:`predict`) at one parameter vector ``u``; jit- and vmap-able over ``u``. The seeds
+        run vmapped (``vectorize``, sharded over the devices) or one after another in a
+        ``lax.map`` loop (whose ``lax.cond`` branches stay branches; see :func:`cmaes`).
 
         The hard model is :func:`jaxfilm.fracture.step` (fracture only, as
         :func:`hard_check`), started with a vertex slot for every face corner, so no run
@@ -332,8 +334,9 @@ class _Problem:
             _, obs = jax.lax.scan(body, state, None, length=self.steps)
             return {k: v[at] for k, v in obs.items()}
 
-        return self._seed_mean(jax.vmap(one)(batch.defects, batch.bond_scales, batch.offsets),
-                               batch)
+        seeds = (batch.defects, batch.bond_scales, batch.offsets)
+        obs = jax.vmap(one)(*seeds) if vectorize else jax.lax.map(lambda a: one(*a), seeds)
+        return self._seed_mean(obs, batch)
 
     def keys(self):
         """(step, quantity) of each residual, in order."""
@@ -575,14 +578,21 @@ def random_search(scene, targets, names=None, *,
 
 def cmaes(scene, targets, names=None, *,
           base: Params = Params(), steps=None, seeds=range(4), samples=64, population=8,
-          sigma=1.0, seed=0, weights=None, on_generation=None,
+          sigma=1.0, seed=0, weights=None, on_generation=None, vectorize=None,
           dtype=jnp.float32) -> SearchResult:
     """Gradient-free fit with CMA-ES (the ``cma`` package: ``pip install 'jaxfilm[fit]'``) on
     the hard model (fracture only, as :func:`hard_check` runs it, batched): the same loss as :func:`fit` (squared log
     misfits of the seed means) and the same bounds, searched in the same logit-of-bounds
     coordinates, from the same start (``base``); ``samples`` candidates in all, in
-    generations of ``population`` whose runs (candidates x seeds) are one vmapped batch.
+    generations of ``population`` whose runs (candidates x seeds) are one compiled batch.
     ``sigma`` is the initial step in those coordinates; ``seed`` the search's random seed.
+
+    ``vectorize``: run a generation's candidates and seeds under ``jax.vmap`` (True) or one
+    after another in a ``lax.map`` loop inside the same compiled program (False); default
+    True on accelerators, False on CPU. The hard model vmaps over parameters, but a vmapped
+    ``lax.cond`` (the vertex split after a tear) turns into a select that runs the split on
+    every step of every run: on one CPU thread 8 candidates x 4 seeds of 40 steps on the
+    3,000-face plate took 20.0 s vmapped against 6.7 s looped (a loaded 2-core machine).
     ``on_generation(generation, simulations, seconds, best loss)`` is called after each.
     Returns a :class:`SearchResult` (history: best loss per generation)."""
     try:
@@ -606,8 +616,15 @@ def cmaes(scene, targets, names=None, *,
     steps = steps or max(t.step for t in targets)
     compile_cache()
     prob = _Problem(film, base, names, targets, steps, seeds, weights, dtype)
-    loss = jax.jit(jax.vmap(lambda u, b: jnp.sum(prob.misfits(prob.hard_predict(u, b)) ** 2),
-                            in_axes=(0, None)))
+    if vectorize is None:
+        vectorize = jax.default_backend() != "cpu"
+    vectorize = bool(vectorize)
+
+    def one(u, b):
+        return jnp.sum(prob.misfits(prob.hard_predict(u, b, vectorize)) ** 2)
+
+    loss = jax.jit(jax.vmap(one, in_axes=(0, None)) if vectorize else
+                   lambda us, b: jax.lax.map(lambda u: one(u, b), us))
     # cma reads a seed of 0 as "from the clock"
     es = cma.CMAEvolutionStrategy(np.asarray(prob.to_u(base), np.float64), float(sigma),
                                   {"popsize": population, "seed": int(seed) + 1,

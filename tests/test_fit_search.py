@@ -64,3 +64,14 @@ def test_cmaes_refuses_bad_arguments(problem, kw, message):
     kw = {"names": NAMES, **kw}
     with pytest.raises(fit.FitError, match=message):
         fit.cmaes(film, targets, kw.pop("names"), steps=STEPS, **kw)
+
+
+def test_vmapped_and_looped_generations_agree(problem):
+    """A generation run under vmap and one after another give the same losses (the same
+    candidates: the same search seed)."""
+    film, targets = problem
+    kw = dict(seeds=range(2), samples=4, population=4, seed=3)
+    vec = fit.cmaes(film, targets, NAMES, vectorize=True, **kw)
+    loop = fit.cmaes(film, targets, NAMES, vectorize=False, **kw)
+    assert vec.history[0] == pytest.approx(loop.history[0], rel=1e-5)
+    assert vec.params.relief_length == pytest.approx(loop.params.relief_length, rel=1e-6)
