@@ -95,6 +95,7 @@ nav:
       - jaxfilm.render: api/render.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md
+      - jaxfilm.distributed: api/distributed.md
       - jaxfilm.threads: api/threads.md
       - jaxfilm.cache: api/cache.md
       - jaxfilm.errors: api/errors.md

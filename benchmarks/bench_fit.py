@@ -43,8 +43,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fit.md"))
     ap.add_argument("--steps", type=int, default=300)
-    ap.add_argument("--iterations", type=int, default=80, help="gradient iterations")
-    ap.add_argument("--samples", type=int, default=512,
+    ap.add_argument("--iterations", type=int, default=40, help="gradient iterations")
+    ap.add_argument("--samples", type=int, default=128,
                     help="candidates for random search and for CMA-ES (x 4 seeds simulations)")
     ap.add_argument("--population", type=int, default=8, help="CMA-ES population")
     args = ap.parse_args(argv)
