@@ -95,11 +95,12 @@ def main(argv=None):
                              ("CMA-ES (hard model)", [g[3] for g in gens],
                               args.population * n)):
         i = next((i for i, b in enumerate(hist) if b <= grad_loss), None)
-        reach[label] = f"{(i + 1) * per} simulations" if i is not None else \
-            f"not within {len(hist) * per} simulations"
+        reach[label] = f"reached it after {(i + 1) * per} simulations" if i is not None else \
+            f"did not within {len(hist) * per} simulations"
     at_budget = next(((sims, b) for g, sims, sec, b in gens if sims >= res.simulations), None)
 
-    table = ["| method | simulations | seconds | best loss (on the fit seeds) |",
+    table = ["| method | simulations | seconds | loss on the fit seeds (searches: best so far; "
+             "gradient: at the current iterate) |",
              "|---|---|---|---|"]
     table += [f"| {m} | {s} | {sec:.1f} | {loss:.4f} |" for m, s, sec, loss in rows]
     summary = ["| method | simulations | seconds | hard-model loss, fit seeds | "
@@ -120,14 +121,15 @@ def main(argv=None):
             "Each method's final parameters on the hard model (jaxfilm.simulate, fracture "
             "only):\n\n" + "\n".join(summary) + "\n\n"
             f"The gradient fit's hard-model loss {grad_loss:.4f} after {res.simulations} "
-            f"simulations (relaxed runs with their gradient): random search reached it after "
-            f"{reach['random search']}, CMA-ES after {reach['CMA-ES (hard model)']}"
+            f"simulations (relaxed runs with their gradient): random search "
+            f"{reach['random search']}, CMA-ES {reach['CMA-ES (hard model)']}"
             + (f"; after {at_budget[0]} simulations (the gradient's budget) CMA-ES's best "
                f"loss was {at_budget[1]:.4f}" if at_budget is not None else "") + ". "
             f"Gradient fit {res.seconds:.1f} s ({fit_wall:.1f} s with its hard check). "
             "Seconds include compilation. A gradient iteration costs several forward runs "
             "(the relaxed model and its backward pass); a CMA-ES simulation is one hard-model "
-            "run, vmapped over population x seeds, so compare simulations as well as seconds. "
+            "run (a generation's runs are one compiled batch, looped on CPU), so compare "
+            "simulations as well as seconds. "
             f"The machine (2 cores) was shared with other jobs (load average {load:.1f} at "
             "the end of the run): the seconds are noisy, the simulation counts are not.\n")
     out = pathlib.Path(args.out)

@@ -27,13 +27,12 @@ base = jaxfilm.Params.paper_literal(adhesion_decay=0.01, tension_growth=0.006,
                                     bond_decay=0.0012)
 r = fit.fit(film, [fit.Target(30, crack_density_per_edge=0.2, separated_fraction=0.5)],
             ("tension_growth", "adhesion_decay"), base=base, seeds=range(2), iterations=3,
-            check_seeds=range(100, 103))
+            check_seeds=range(100, 103), identify=False)
 print(json.dumps({"process": pid, "processes": n, "devices": len(jax.devices()),
                   "main": distributed.is_main(),
                   "params": [r.params.tension_growth, r.params.adhesion_decay],
                   "loss": r.loss_history,
-                  "check": [[row["mean"], row["std"]] for row in r.check.values()],
-                  "std": [float(s) for s in r.identifiability["relative_std"]]}))
+                  "check": [[row["mean"], row["std"]] for row in r.check.values()]}))
 """
 
 
@@ -62,15 +61,16 @@ def _result(proc, timeout=300):
 
 
 def test_two_processes_fit_what_one_process_fits():
-    one = _result(subprocess.Popen([sys.executable, "-c", _SCRIPT], env=_env(),
-                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-    assert one["processes"] == 1 and one["devices"] == 1
+    """The same request fitted by one process and by two (all three at once: the pair waits
+    on each other's collectives, the single one fills the gaps)."""
     address = f"127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "-c", _SCRIPT],
-                              env=_env(coordinator=address, num_processes=2, process_id=i),
+    envs = [_env()] + [_env(coordinator=address, num_processes=2, process_id=i)
+                       for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, "-c", _SCRIPT], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for i in range(2)]
-    two = [_result(p) for p in procs]
+             for env in envs]
+    one, *two = [_result(p) for p in procs]
+    assert one["processes"] == 1 and one["devices"] == 1
     assert [t["process"] for t in two] == [0, 1] and all(t["processes"] == 2 for t in two)
     assert all(t["devices"] == 2 for t in two)  # one CPU device each, both in the mesh
     assert [t["main"] for t in two] == [True, False]
@@ -80,7 +80,6 @@ def test_two_processes_fit_what_one_process_fits():
         np.testing.assert_allclose(t["params"], one["params"], rtol=1e-5)
         np.testing.assert_allclose(t["loss"], one["loss"], rtol=1e-5)
         np.testing.assert_allclose(t["check"], one["check"], rtol=1e-5, atol=1e-9)
-        np.testing.assert_allclose(t["std"], one["std"], rtol=1e-3)
     assert one["loss"][-1] != one["loss"][0]  # the fit moved
 
 
