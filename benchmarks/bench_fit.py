@@ -4,10 +4,10 @@ final temperature) and CMA-ES on the hard model (jaxfilm.fit.cmaes), on the same
 Targets come from the hard model at hidden parameters on the default plate (crack density and
 flaked fraction at step 300, mean of 4 seeds), under the paper-literal tearing law (whose
 relaxed model runs several times faster than the shear-lag one's, so that all three methods fit
-in one sitting on a 2-core machine; the comparison does not depend on the law). Every method fits noise_amplitude,
-tension_growth and bond_decay in the same logit-of-bounds coordinates on the same 4 fit seeds,
-from the same start (the defaults; random search samples the bounds uniformly). Reported: best
-loss against simulations (a run of one seed; a gradient iteration's relaxed run with its
+in one sitting on a 2-core machine; the comparison does not depend on the law). Every method
+fits noise_amplitude, tension_growth and bond_decay in the same logit-of-bounds coordinates
+on the same 4 fit seeds, from the same start (the defaults; random search samples the bounds
+uniformly). Reported: best loss against simulations (a run of one seed; a gradient iteration's relaxed run with its
 backward pass counts as one) and wall time (including compilation), and each method's final
 parameters run by the hard model on the fit seeds and on fresh seeds, so that all three are
 compared on the same model.
@@ -65,8 +65,8 @@ def main(argv=None):
     fit_wall = time.perf_counter() - t0
     rows += [("gradient (adam)", k * n, sec, loss) for k, sec, loss in res.trace]
 
-    rs = fit.random_search(film, targets, NAMES, base=base, seeds=SEEDS, samples=args.samples, batch=8,
-                           temperature=1e-5)
+    rs = fit.random_search(film, targets, NAMES, base=base, seeds=SEEDS, samples=args.samples,
+                           batch=8, temperature=1e-5)
     every = max(1, len(rs.history) // 8)
     rows += [("random search", (i + 1) * 8 * n, rs.seconds * (i + 1) / len(rs.history), b)
              for i, b in enumerate(rs.history)

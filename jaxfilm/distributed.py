@@ -59,9 +59,9 @@ def settings(coordinator=None, num_processes=None, process_id=None,
         return None
     n = given["num_processes"]
     if n is None:
-        raise DistributedError(f"{where['coordinator'] if given['coordinator'] else where['process_id']}"
-                               f" needs the number of processes ({where['num_processes']} or "
-                               f"{ENV['num_processes']})")
+        named = where["coordinator"] if given["coordinator"] else where["process_id"]
+        raise DistributedError(f"{named} needs the number of processes "
+                               f"({where['num_processes']} or {ENV['num_processes']})")
     n = _int(n, where["num_processes"])
     if n < 1:
         raise DistributedError(f"{where['num_processes']} must be at least 1, got {n}")

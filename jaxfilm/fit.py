@@ -237,7 +237,9 @@ class _Problem:
             return drawn[i]
 
         n = len(padded)
-        offset = lambda i: np.random.default_rng([padded[i], 1]).uniform(0.0, 256.0, 3)  # noqa: E731
+        def offset(i):
+            return np.random.default_rng([padded[i], 1]).uniform(0.0, 256.0, 3)
+
         self.batch = SeedBatch(
             defects=distributed.seed_array(n, lambda i: fields(i)[0],
                                            jax.dtypes.canonicalize_dtype(fields(0)[0].dtype)),
@@ -581,10 +583,10 @@ def cmaes(scene, targets, names=None, *,
           sigma=1.0, seed=0, weights=None, on_generation=None, vectorize=None,
           dtype=jnp.float32) -> SearchResult:
     """Gradient-free fit with CMA-ES (the ``cma`` package: ``pip install 'jaxfilm[fit]'``) on
-    the hard model (fracture only, as :func:`hard_check` runs it, batched): the same loss as :func:`fit` (squared log
-    misfits of the seed means) and the same bounds, searched in the same logit-of-bounds
-    coordinates, from the same start (``base``); ``samples`` candidates in all, in
-    generations of ``population`` whose runs (candidates x seeds) are one compiled batch.
+    the hard model (fracture only, as :func:`hard_check` runs it, batched): the same loss as
+    :func:`fit` (squared log misfits of the seed means) and the same bounds, searched in the
+    same logit-of-bounds coordinates, from the same start (``base``); ``samples`` candidates
+    in all, in generations of ``population`` whose runs (candidates x seeds) are one compiled batch.
     ``sigma`` is the initial step in those coordinates; ``seed`` the search's random seed.
 
     ``vectorize``: run a generation's candidates and seeds under ``jax.vmap`` (True) or one
