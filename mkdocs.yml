@@ -98,6 +98,7 @@ nav:
       - jaxfilm.units: api/units.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md
+      - jaxfilm.distributed: api/distributed.md
       - jaxfilm.threads: api/threads.md
       - jaxfilm.cache: api/cache.md
       - jaxfilm.errors: api/errors.md
