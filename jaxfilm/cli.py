@@ -401,9 +401,9 @@ def _fit_command(args: argparse.Namespace) -> int:
             "% off)")
     _print_identifiability(result.identifiability)
     if args.out:
-        lines = [f"{k} = {str(v).lower() if isinstance(v, bool) else repr(v)}"
-                 for k, v in result.params.to_dict().items()]
-        pathlib.Path(args.out).write_text("\n".join(lines) + "\n")
+        import tomli_w
+
+        pathlib.Path(args.out).write_text(tomli_w.dumps(result.params.to_dict()))
         print(f"wrote {args.out} (use it with jaxfilm run --params)")
     return 0
 
