@@ -284,11 +284,11 @@ def plot(trajectory, rows: list[dict], path=None):
     """The observables over time: per-step crack density and area fractions, and the
     per-frame fragments, junctions and peel height of ``rows``; a matplotlib Figure, written as
     PNG to ``path`` when given."""
-    from .render import _figure
+    from .render import figure
 
     ps = trajectory.per_step
     t = {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
-    fig = _figure(figsize=(10, 7))
+    fig = figure(figsize=(10, 7))
     ax = fig.subplots(2, 2)
     ax[0, 0].plot(ps["step"], ps["crack_density_per_edge"], color="C3")
     ax[0, 0].set_ylabel("crack density (per mean edge)")

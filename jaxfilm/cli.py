@@ -484,9 +484,9 @@ def _render_command(args: argparse.Namespace) -> int:
 
 
 def _write_plot(obs, path):
-    from .render import _figure
+    from .render import figure
 
-    fig = _figure(figsize=(10, 3.6))
+    fig = figure(figsize=(10, 3.6))
     ax = fig.subplots(1, 2)
     ax[0].plot(obs["step"], obs["separated_fraction"], label="separated")
     ax[0].plot(obs["step"], obs["flaked_fraction"], label="flaked")

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["render_state", "render_frame", "render_mesh", "check_size", "inset_points", "PAINT",
-           "METAL", "UNDERSIDE", "INSET", "MIN_SIZE", "MAX_SIZE"]
+__all__ = ["render_state", "render_frame", "render_mesh", "figure", "check_size", "inset_points",
+           "PAINT", "METAL", "UNDERSIDE", "INSET", "MIN_SIZE", "MAX_SIZE"]
 
 MIN_SIZE, MAX_SIZE = 16, 8192  # pixels per side (8192 x 8192 RGBA is a 256 MB canvas)
 
@@ -68,7 +68,7 @@ def render_mesh(layers, path=None, *, size=(800, 600), elev=35.0, azim=-60.0,
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     w, h = check_size(size)
-    fig = _figure(figsize=(w / 100, h / 100), dpi=100)
+    fig = figure(figsize=(w / 100, h / 100), dpi=100)
     fig.patch.set_facecolor(background)
     ax = fig.add_axes([0, 0, 1, 1], projection="3d")
     ax.set_facecolor(background)
@@ -110,7 +110,7 @@ def render_mesh(layers, path=None, *, size=(800, 600), elev=35.0, azim=-60.0,
     return img
 
 
-def _figure(**kw):
+def figure(**kw):
     """A matplotlib figure on its own Agg canvas: no pyplot, so no global backend switch (a
     notebook's inline plots keep working) and nothing to close."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
