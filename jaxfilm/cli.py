@@ -339,14 +339,35 @@ def _fit_command(args: argparse.Namespace) -> int:
 
     if args.request:
         req = fit.load_request(args.request)
+        if args.method is not None and args.method != req["method"]:
+            req["method"] = args.method
+            if args.method == "cmaes" and req["shown"]:  # what the gradient could only show
+                req["targets"] += req["shown"]
+                req["shown"] = []
+            elif args.method == "gradient":
+                fit.refuse_hard_only(req["targets"], "the gradient fit")
     else:
-        vals = {"crack_density_per_edge": args.crack_density,
-                "crack_spacing": args.crack_spacing,
-                "separated_fraction": args.separated_fraction,
-                "flaked_fraction": args.flaked_fraction}
+        vals = {q: getattr(args, q, None) for q in fit.QUANTITIES}
+        vals["crack_density_per_edge"] = args.crack_density
         step = args.step or args.steps
         req = {"scene": "plate", "steps": args.steps, "seeds": 2, "iterations": 8,
-               "names": fit.default_names(), "targets": [fit.Target(step, **vals)]}
+               "names": fit.default_names(), "method": args.method or "gradient",
+               "population": 8, "targets": [], "shown": []}
+        if any(v is not None for v in vals.values()):
+            req["targets"].append(fit.Target(step, **vals))
+        if req["method"] == "gradient":
+            fit.refuse_hard_only(req["targets"], "the gradient fit")
+    if args.photo:
+        fitted, shown, m = fit.photo_targets(args.photo, args.pixel_size,
+                                             args.photo_step or req["steps"] or args.steps,
+                                             req["method"], args.photo_cracks)
+        req["targets"] += fitted
+        req["shown"] += shown
+    elif args.pixel_size is not None or args.photo_step is not None:
+        raise JaxfilmError("--pixel-size and --photo-step go with --photo CRACKS.png")
+    if not req["targets"]:
+        raise JaxfilmError("give a target: a request file, a target option (e.g. "
+                           "--crack-spacing) or --photo")
     if args.mesh and args.scene:
         raise JaxfilmError("give either --mesh FILE or --scene, not both")
     if args.mesh or args.scene:  # the command line's film replaces the request's
@@ -362,10 +383,10 @@ def _fit_command(args: argparse.Namespace) -> int:
     req.update(fit.check_film({k: req.get(k) for k in fit.FILM_KEYS}))
     if args.fit:
         req["names"] = tuple(n.strip() for n in args.fit.split(","))
-    for key in ("seeds", "iterations"):
+    for key in ("seeds", "iterations", "population"):
         if getattr(args, key) is not None:
             req[key] = getattr(args, key)
-    for key in ("seeds", "iterations"):
+    for key in ("seeds", "iterations", "population"):
         v = req[key]
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise JaxfilmError(f"--{key} must be at least 1, got {v!r}")
@@ -385,17 +406,38 @@ def _fit_command(args: argparse.Namespace) -> int:
     say(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces (lengths in "
         f"{film.unit}), fitting {', '.join(req['names'])} ({n_threads} CPU "
         f"thread{'s' if n_threads > 1 else ''}{where})")
-    result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
-                     seeds=range(req["seeds"]), iterations=req["iterations"],
-                     progress=not args.quiet)
+    if args.photo:
+        say(f"photo {args.photo}: {m.shape[1]} x {m.shape[0]} pixels of {m.pixel_size:g} "
+            f"{film.unit}, {m.cells} cells, junctions T {m.T} Y {m.Y} X {m.X}")
+    if req["shown"]:
+        say(f"hard-only targets ({', '.join(q for t in req['shown'] for q in t.values())}) "
+            "are fitted by --method cmaes; the gradient fit shows them in the check only")
+    if req["method"] == "cmaes":
+        if across is not None:
+            raise JaxfilmError("--method cmaes runs in one process (no --coordinator)")
+        res = fit.cmaes(film, req["targets"], req["names"], steps=req["steps"],
+                        seeds=range(req["seeds"]),
+                        samples=req["iterations"] * req["population"],
+                        population=req["population"])
+        steps = req["steps"] or max(t.step for t in req["targets"])
+        result = fit.FitResult(res.params, res.history, res.simulations, res.seconds,
+                               fit.hard_check(film, res.params, req["targets"], steps,
+                                              range(100, 104)))
+        kind = "hard-model simulations, CMA-ES"
+    else:
+        result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
+                         seeds=range(req["seeds"]), iterations=req["iterations"],
+                         progress=not args.quiet, shown=req["shown"])
+        kind = "relaxed simulations"
     if not distributed.is_main():
         return 0
-    say(f"fitted in {result.seconds:.1f} s ({result.simulations} relaxed simulations)")
+    say(f"fitted in {result.seconds:.1f} s ({result.simulations} {kind})")
     for name in req["names"]:
         say(f"  {name} = {getattr(result.params, name):.6g}")
     say("hard model on fresh seeds (mean +- std) against the targets:")
     for (step, q), row in result.check.items():
-        u = f" {film.unit}" if q == "crack_spacing" else ""
+        u = {"crack_spacing": f" {film.unit}", "peel_height": f" {film.unit}",
+             "cell_area": f" {film.unit}^2"}.get(q, "")
         say(f"  step {step:5d} {q:24s} target {row['target']:.4g}{u}  achieved "
             f"{row['mean']:.4g}{u} +- {row['std']:.2g}{u}  ({100 * row['relative_error']:.1f} "
             "% off)")
@@ -645,6 +687,28 @@ def build_parser() -> argparse.ArgumentParser:
                    "the mesh's length unit (the built-in scenes: metres; a mesh file: --unit)")
     f.add_argument("--separated-fraction", type=float)
     f.add_argument("--flaked-fraction", type=float)
+    f.add_argument("--flaking-grade", type=float, help="ISO 4628-5 flaking grade, 0-5")
+    f.add_argument("--cell-area", type=float, help="mean cell area, the mesh's unit squared "
+                   "(hard-only: --method cmaes)")
+    f.add_argument("--cell-area-cv", type=float, help="coefficient of variation of the cell "
+                   "areas (hard-only)")
+    f.add_argument("--t-junction-share", type=float, help="T / (T + Y) of the crack junctions "
+                   "(hard-only)")
+    f.add_argument("--peel-height", type=float, help="mean peel height of the separated film, "
+                   "the mesh's unit (hard-only; runs the bend simulation)")
+    f.add_argument("--method", choices=["gradient", "cmaes"], help="gradient: the relaxed model's "
+                   "gradient (default); cmaes: CMA-ES on the hard model, which alone fits the "
+                   "hard-only targets")
+    f.add_argument("--population", type=int, help="CMA-ES candidates per generation (default "
+                   "8; --iterations generations)")
+    f.add_argument("--photo", metavar="CRACKS.png", help="a top-down crack image: its crack "
+                   "spacing, cell area and CV and T-junction share become targets")
+    f.add_argument("--pixel-size", type=float, metavar="S", help="side of one pixel of "
+                   "--photo in the mesh's length unit")
+    f.add_argument("--photo-step", type=int, metavar="N", help="the step the photo shows "
+                   "(default: --steps)")
+    f.add_argument("--photo-cracks", choices=["auto", "dark", "light"], default="auto",
+                   help="which pixels are cracks (default auto: the smaller class)")
     f.add_argument("--steps", type=int, default=600, help="run length")
     f.add_argument("--step", type=int, help="step of the target (default: the last)")
     f.add_argument("--scene", help="built-in scene (default: the request's, else plate)")

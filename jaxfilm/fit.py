@@ -25,13 +25,16 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import distributed, fracture, relaxed, stress as stressmod, tearing as tearlaw
+from . import distributed, fracture, measures, relaxed, stress as stressmod, tearing as tearlaw
+from . import analysis
 from . import mesh as meshmod
 from .cache import compile_cache
 from .errors import JaxfilmError
 from .params import Params
 
-__all__ = ["Target", "FitError", "FitResult", "identifiability", "BOUNDS", "QUANTITIES", "spacing", "FILM_KEYS", "check_film", "request_film",
+__all__ = ["Target", "FitError", "FitResult", "identifiability", "BOUNDS", "QUANTITIES",
+           "RELAXED", "HARD_ONLY", "METHODS", "refuse_hard_only", "spacing", "FILM_KEYS", "check_film",
+           "request_film", "hard_values", "photo_targets", "REQUEST_KEYS",
            "describe_film", "fittable", "default_names", "fit",
            "random_search", "cmaes", "hard_check", "SeedBatch", "SearchResult"]
 
@@ -45,10 +48,10 @@ BOUNDS = {
 }
 # parameters each tearing law ignores (fitting them would move nothing)
 _UNUSED = {"shear_lag": ("rho",), "paper": ("relief_length", "tension_max", "bond_floor")}
-QUANTITIES = ("crack_density_per_edge", "crack_spacing", "separated_fraction",
-              "flaked_fraction")
-_EPS = {"crack_density_per_edge": 1e-3, "crack_spacing": 0.0, "separated_fraction": 1e-3,
-        "flaked_fraction": 1e-3}
+QUANTITIES = measures.QUANTITIES
+RELAXED, HARD_ONLY = measures.RELAXED, measures.HARD_ONLY
+#: how a request is fitted: the gradient of the relaxed model, or CMA-ES on the hard one
+METHODS = ("gradient", "cmaes")
 
 
 def fittable(params: Params = Params()) -> tuple[str, ...]:
@@ -81,6 +84,13 @@ class Target:
       parallel cracks that density would give), the seed mean; what a photo or a ruler
       measures, and what ``relief_length`` sets.
     separated_fraction, flaked_fraction: area fractions in [0, 1].
+    flaking_grade: ISO 4628-5 quantity grade, a whole number 0-5 (relaxed: its flaked-fraction
+      interval).
+    cell_area: mean area of the cells, the pieces the crack network cuts the remaining film
+      into (the mesh's unit squared); cell_area_cv: their coefficient of variation;
+      t_junction_share: T / (T + Y) of the three-way junctions; peel_height: mean height of the
+      separated film above the substrate (the mesh's unit; runs the bend simulation). These
+      four are hard-only (:data:`HARD_ONLY`): fitted by :func:`cmaes`, refused by :func:`fit`.
     """
 
     step: int
@@ -88,6 +98,11 @@ class Target:
     crack_spacing: float | None = None
     separated_fraction: float | None = None
     flaked_fraction: float | None = None
+    flaking_grade: int | None = None
+    cell_area: float | None = None
+    cell_area_cv: float | None = None
+    t_junction_share: float | None = None
+    peel_height: float | None = None
 
     def values(self):
         return {q: getattr(self, q) for q in QUANTITIES if getattr(self, q) is not None}
@@ -141,7 +156,7 @@ def spacing(crack_density):
     return 2.0 / jnp.maximum(crack_density, 2e-12)
 
 
-def check_targets(targets, steps, max_density):
+def check_targets(targets, steps, max_density, film_area=math.inf):
     """Refuse targets no parameters can reach, naming why."""
     if not targets:
         raise FitError("give at least one target")
@@ -157,7 +172,18 @@ def check_targets(targets, steps, max_density):
         if vals.get("crack_spacing", 1) <= 0:
             raise FitError(f"crack_spacing = {vals['crack_spacing']} at step {t.step}: must "
                            "be positive (in the mesh's length units)")
-        for q in ("separated_fraction", "flaked_fraction"):
+        for q in ("cell_area", "peel_height"):
+            if vals.get(q, 1) <= 0:
+                raise FitError(f"{q} = {vals[q]} at step {t.step}: must be positive (in the "
+                               "mesh's units)")
+        if vals.get("cell_area", 0) > film_area:
+            raise FitError(f"cell_area = {vals['cell_area']} at step {t.step} exceeds the "
+                           f"film's area {film_area:.4g}")
+        g = vals.get("flaking_grade", 0)
+        if isinstance(g, bool) or g != int(g) or not 0 <= g <= 5:
+            raise FitError(f"flaking_grade = {g} at step {t.step}: an ISO 4628-5 grade is a "
+                           "whole number 0-5")
+        for q in ("separated_fraction", "flaked_fraction", "t_junction_share"):
             if q in vals and vals[q] > 1:
                 raise FitError(f"{q} = {vals[q]} at step {t.step}: a fraction cannot exceed 1")
         if vals.get("flaked_fraction", 0) > vals.get("separated_fraction", 1):
@@ -213,7 +239,7 @@ class _Problem:
         area = np.asarray(topo.rest_face_area)
         self.max_density = float(np.asarray(topo.rest_edge_length)[interior].sum()
                                  / area.sum() * topo.mean_edge_length)
-        check_targets(self.targets, self.steps, self.max_density)
+        check_targets(self.targets, self.steps, self.max_density, float(area.sum()))
         self.record = tuple(sorted({t.step for t in self.targets}))
         self.dtype = dtype
         self.lo = jnp.asarray([BOUNDS[n][0] for n in names], dtype)
@@ -347,7 +373,7 @@ class _Problem:
 
     def residuals(self, u, temperature, batch: SeedBatch):
         """(R,) weighted log misfits ``sqrt(w) (log(pred + eps) - log(target + eps))``, one per
-        target quantity (:meth:`keys`); eps = 1e-3, none for the crack spacing (a length)."""
+        target quantity (:meth:`keys`; :func:`jaxfilm.measures.misfit`)."""
         return self.misfits(self.predict(u, temperature, batch))
 
     def misfits(self, pred):
@@ -357,9 +383,9 @@ class _Problem:
         for t in self.targets:
             i = self.record.index(t.step)
             for q, v in t.values().items():
-                eps = _EPS[q]
+                got = pred["flaked_fraction" if q == "flaking_grade" else q][i]
                 out.append(jnp.sqrt(self.weights.get(q, 1.0))
-                           * (jnp.log(pred[q][i] + eps) - jnp.log(v + eps)))
+                           * measures.misfit(q, got, v, jnp))
         return jnp.stack(out)
 
     def loss(self, u, temperature, batch: SeedBatch):
@@ -436,10 +462,20 @@ def _check_request(targets, names, base, steps, seeds, iterations=None, check_se
     return targets, seeds
 
 
+def refuse_hard_only(targets, who):
+    """A relaxed-model fit cannot follow a hard-only target: name it and say what can."""
+    hard = sorted({q for t in targets for q in t.values() if q in HARD_ONLY})
+    if hard:
+        raise FitError(f"{', '.join(hard)} {'is' if len(hard) == 1 else 'are'} hard-only (no "
+                       f"relaxed form): {who} cannot fit {'it' if len(hard) == 1 else 'them'}; "
+                       "use CMA-ES on the hard model (jaxfilm.fit.cmaes, jaxfilm fit --method "
+                       "cmaes, method = \"cmaes\" in a request)")
+
+
 def fit(scene, targets, names=None, *,
         base: Params = Params(), steps: int | None = None, seeds=range(2), iterations=8,
         learning_rate=0.1, temperatures=(0.01, 1e-5), weights=None, check_seeds=range(100, 104),
-        coupled_gradient=False, progress=False, trace_every=0, identify=True,
+        coupled_gradient=False, progress=False, trace_every=0, identify=True, shown=(),
         dtype=jnp.float32) -> FitResult:
     """Fit ``names`` (default :func:`default_names`) so the film reaches ``targets``; then
     check with the hard model. The default 2 seeds x 8 iterations take minutes on a 600-step
@@ -453,6 +489,7 @@ def fit(scene, targets, names=None, *,
     ``identify`` adds :func:`identifiability` at the optimum (``FitResult.identifiability``:
     one forward-mode pass with a tangent per fitted parameter, at the first temperature, where
     the relaxed model has derivatives), with the check's seed spread as the noise.
+    ``shown``: more targets (e.g. hard-only ones) the check reports but the fit does not follow.
 
     Under ``jax.distributed`` (:func:`jaxfilm.distributed.initialize`) every process calls
     this with the same arguments: the seeds are sharded over all processes' devices, the hard
@@ -461,6 +498,7 @@ def fit(scene, targets, names=None, *,
     names = default_names(base) if names is None else names
     targets, seeds = _check_request(targets, names, base, steps, seeds, iterations,
                                     check_seeds)
+    refuse_hard_only(targets, "the gradient fit (jaxfilm.fit.fit)")
     film = _as_mesh(scene)
     steps = steps or max(t.step for t in targets)
     compile_cache()
@@ -501,7 +539,7 @@ def fit(scene, targets, names=None, *,
     u = best[1] if np.isfinite(best[0]) else u
     fitted = prob.params_of(u)
     seconds = time.perf_counter() - start
-    check = hard_check(film, fitted, targets, steps, check_seeds)
+    check = hard_check(film, fitted, targets + list(shown), steps, check_seeds)
     if trace_every:
         trace.append((iterations, seconds, float(final_loss(u, jnp.asarray(t1, dtype),
                                                             batch))))
@@ -509,8 +547,7 @@ def fit(scene, targets, names=None, *,
     if identify:
         # the seed noise of the fit's mean in log units, from the check's spread
         n_fit = len(list(seeds))
-        noise = [check[k]["std"] / max(check[k]["mean"] + _EPS[k[1]], 1e-12) / math.sqrt(n_fit)
-                 for k in prob.keys()]
+        noise = [_log_noise(k[1], check[k]) / math.sqrt(n_fit) for k in prob.keys()]
         # derivatives of the smoothed model (the first temperature's): at the last one the
         # relaxed model is the hard one, whose thresholds have no useful derivatives
         ident = identifiability(names, prob.log_jacobian(u, jnp.asarray(t0, dtype), batch),
@@ -520,24 +557,59 @@ def fit(scene, targets, names=None, *,
                      trace=trace, identifiability=ident)
 
 
-def hard_check(film, params: Params, targets, steps, seeds) -> dict:
-    """The hard model at ``params`` on ``seeds``: achieved mean and spread vs each target.
-    Across processes each runs every P-th seed and the values are gathered (the same report
-    everywhere)."""
+def _log_noise(q, row):
+    """One seed's spread of a checked quantity in the log units of its residual (a grade's
+    residual lives in log flaked fraction: half its interval's log width stands in)."""
+    if q == "flaking_grade":
+        lo, hi = measures.grade_interval(int(round(row["target"])))
+        return 0.5 * math.log((hi + 1e-4) / (lo + 1e-4))
+    return row["std"] / max(row["mean"] + (0.0 if q == "crack_spacing" else 1e-3), 1e-12)
+
+
+def hard_values(film, params: Params, targets, steps, seeds) -> np.ndarray:
+    """(S, K) the hard model's value of each target quantity on each seed, in the order of
+    ``[(t.step, q) for t in targets for q in t.values()]``. Fracture only, unless a target is a
+    peel height (then with the bend simulation); the hard-only measures are taken on the
+    frames of the target steps (:func:`jaxfilm.measures.frame_values`). Across processes each
+    runs every P-th seed and the values are gathered (the same array everywhere)."""
+    from .reader import FilmGeometry, Frame
     from .rollout import simulate
 
     seeds = list(seeds)
     keys = [(t.step, q) for t in targets for q in t.values()]
+    framed = {s for s, q in keys if q not in measures.OBSERVED}
+    bend = any(q in measures.NEEDS_BEND for _, q in keys)
+    every = math.gcd(steps, *framed) if framed else steps
+    geom = FilmGeometry.from_mesh(film.vertices, film.faces) if framed else None
     n_proc, me = jax.process_count(), jax.process_index()
     rows = np.full((-(-len(seeds) // n_proc), len(keys)), np.nan)
     for i, s in enumerate(seeds[me::n_proc]):
-        r = simulate(film, params, steps=steps, seed=s, save_every=steps, with_pbd=False)
+        shots = {}
+        r = simulate(film, params, steps=steps, seed=s, save_every=every, with_pbd=bend,
+                     on_chunk=lambda k, st: shots.__setitem__(k, st) if k in framed else None)
+        values = {step: measures.frame_values(Frame.from_state(geom, shots[step]),
+                                              [q for k, q in keys if k == step and q not in measures.OBSERVED])
+                  for step in framed}
         for j, (step, q) in enumerate(keys):
-            rows[i, j] = float(spacing(np.asarray(r.observables["crack_density"][step - 1]))) \
-                if q == "crack_spacing" else r.observables[q][step - 1]
+            if q == "crack_spacing":
+                rows[i, j] = float(spacing(np.asarray(r.observables["crack_density"][step - 1])))
+            elif q == "flaking_grade":
+                rows[i, j] = analysis.flaking_grade(
+                    min(float(r.observables["flaked_fraction"][step - 1]), 1.0))
+            elif q in measures.OBSERVED:
+                rows[i, j] = r.observables[q][step - 1]
+            else:
+                rows[i, j] = values[step][q]
     gathered = distributed.gather_rows(rows)  # (P, k, R); seed j ran on process j % P
-    per_seed = np.stack([gathered[j % n_proc, j // n_proc] for j in range(len(seeds))]) \
+    return np.stack([gathered[j % n_proc, j // n_proc] for j in range(len(seeds))]) \
         if seeds else np.zeros((0, len(keys)))
+
+
+def hard_check(film, params: Params, targets, steps, seeds) -> dict:
+    """The hard model at ``params`` on ``seeds`` (:func:`hard_values`): every target
+    quantity's mean and spread (std over the seeds) against its target."""
+    per_seed = hard_values(film, params, targets, steps, seeds)
+    keys = [(t.step, q) for t in targets for q in t.values()]
     report = {}
     for t in targets:
         for q, v in t.values().items():
@@ -556,6 +628,7 @@ def random_search(scene, targets, names=None, *,
     :class:`SearchResult` (best params, best-loss history per batch, simulations, seconds)."""
     names = default_names(base) if names is None else names
     targets, seeds = _check_request(targets, names, base, steps, seeds)
+    refuse_hard_only(targets, "random_search (on the relaxed model)")
     _positive_int("samples", samples)
     _positive_int("batch", batch)
     film = _as_mesh(scene)
@@ -626,8 +699,11 @@ def cmaes(scene, targets, names=None, *,
     def one(u, b):
         return jnp.sum(prob.misfits(prob.hard_predict(u, b, vectorize)) ** 2)
 
-    loss = jax.jit(jax.vmap(one, in_axes=(0, None)) if vectorize else
-                   lambda us, b: jax.lax.map(lambda u: one(u, b), us))
+    if any(q not in measures.OBSERVED for t in targets for q in t.values()):
+        loss = _host_loss(prob, film, targets, steps, seeds)
+    else:
+        loss = jax.jit(jax.vmap(one, in_axes=(0, None)) if vectorize else
+                       lambda us, b: jax.lax.map(lambda u: one(u, b), us))
     # cma reads a seed of 0 as "from the clock"
     es = cma.CMAEvolutionStrategy(np.asarray(prob.to_u(base), np.float64), float(sigma),
                                   {"popsize": population, "seed": int(seed) + 1,
@@ -653,13 +729,68 @@ def cmaes(scene, targets, names=None, *,
                         time.perf_counter() - start)
 
 
+def _host_loss(prob, film, targets, steps, seeds):
+    """The loss of a batch of candidates (C, P) when a target is measured on frames (a
+    hard-only measure): each candidate's seeds run through :func:`hard_values` one after
+    another (``jaxfilm.simulate``, host-side measures) and the misfits of their seed means (a
+    grade's misfit reads the mean flaked fraction, as in the relaxed fit)."""
+    probe = [Target(t.step, **{("flaked_fraction" if q == "flaking_grade" else q): 0.5
+                               for q in t.values()}) for t in targets]
+    keys = [(t.step, q) for t in probe for q in t.values()]
+    record = prob.record
+
+    def loss(us, _batch):
+        out = []
+        for u in np.asarray(us):
+            mean = hard_values(film, prob.params_of(jnp.asarray(u, prob.dtype)), probe, steps,
+                               seeds).mean(axis=0)
+            pred = {}
+            for (step, q), v in zip(keys, mean):
+                pred.setdefault(q, np.full(len(record), np.nan))[record.index(step)] = v
+            out.append(float(jnp.sum(prob.misfits(pred) ** 2)))
+        return np.asarray(out)
+
+    return loss
+
+
+def photo_targets(path, pixel_size, step, method="gradient", cracks="auto"):
+    """Targets at ``step`` from a crack image (:func:`jaxfilm.photo.read`: its crack spacing,
+    cell area and CV, T-junction share). Returns ``(fitted, shown, measures)``: the targets a
+    fit by ``method`` follows, those it can only show in the hard check (the hard-only ones
+    under the gradient method; an empty list under CMA-ES) and the
+    :class:`jaxfilm.photo.PhotoMeasures`."""
+    from . import photo
+
+    _check_method(method)
+    _positive_int("photo step", step)
+    m = photo.read(path, pixel_size, cracks)
+    vals = m.values()
+    if method == "cmaes":
+        return [Target(step, **vals)], [], m
+    hard = {q: v for q, v in vals.items() if q in HARD_ONLY}
+    return ([Target(step, **{q: v for q, v in vals.items() if q not in hard})],
+            [Target(step, **hard)] if hard else [], m)
+
+
+def _check_method(method, where=""):
+    if method not in METHODS:
+        raise FitError(f"{where}method must be one of {', '.join(METHODS)}, got {method!r}")
+
+
+REQUEST_KEYS = ("steps", "fit", "seeds", "iterations", "method", "population", "photo",
+                "pixel_size", "photo_step", "photo_cracks", "target", "targets")
+
+
 def load_request(path) -> dict:
     """A fitting request from TOML or JSON: the film (``scene``, ``faces``, ``scene_seed``, or
     ``mesh`` relative to the request file, and ``remesh``: :func:`check_film`), ``steps``,
-    ``fit`` (names), ``seeds`` (count), ``iterations`` and a list of ``target`` tables
-    (``step`` plus quantities)."""
+    ``fit`` (names), ``seeds`` (count), ``iterations``, ``method`` (``"gradient"``, default,
+    or ``"cmaes"``; ``population``: CMA-ES candidates per generation, ``iterations``
+    generations), a list of ``target`` tables (``step`` plus quantities) and/or a crack image
+    ``photo`` (relative to the request file) with its ``pixel_size`` (mesh units per pixel),
+    ``photo_step`` (default: ``steps``) and ``photo_cracks`` (auto, dark, light):
+    :func:`photo_targets`. Returns a dict; ``shown``: targets only the check reports."""
     import json
-    import pathlib
     import tomllib
 
     path = pathlib.Path(path)
@@ -671,22 +802,45 @@ def load_request(path) -> dict:
         data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text.decode())
     except (ValueError, tomllib.TOMLDecodeError) as exc:
         raise FitError(f"{path}: cannot parse it ({exc})") from None
-    raw = data.get("target", data.get("targets"))
-    if not raw:
-        raise FitError(f"{path}: no [[target]] entries")
+    unknown = sorted(set(data) - set(REQUEST_KEYS) - set(FILM_KEYS))
+    if unknown:
+        raise FitError(f"{path}: unknown keys {unknown}; keys: "
+                       f"{', '.join(FILM_KEYS + REQUEST_KEYS[:-1])}")
+    method = data.get("method", "gradient")
+    _check_method(method, f"{path}: ")
+    raw = data.get("target", data.get("targets")) or []
+    if not raw and "photo" not in data:
+        raise FitError(f"{path}: no [[target]] entries and no photo")
     try:
         targets = [Target(**t) for t in raw]
     except TypeError as exc:
         raise FitError(f"{path}: bad target ({exc}); keys: step, {', '.join(QUANTITIES)}") \
             from None
+    steps = data.get("steps")
+    shown = []
+    if "photo" in data:
+        photo_path = pathlib.Path(str(data["photo"]))
+        photo_path = photo_path if photo_path.is_absolute() else path.parent / photo_path
+        step = data.get("photo_step", steps)
+        if step is None:
+            raise FitError(f"{path}: a photo needs photo_step (or steps): the step it shows")
+        fitted, shown, _ = photo_targets(photo_path, data.get("pixel_size"), step, method,
+                                         data.get("photo_cracks", "auto"))
+        targets += fitted
+    for t in targets:
+        _positive_int("target step", t.step)
+    check_targets(targets, steps or max(t.step for t in targets), math.inf)
+    if method == "gradient":
+        refuse_hard_only(targets, f"{path}: the gradient fit")
     film = {k: data[k] for k in FILM_KEYS if k in data}
     if "mesh" in film:  # relative to the request file, so a request travels with its mesh
         film["mesh"] = str((path.parent / str(film["mesh"])).resolve()) \
             if not pathlib.Path(str(film["mesh"])).is_absolute() else str(film["mesh"])
-    return {**check_film(film, where=f"{path}: "), "steps": data.get("steps"),
+    return {**check_film(film, where=f"{path}: "), "steps": steps,
             "names": tuple(data.get("fit", default_names())),
             "seeds": int(data.get("seeds", 2)), "iterations": int(data.get("iterations", 8)),
-            "targets": targets}
+            "method": method, "population": int(data.get("population", 8)),
+            "targets": targets, "shown": shown}
 
 
 FILM_KEYS = ("scene", "faces", "scene_seed", "mesh", "remesh")
