@@ -74,6 +74,7 @@ nav:
       - Overview: notebooks/README.md
       - Quickstart: notebooks/quickstart.ipynb
       - Fitting a look: notebooks/fitting.ipynb
+      - A crack photo as the target: notebooks/photo_fit.ipynb
       - Analysing a trajectory: notebooks/trajectory.ipynb
   - Benchmarks: benchmarks.md
   - API reference:
@@ -98,6 +99,8 @@ nav:
       - jaxfilm.units: api/units.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md
+      - jaxfilm.measures: api/measures.md
+      - jaxfilm.photo: api/photo.md
       - jaxfilm.distributed: api/distributed.md
       - jaxfilm.threads: api/threads.md
       - jaxfilm.cache: api/cache.md

@@ -1,8 +1,10 @@
-"""Make fitting/plate_cracks.png: a top-down crack map of a hard-model run, the example photo
-of `jaxfilm fit --photo` (docs/getting-started.md, "A photo as a target").
+"""Make jaxfilm/data/plate_cracks.png (jaxfilm.photo.EXAMPLE): a top-down crack map of a
+hard-model run, the example photo of `jaxfilm fit --photo` (docs/getting-started.md, "A photo
+as a target").
 
 The run: the 1,500-face plate (1 m square, scene seed 0), fracture only, hidden parameters
-relief_length = 0.12, tension_growth = 0.004, adhesion_decay = 0.0001 (little flaking; all else default), seed 7, step 600. Every torn
+relief_length = 0.12, tension_growth = 0.004, adhesion_decay = 0.0001 (little flaking; all
+else default), seed 7, step 600. Every torn
 edge beside remaining film is drawn as a 2-pixel black line on white, one pixel per 2.5 mm
 (400 x 400 pixels: pass --pixel-size 0.0025). Prints the run's crack spacing (2 / crack
 density, metres), which the image's measured spacing should match.
@@ -48,7 +50,8 @@ def crack_map(frame, pixel=PIXEL, size=1.0, width=2):
 def main(out=None):
     import skimage.io
 
-    out = pathlib.Path(out or pathlib.Path(__file__).with_name("plate_cracks.png"))
+    out = pathlib.Path(out or pathlib.Path(__file__).resolve().parents[1] / "jaxfilm" / "data"
+                       / "plate_cracks.png")
     film = meshmod.scene("plate", n_faces=FACES, seed=SCENE_SEED)
     shots = {}
     r = jaxfilm.simulate(film, jaxfilm.Params(**HIDDEN), steps=STEPS, seed=SEED,

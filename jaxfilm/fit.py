@@ -33,7 +33,8 @@ from .errors import JaxfilmError
 from .params import Params
 
 __all__ = ["Target", "FitError", "FitResult", "identifiability", "BOUNDS", "QUANTITIES",
-           "RELAXED", "HARD_ONLY", "METHODS", "refuse_hard_only", "spacing", "FILM_KEYS", "check_film",
+           "RELAXED", "HARD_ONLY", "METHODS", "refuse_hard_only", "spacing", "FILM_KEYS",
+           "check_film",
            "request_film", "hard_values", "photo_targets", "REQUEST_KEYS",
            "describe_film", "fittable", "default_names", "fit",
            "random_search", "cmaes", "hard_check", "SeedBatch", "SearchResult"]
@@ -588,7 +589,8 @@ def hard_values(film, params: Params, targets, steps, seeds) -> np.ndarray:
         r = simulate(film, params, steps=steps, seed=s, save_every=every, with_pbd=bend,
                      on_chunk=lambda k, st: shots.__setitem__(k, st) if k in framed else None)
         values = {step: measures.frame_values(Frame.from_state(geom, shots[step]),
-                                              [q for k, q in keys if k == step and q not in measures.OBSERVED])
+                                              [q for k, q in keys if k == step
+                                               and q not in measures.OBSERVED])
                   for step in framed}
         for j, (step, q) in enumerate(keys):
             if q == "crack_spacing":

@@ -21,7 +21,7 @@ from jupyter_client.manager import KernelManager
 from nbclient.exceptions import CellExecutionError
 
 NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
-NAMES = ("quickstart", "fitting", "trajectory")
+NAMES = ("quickstart", "fitting", "trajectory", "photo_fit")
 CELL_TIMEOUT_S = 120
 
 
