@@ -2,7 +2,8 @@
 scaling laws), fracture only, default parameters otherwise.
 
     python benchmarks/bench_spacing.py [--quick] [--seeds 2] [--big-seeds 2] [--sweeps]
-                                       [--jobs 2] [--out benchmarks/results/spacing.md]
+                                       [--sweep-seeds 2] [--jobs 2]
+                                       [--out benchmarks/results/spacing.md]
 
 Spacing = 2 / crack density (world units) at the last step; the issue's targets: s / l constant
 within 10 % over relief lengths, and s within 15 % from 3,000 to 12,000 to 48,000 faces.
@@ -71,7 +72,7 @@ def jobs(args):
     if args.sweeps:    # the default setting's runs are the resolution study's
         for n in (3000, 12000):
             out += [("sweeps", n, {"stress_sweeps": k, "stress_round_sweeps": r}, args.steps, s)
-                    for k, r in SWEEPS[1:] for s in range(args.seeds)]
+                    for k, r in SWEEPS[1:] for s in range(min(args.seeds, args.sweep_seeds))]
     return sorted(out, key=lambda j: -(j[1] or 3000))
 
 
@@ -89,6 +90,8 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--big-seeds", type=int, default=2, help="seeds at 48,000 faces")
+    ap.add_argument("--sweep-seeds", type=int, default=2,
+                    help="seeds of the sweeps study's extra settings")
     ap.add_argument("--sweeps", action="store_true",
                     help="also the stress sweeps per step against the spacing they give, at "
                          "3,000 and 12,000 faces")
@@ -149,7 +152,8 @@ def main(argv=None):
         for n in (3000, 12000):
             for k, r in SWEEPS:
                 sel = [x for x in rows if x["study"] in ("sweeps", "resolution")
-                       and x["faces"] == n and x["setting"] == f"{k:g}+{r:g}"]
+                       and x["faces"] == n and x["setting"] == f"{k:g}+{r:g}"
+                       and x["seed"] < args.sweep_seeds]      # the same seeds for each
                 m, sd = mean(sel)
                 t = sorted(x["run_s"] for x in sel)
                 lines.append([n, f"{k:g} + {r:g}", sel[0]["sweeps"].replace("+", " + "),
