@@ -22,9 +22,12 @@ def _loss(check):
 def problem():
     film = meshmod.scene("plate", n_faces=300, seed=0)
     hidden = jaxfilm.Params(relief_length=0.05, tension_growth=0.004)
+    # made on the seeds the fits use, so the hidden parameters reach zero loss and the test
+    # measures the search, not the seed noise (on a 300-face film that noise floor is about
+    # half the starting loss)
     made = fit.hard_check(film, hidden, [fit.Target(STEPS, crack_density_per_edge=1.0,
                                                     separated_fraction=1.0)],
-                          STEPS, range(50, 54))
+                          STEPS, range(2))
     return film, [fit.Target(STEPS, **{q: r["mean"] for (_, q), r in made.items()})]
 
 
