@@ -41,7 +41,7 @@ import time
 import numpy as np
 
 from .errors import JaxfilmError
-from .reader import Frame, appearance
+from .reader import Frame, appearance, linear_rgb
 from .render import INSET, UNDERSIDE, check_size, inset_points
 
 __all__ = ["render_frame", "PbrImage", "choose_variant", "variant_works", "smoke_render",
@@ -85,12 +85,6 @@ def require_mitsuba():
     return mitsuba
 
 
-def _linear(rgb) -> np.ndarray:
-    """sRGB display colours in [0, 1] to linear RGB (the sRGB transfer function)."""
-    c = np.clip(np.asarray(rgb, np.float64), 0.0, 1.0)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
 def _direction(elev, azim) -> np.ndarray:
     e, a = math.radians(elev), math.radians(azim)
     return np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
@@ -124,7 +118,7 @@ def paint_bsdf() -> dict:
                       "roughness": {"type": "mesh_attribute", "name": "vertex_roughness"},
                       "metallic": 0.0, "specular": 0.5},
             "back": {"type": "principled",
-                     "base_color": {"type": "rgb", "value": _linear(UNDERSIDE).tolist()},
+                     "base_color": {"type": "rgb", "value": linear_rgb(UNDERSIDE).tolist()},
                      "roughness": PRIMER_ROUGHNESS, "metallic": 0.0}}
 
 
@@ -187,7 +181,7 @@ def scene_dict(mi, film, substrate, *, size=(800, 600), spp=DEFAULT_SPP, elev=35
     if film is not None and len(film[1]):
         p, f, n, rgb, rough = film
         scene["film"] = _mesh(mi, "film", p, f, n, paint_bsdf(),
-                              [("vertex_color", _linear(rgb)),
+                              [("vertex_color", linear_rgb(rgb)),
                                ("vertex_roughness", np.asarray(rough)[:, None])])
     return scene
 

@@ -87,6 +87,14 @@ def appearance(separated, rust=None, dust=None) -> tuple[np.ndarray, np.ndarray]
     return np.clip(rgb, 0.0, 1.0), np.clip(roughness, 0.0, 1.0)
 
 
+def linear_rgb(rgb) -> np.ndarray:
+    """Display (sRGB) colours in [0, 1], (..., 3), as linear RGB (the sRGB transfer function):
+    what renderers and USD's ``displayColor`` take. :func:`appearance` and the constants are
+    display colours (what jaxfilm's own pictures show)."""
+    c = np.clip(np.asarray(rgb, np.float64), 0.0, 1.0)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
 def vertex_normals(points, faces, fallback) -> np.ndarray:
     """(L, 3) unit normals of points (L, 3) from triangles ``faces`` (K, 3): the area-weighted
     sum of the face normals around each point. A point no face with area touches (unused,

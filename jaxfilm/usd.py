@@ -25,9 +25,9 @@ points of slots no remaining face uses (under a flake that fell off) stay in the
 Where two frames have the same point count a viewer interpolates the points linearly between
 them; otherwise it holds the earlier frame. Per-vertex primvars, sampled alike: ``displayColor``
 (the look, :func:`jaxfilm.reader.appearance`: paint, darkened a little where the film has
-separated from the metal, tinted by rust and dust when the run has stains; written as they are,
-which USD reads as linear colours, so they look a little lighter than in jaxfilm's own
-pictures), ``st`` (texture coordinates from the slot's rest position, so they stay put when a
+separated from the metal, tinted by rust and dust when the run has stains; as linear RGB,
+USD's convention, :func:`jaxfilm.reader.linear_rgb` of the display colours, so a DCC tool shows
+the colours of jaxfilm's own pictures), ``st`` (texture coordinates from the slot's rest position, so they stay put when a
 vertex splits), ``rust`` and ``dust`` (the stain amounts; zeros for a run without stains),
 ``roughness``, ``normals`` (area-weighted, from the frame's remaining faces:
 :meth:`jaxfilm.reader.Frame.normals`) and ``restPosition`` (the slot's substrate position: what
@@ -55,7 +55,8 @@ import numpy as np
 
 from .errors import JaxfilmError
 from .reader import (DUST, METAL, PAINT, RUST, SEPARATED_SHADE,  # noqa: F401 (re-exported)
-                     Frame, Trajectory, appearance, open_trajectory, vertex_normals)
+                     Frame, Trajectory, appearance, linear_rgb, open_trajectory,
+                     vertex_normals)
 from .render import inset_points
 from .units import meters_per_unit
 
@@ -122,7 +123,7 @@ def _film_sample(frame: Frame) -> _FilmSample:
     rust, dust = frame.stains.get("rust"), frame.stains.get("dust")
     L = frame.positions.shape[0]
     colour, rough = appearance(frame.separated, rust, dust)
-    pv = {"displayColor": colour,
+    pv = {"displayColor": linear_rgb(colour),
           "st": texture_coordinates(rest, g.vertices),
           "rust": np.zeros(L) if rust is None else rust,
           "dust": np.zeros(L) if dust is None else dust,
@@ -301,14 +302,14 @@ def _materials(pxr, stage):
 
     paint, sh = surface("/World/Looks/Paint")
     colour = reader("/World/Looks/Paint/DisplayColor", "float3", "displayColor",
-                    Gf.Vec3f(*PAINT.tolist()))
+                    Gf.Vec3f(*linear_rgb(PAINT).tolist()))
     rough = reader("/World/Looks/Paint/Roughness", "float", "roughness", 0.35)
     sh.CreateInput("diffuseColor", V.Color3f).ConnectToSource(colour)
     sh.CreateInput("roughness", V.Float).ConnectToSource(rough)
     sh.CreateInput("metallic", V.Float).Set(0.0)
 
     metal, sh = surface("/World/Looks/Metal")
-    sh.CreateInput("diffuseColor", V.Color3f).Set(Gf.Vec3f(*METAL.tolist()))
+    sh.CreateInput("diffuseColor", V.Color3f).Set(Gf.Vec3f(*linear_rgb(METAL).tolist()))
     sh.CreateInput("metallic", V.Float).Set(1.0)
     sh.CreateInput("roughness", V.Float).Set(0.4)
     return paint, metal

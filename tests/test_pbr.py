@@ -34,6 +34,14 @@ def frame(run):
         return t.frame(-1)
 
 
+@pytest.fixture(scope="module")
+def first(run):
+    """The run's first frame: nothing flaked yet, so faces can be taken away from it (a later
+    frame's flaked faces may have no valid corners left to put back)."""
+    with open_trajectory(run) as t:
+        return t.frame(0)
+
+
 def blue(img):
     """Pixels whose blue clearly exceeds red: the paint (PAINT is 0.25, 0.42, 0.62)."""
     px = img.astype(float)
@@ -52,13 +60,14 @@ def test_tiny_render_writes_a_png_of_the_size_that_is_not_blank(frame, tmp_path)
     assert not blue(r.image[:6, :6]).any()
 
 
-def test_paint_colour_follows_the_film(frame):
+def test_paint_colour_follows_the_film(first):
     """Attached paint shows blue; where the film has flaked off, the iron and ground show."""
-    intact = dataclasses.replace(frame, removed=np.zeros_like(frame.removed))
-    g = frame.geometry
+    intact = first
+    assert not intact.removed.any()
+    g = first.geometry
     left = g.vertices[g.faces].mean(axis=1)[:, 0] < 0.5
-    half = dataclasses.replace(frame, removed=left)
-    gone = dataclasses.replace(frame, removed=np.ones_like(frame.removed))
+    half = dataclasses.replace(first, removed=left)
+    gone = dataclasses.replace(first, removed=np.ones_like(first.removed))
     n = [blue(pbr.render_frame(f, **TOP).image).mean() for f in (intact, half, gone)]
     assert n[0] > 0.3 and n[2] == 0.0
     assert 0.3 * n[0] < n[1] < 0.7 * n[0]
@@ -66,11 +75,11 @@ def test_paint_colour_follows_the_film(frame):
     assert blue(img[:, 40:]).mean() > 3 * blue(img[:, :24]).mean()   # the flaked half is left
 
 
-def test_rust_turns_the_paint_red_brown(frame):
+def test_rust_turns_the_paint_red_brown(first):
     """Rust (the appearance's mix towards RUST = 0.55, 0.24, 0.08) reaches the material."""
-    intact = dataclasses.replace(frame, removed=np.zeros_like(frame.removed))
-    rusty = dataclasses.replace(intact, stains={"rust": np.full(len(frame.vertex), 8.0),
-                                                "dust": np.zeros(len(frame.vertex))})
+    intact = first
+    rusty = dataclasses.replace(intact, stains={"rust": np.full(len(first.vertex), 8.0),
+                                                "dust": np.zeros(len(first.vertex))})
     a, b = (pbr.render_frame(f, **TOP).image[20:44, 20:44].astype(float) for f in (intact, rusty))
     assert (a[..., 2] - a[..., 0]).mean() > 30       # blue paint
     assert (b[..., 0] - b[..., 2]).mean() > 30       # red-brown rust

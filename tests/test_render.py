@@ -99,3 +99,16 @@ def test_rendering_leaves_the_callers_matplotlib_backend_alone():
         assert matplotlib.get_backend() == "svg"
     finally:
         matplotlib.use(before)
+
+
+def test_linear_rgb_is_the_srgb_transfer_function():
+    from jaxfilm.reader import linear_rgb
+
+    c = np.array([0.0, 0.04045, 0.5, 1.0])
+    np.testing.assert_allclose(linear_rgb(c), [0.0, 0.04045 / 12.92, 0.21404114, 1.0],
+                               rtol=1e-7)
+    # continuous where the two pieces meet, increasing, and clipped to [0, 1]
+    x = np.linspace(0, 1, 1001)
+    assert np.all(np.diff(linear_rgb(x)) > 0)
+    assert abs(linear_rgb(0.04045 + 1e-9) - linear_rgb(0.04045)) < 1e-8
+    np.testing.assert_array_equal(linear_rgb([-1.0, 2.0]), [0.0, 1.0])

@@ -15,6 +15,7 @@ from jaxfilm import mesh as meshmod
 from jaxfilm import stains as stainsmod
 from jaxfilm import usd
 from jaxfilm.cli import main
+from jaxfilm.reader import linear_rgb
 from jaxfilm.trajectory import open_trajectory
 
 PRIMVARS = {"displayColor": 3, "st": 2, "rust": 1, "dust": 1, "roughness": 1, "normals": 3,
@@ -123,7 +124,7 @@ def test_time_samples_follow_the_frames(pxr, runs, exported, name, suffix):
             for k in ("rust", "dust"):
                 np.testing.assert_allclose(values[k][:, 0], f.stains[k], rtol=1e-6)
         rgb, rough = usd.appearance(f.separated, f.stains.get("rust"), f.stains.get("dust"))
-        np.testing.assert_allclose(values["displayColor"], rgb, atol=1e-6)
+        np.testing.assert_allclose(values["displayColor"], linear_rgb(rgb), atol=1e-6)
         np.testing.assert_allclose(values["roughness"][:, 0], rough, atol=1e-6)
     assert all(b >= a for a, b in zip(sizes, sizes[1:])), sizes
     assert sizes[-1] > sizes[0], f"no vertex split in the run: {sizes}"
@@ -321,8 +322,9 @@ def test_moved_film_keeps_rest_coordinates(pxr, tmp_path):
     assert not np.allclose(want, [0, 0, 1])
     np.testing.assert_allclose(np.asarray(api.GetPrimvar("normals").Get(1)), want, atol=1e-6)
     colour = np.asarray(api.GetPrimvar("displayColor").Get(1))
-    np.testing.assert_allclose(colour[0], usd.PAINT, atol=1e-6)
-    np.testing.assert_allclose(colour[2], usd.SEPARATED_SHADE * usd.PAINT, atol=1e-6)
+    np.testing.assert_allclose(colour[0], linear_rgb(usd.PAINT), atol=1e-6)
+    np.testing.assert_allclose(colour[2], linear_rgb(usd.SEPARATED_SHADE * usd.PAINT),
+                               atol=1e-6)
     assert film.GetPrim().GetAttribute("jaxfilm:step").Get(1) == 10
     sub = pxr.UsdGeom.Mesh(stage.GetPrimAtPath("/World/Substrate"))
     np.testing.assert_allclose(np.asarray(sub.GetPointsAttr().Get()),
