@@ -15,11 +15,13 @@ substrate, adds a ground plane, a large area light, a soft grey world and a came
 the film's bounding box, and renders every time code (one per saved frame) to
 ``OUT_DIR/frame_0000.png`` ... (or the ``--frames`` range, inclusive).
 
-Not tested here: Blender is not installed where jaxfilm's tests run, so this script has only
-been compiled and its argument parsing tested (``tests/test_examples.py``); the Blender calls
-follow the bpy API of Blender 4.x/5.x (USD import with primvars as attributes). If an attribute
-name differs in your Blender version, look at the imported mesh's Attributes panel and change
-``COLOUR`` / ``ROUGHNESS`` below.
+Also runs without Blender's application, with Blender as a Python module (``pip install bpy``,
+Python 3.11): ``python examples/blender_cycles.py -- RUN.usdc OUT_DIR``. Checked that way with
+bpy 5.2.3 on a 120-step, 600-face run exported to USD (four frames, 320 x 240, 16 samples,
+about 10 s a frame on one CPU); the test suite does not install bpy (a large download), so it
+only compiles this script and tests its argument parsing (``tests/test_examples.py``). If an
+attribute name differs in your Blender version, look at the imported mesh's Attributes panel
+and change ``COLOUR`` / ``ROUGHNESS`` below.
 """
 
 from __future__ import annotations
@@ -165,7 +167,7 @@ def main(argv=None) -> None:
 
     light_data = bpy.data.lights.new("jaxfilm_key", type="AREA")
     light_data.size = 2 * radius
-    light_data.energy = 60.0 * (5 * radius) ** 2     # watts: about the same look at any scale
+    light_data.energy = 15.0 * (5 * radius) ** 2     # watts: about the same look at any scale
     light = bpy.data.objects.new("jaxfilm_key", light_data)
     scene.collection.objects.link(light)
     light.location = centre + direction(min(args.elev + 35, 75), args.azim - 50) * radius * 5
@@ -174,7 +176,7 @@ def main(argv=None) -> None:
     world = bpy.data.worlds.new("jaxfilm_world")
     world.use_nodes = True
     world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.35, 0.37, 0.42, 1)
-    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 1.0
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 0.5
     scene.world = world
 
     scene.render.engine = "CYCLES"
