@@ -86,6 +86,13 @@ nav:
       - jaxfilm.stress: api/stress.md
       - jaxfilm.tearing: api/tearing.md
       - jaxfilm.pbd: api/pbd.md
+      - jaxfilm.pbd.model: api/pbd-model.md
+      - jaxfilm.pbd.solve: api/pbd-solve.md
+      - jaxfilm.pbd.jacobi: api/pbd-jacobi.md
+      - jaxfilm.pbd.gauss_seidel: api/pbd-gauss-seidel.md
+      - jaxfilm.pbd.constraints: api/pbd-constraints.md
+      - jaxfilm.pbd.activity: api/pbd-activity.md
+      - jaxfilm.pbd.cpu: api/pbd-cpu.md
       - jaxfilm.stains: api/stains.md
       - jaxfilm.noise: api/noise.md
       - jaxfilm.trajectory: api/trajectory.md

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 import jaxfilm
 from jaxfilm import fracture, pbd
+from jaxfilm.pbd.activity import activity
 from jaxfilm import mesh as meshmod
 from jaxfilm.params import ParameterError, Params
 from jaxfilm.topology import next_half_edge
@@ -71,7 +72,7 @@ def check_invariants(model, state, original_area):
     bstate = pbd.BendState(x=state.x, v=state.v, free=state.separated & state.live,
                            faces=state.faces, twin=fracture.twin_now(model, state),
                            face_alive=~state.removed)
-    on_len, on_bend, *_ = pbd._activity(model.bend, bstate)
+    on_len, on_bend, *_ = activity(model.bend, bstate)
     on_len, on_bend = np.asarray(on_len), np.asarray(on_bend)
     assert (on_len[~alive_corner] == 0).all() and (on_bend[~alive_corner] == 0).all()
     assert (on_bend[(twin >= 0) & removed[np.maximum(twin, 0) // 3]] == 0).all()

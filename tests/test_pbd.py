@@ -9,7 +9,9 @@ import pytest
 
 from jaxfilm import mesh as meshmod
 from jaxfilm import pbd
-from jaxfilm.topology import build_topology
+from jaxfilm.pbd import cpu, jacobi
+from jaxfilm.pbd.activity import Activity, activity
+from jaxfilm.topology import build_topology, next_half_edge, prev_half_edge
 from meshes import hinge, strip
 
 PI = np.pi
@@ -219,8 +221,8 @@ def test_colouring_is_valid():
     f = np.asarray(topo.faces)
     H = 3 * len(f)
     h = np.arange(H)
-    origin, target, opp = f.reshape(-1), f.reshape(-1)[pbd.next_half_edge(h)], \
-        f.reshape(-1)[pbd.prev_half_edge(h)]
+    origin, target, opp = f.reshape(-1), f.reshape(-1)[next_half_edge(h)], \
+        f.reshape(-1)[prev_half_edge(h)]
     far = opp[np.maximum(np.asarray(topo.twin), 0)]
     for colours, verts, n_expected in (
         (model.length_colours, np.stack([origin, target], 1), H),
@@ -370,9 +372,32 @@ def test_float32_atan2_matches_arctan2():
     y = (rng.normal(size=n) * 10.0 ** rng.uniform(-6, 3, n)).astype(np.float32)
     x = (rng.normal(size=n) * 10.0 ** rng.uniform(-6, 3, n)).astype(np.float32)
     y[:8], x[:8] = [0, 0, 1, -1, 0, 1, 3, -3], [1, -1, 0, 0, 0, -1, -3, 3]
-    got = np.asarray(pbd._atan2(jnp.asarray(y), jnp.asarray(x)), np.float64)
+    got = np.asarray(cpu.atan2(jnp.asarray(y), jnp.asarray(x)), np.float64)
     want = np.arctan2(y.astype(np.float64), x.astype(np.float64))
     np.testing.assert_allclose(got, want, rtol=0, atol=4e-7)
+
+
+@pytest.mark.parametrize("dtype, tol", [(jnp.float32, 2e-6), (jnp.float64, 1e-12)])
+def test_bend_angle_is_half_the_dihedral(dtype, tol):
+    """The one bend-angle function (constraints.bend_angle, which both solvers and residuals
+    use) on a hinge whose tip is turned by beta about the shared edge: both halves of the pair
+    measure half the dihedral, pi - beta; a pair folded flat onto itself (|nf + nf2| < 1e-3)
+    is left out, one just above that is measured."""
+    v, f = hinge()
+    topo = build_topology(v, f, split_budget=0)
+    model, state = pbd.make_bend(topo, v, dtype=dtype)
+
+    def measure(beta):
+        x = v.copy()
+        x[3] = [0.5, -0.8 * np.cos(beta), 0.8 * np.sin(beta)]
+        r = pbd.residuals(model, dataclasses.replace(state, x=jnp.asarray(x, dtype)))
+        return np.asarray(r["phi"], np.float64)[[0, 3]], np.asarray(r["bend_active"])[[0, 3]]
+
+    for beta in (-2.5, -1.0, -0.1, 0.0, 0.3, 1.2, 2.9, PI - 1e-2):
+        phi, on = measure(beta)
+        np.testing.assert_allclose(phi, 0.5 * (PI - beta), rtol=0, atol=tol)
+        assert on.all()
+    assert not measure(PI - 1e-4)[1].any()   # |nf + nf2| = 2 sin(1e-4 / 2) = 1e-4
 
 
 def _positions_and_phi0_gradient(model, state, weights, phi=0.7 * PI, steps=3):
@@ -395,7 +420,7 @@ def _positions_and_phi0_gradient(model, state, weights, phi=0.7 * PI, steps=3):
 def test_compacted_sweep_gives_the_full_sweep_and_its_gradient(monkeypatch):
     """Sweeping only the faces that touch a free vertex (compacted, while they are few) changes
     nothing: positions and gradients equal those of sweeping every face."""
-    monkeypatch.setattr(pbd, "_COMPACT_MIN_FACES", 0)   # a small mesh, compacted all the same
+    monkeypatch.setattr(jacobi, "COMPACT_MIN_FACES", 0)   # a small mesh, compacted all the same
     m = meshmod.scene("plate", n_faces=300)
     topo = build_topology(m.vertices, m.faces, split_budget=0)
     centre = np.linalg.norm(m.vertices[:, :2] - m.vertices[:, :2].mean(0), axis=1)
@@ -432,7 +457,7 @@ def test_a_bending_pair_aims_at_its_active_halfs_target():
         # the hinge's shared edge: the twin half-edge (tip attached) gets another target
         twin = np.asarray(state.twin)
         phi0 = np.asarray(model.phi0).copy()
-        on = np.asarray(pbd._activity(model, state)[1]) > 0
+        on = np.asarray(activity(model, state)[1]) > 0
         phi0[twin[on]] = 1.4 * PI
         m = dataclasses.replace(model, phi0=jnp.asarray(phi0))
         s, _ = jax.jit(pbd.rollout, static_argnums=(2, 3))(m, state, 200, 0)
@@ -452,11 +477,10 @@ def test_blocked_sweep_gives_the_one_block_sweep_and_its_gradient(monkeypatch):
                                  settings=pbd.SolverSettings(iterations=3, compact=0.0))
 
     def run(block):
-        monkeypatch.setattr(pbd, "_BLOCK", block)
-        monkeypatch.setattr(pbd, "_BLOCK_MIN_FACES", 0 if block else 10**9)
-        plan_keys = jax.eval_shape(lambda s: pbd._jacobi_plan(
-            model, s, s.free.astype(s.x.dtype), *pbd._activity(model, s)[:2],
-            pbd._activity(model, s)[4]), state).keys()
+        monkeypatch.setattr(cpu, "BLOCK", block)
+        monkeypatch.setattr(cpu, "BLOCK_MIN_FACES", 0 if block else 10**9)
+        plan_keys = jax.eval_shape(lambda s: jacobi.plan(
+            model, s, Activity(s.free.astype(s.x.dtype), *activity(model, s))), state).keys()
         assert ("blocks" in plan_keys) == bool(block)
 
         return _positions_and_phi0_gradient(model, state, weights)
@@ -579,7 +603,7 @@ def test_chebyshev_gradient_matches_finite_differences():
 
 def test_chebyshev_compacted_sweep_gives_the_full_sweep(monkeypatch):
     """The acceleration runs the same on the compacted variant of the sweep."""
-    monkeypatch.setattr(pbd, "_COMPACT_MIN_FACES", 0)
+    monkeypatch.setattr(jacobi, "COMPACT_MIN_FACES", 0)
     m = meshmod.scene("plate", n_faces=300)
     topo = build_topology(m.vertices, m.faces, split_budget=0)
     centre = np.linalg.norm(m.vertices[:, :2] - m.vertices[:, :2].mean(0), axis=1)
