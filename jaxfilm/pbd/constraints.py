@@ -56,9 +56,9 @@ def safe_norm(v, tiny):
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0), ok
 
 
-# A bending pair counts as fully folded (its neutral axis undefined) where
-# |nf + nf2|^2 / 2 = 1 + nf . nf2 <= FOLDED, i.e. |nf + nf2| <= 1e-3.
 FOLDED = 5e-7
+"""A bending pair counts as fully folded (its neutral axis undefined, the constraint skipped)
+where ``|nf + nf2|^2 / 2 = 1 + nf . nf2 <= FOLDED``, i.e. ``|nf + nf2| <= 1e-3``."""
 
 
 def tip_component(nf2, q, e, s, ih):

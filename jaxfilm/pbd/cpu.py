@@ -49,8 +49,10 @@ def padded(n):
     return -(-(n + 1) // 64) * 64
 
 
-BLOCK = 1024              # faces per block of the full Jacobi sweep on large meshes
-BLOCK_MIN_FACES = 16_384  # below this a sweep's intermediates stay in cache: one block
+BLOCK = 1024
+"""Faces per block of the full Jacobi sweep on large meshes."""
+BLOCK_MIN_FACES = 16_384
+"""Faces below which a sweep's intermediates stay in cache: one block."""
 
 
 def block_size(F):

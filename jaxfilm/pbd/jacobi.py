@@ -142,10 +142,13 @@ def multipliers(model, plan, geom):
         a, b, at, bt = gradient_weights(s[k], s2[k], ih[k], ih2[k])
         go, gt = a * nf + b * n2, at * nf + bt * n2
         wsum = bend_weight_sum(go, gt, ih[k], ih2[k], w[o], w[t], w[q], plan["w_far"][k])
-        mu.append(bend_multiplier(phi, plan["phi0"][k], wsum,
-                                  (0.5 * model.stiffness_bend) * plan["on_bend"][k], ok))
-        sl.append(length_multiplier(le[k], plan["rest"][k], w[o] + w[t],
-                                    model.stiffness_length * plan["on_len"][k], okl[k])[0])
+        # stiffnesses before the targets: the order in which the stage first uses the plan's
+        # arrays orders its operands (kept as it was before constraints.py was shared)
+        kb = (0.5 * model.stiffness_bend) * plan["on_bend"][k]
+        mu.append(bend_multiplier(phi, plan["phi0"][k], wsum, kb, ok))
+        wl, ok = w[o] + w[t], okl[k]
+        kl = model.stiffness_length * plan["on_len"][k]
+        sl.append(length_multiplier(le[k], plan["rest"][k], wl, kl, ok)[0])
     return jnp.stack(mu), jnp.stack(sl)
 
 
@@ -216,7 +219,8 @@ def solve(model, state, act, x, tiny, body):
     return jax.lax.cond(few, compacted, full, x)
 
 
-COMPACT_MIN_FACES = 2048  # below this the per-step fixed costs dominate: one variant only
+COMPACT_MIN_FACES = 2048
+"""Faces below which a step's fixed costs dominate: the sweep is never compacted."""
 
 
 def compaction(settings, state, w):
