@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 import jaxfilm
 from jaxfilm import fracture, pbd
+from jaxfilm.pbd.activity import activity
 from jaxfilm import mesh as meshmod
 from jaxfilm.params import ParameterError, Params
 from jaxfilm.topology import next_half_edge
@@ -71,7 +72,7 @@ def check_invariants(model, state, original_area):
     bstate = pbd.BendState(x=state.x, v=state.v, free=state.separated & state.live,
                            faces=state.faces, twin=fracture.twin_now(model, state),
                            face_alive=~state.removed)
-    on_len, on_bend, *_ = pbd._activity(model.bend, bstate)
+    on_len, on_bend, *_ = activity(model.bend, bstate)
     on_len, on_bend = np.asarray(on_len), np.asarray(on_bend)
     assert (on_len[~alive_corner] == 0).all() and (on_bend[~alive_corner] == 0).all()
     assert (on_bend[(twin >= 0) & removed[np.maximum(twin, 0) // 3]] == 0).all()
@@ -210,8 +211,9 @@ def test_default_stages_and_connected_cracks():
     assert reach("separated_fraction", 0.1) < reach("crack_density_per_edge", 0.1) \
         < reach("flaked_fraction", 0.01) < 1000
     o = r.observables
-    # shear-lag cells let go whole, late: a few per cent by step 300, a sizeable share by 1000
-    assert 0 < o["flaked_fraction"][299] < 0.05 and o["flaked_fraction"][-1] > 0.1
+    # shear-lag cells let go whole, late: a few per cent by step 300, and at step 1000 within
+    # the band for the paper's look (5-70 % of the area flaked)
+    assert 0 < o["flaked_fraction"][299] < 0.05 and 0.05 <= o["flaked_fraction"][-1] <= 0.7
     # connected crack network on the way: at step 300 cracks form clusters of many edges
     mid = jaxfilm.simulate("plate", Params(), steps=300, seed=0, save_every=100,
                            with_pbd=False)
