@@ -26,7 +26,7 @@ from jaxfilm.params import Params
 from jaxfilm.trajectory import TrajectoryError, open_trajectory
 
 FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
-STEPS, EVERY, SEED, BUDGET = 60, 10, 1, 60      # the budget runs out: capacity grows mid-run
+STEPS, EVERY, SEED, BUDGET = 60, 10, 1, 30      # the budget runs out: capacity grows mid-run
 RUN = dict(seed=SEED, save_every=EVERY, with_pbd=False, split_budget=BUDGET)
 
 
