@@ -7,8 +7,8 @@ relaxed model runs several times faster than the shear-lag one's, so that all th
 in one sitting on a 2-core machine; the comparison does not depend on the law). Every method
 fits noise_amplitude, tension_growth and bond_decay in the same logit-of-bounds coordinates
 on the same 4 fit seeds, from the same start (the defaults; random search samples the bounds
-uniformly). Reported: best loss against simulations (a run of one seed; a gradient iteration's relaxed run with its
-backward pass counts as one) and wall time (including compilation), and each method's final
+uniformly). Reported: best loss against simulations (a run of one seed; a gradient
+iteration's relaxed run with its backward pass counts as one) and wall time (including compilation), and each method's final
 parameters run by the hard model on the fit seeds and on fresh seeds, so that all three are
 compared on the same model.
 

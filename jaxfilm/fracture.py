@@ -7,8 +7,9 @@ Per step, at time ``t = step * dt``:
 * stress (shear-lag law): the film's in-plane stress field relaxes a few Jacobi sweeps
   (:mod:`jaxfilm.stress`), warm-started from the last step;
 * tearing (``tear_rounds`` rounds, from ``crack_speed``): an interior edge with both ends
-  separated tears when its load exceeds its bond: the shear-lag law of :mod:`jaxfilm.tearing` (normal stress from
-  the field, tips, joining), or the paper-literal ``S_e = (T_f1 + T_f2) (1 + kappa tip_e)``;
+  separated tears when its load exceeds its bond: the shear-lag law of :mod:`jaxfilm.tearing`
+  (normal stress from the field, tips, joining), or the paper-literal
+  ``S_e = (T_f1 + T_f2) (1 + kappa tip_e)``;
 * flaking: a face whose three edges are torn or boundary falls off; optionally a whole
   separated fragment cut loose by cracks (``region_flaking``);
 * splits: every vertex whose corners fall into several groups (joined through untorn edges)

@@ -27,8 +27,8 @@ them; otherwise it holds the earlier frame. Per-vertex primvars, sampled alike: 
 (the look, :func:`jaxfilm.reader.appearance`: paint, darkened a little where the film has
 separated from the metal, tinted by rust and dust when the run has stains; as linear RGB,
 USD's convention, :func:`jaxfilm.reader.linear_rgb` of the display colours, so a DCC tool shows
-the colours of jaxfilm's own pictures), ``st`` (texture coordinates from the slot's rest position, so they stay put when a
-vertex splits), ``rust`` and ``dust`` (the stain amounts; zeros for a run without stains),
+the colours of jaxfilm's own pictures), ``st`` (texture coordinates from the slot's rest
+position, so they stay put when a vertex splits), ``rust`` and ``dust`` (the stain amounts; zeros for a run without stains),
 ``roughness``, ``normals`` (area-weighted, from the frame's remaining faces:
 :meth:`jaxfilm.reader.Frame.normals`) and ``restPosition`` (the slot's substrate position: what
 Houdini calls rest).

@@ -135,7 +135,7 @@ def test_time_samples_follow_the_frames(pxr, runs, exported, name, suffix):
 
 
 def test_substrate_materials_and_metadata(pxr, runs, exported):
-    Usd, UsdGeom, UsdShade = pxr.Usd, pxr.UsdGeom, pxr.UsdShade
+    UsdGeom, UsdShade = pxr.UsdGeom, pxr.UsdShade
     stage, film = film_of(pxr, exported["plain", ".usdc"])
     with open_trajectory(runs["plain"]) as t:
         n, g = len(t), t.geometry
