@@ -17,6 +17,30 @@ import jax.numpy as jnp
 import numpy as np
 
 PATH = pathlib.Path(__file__).resolve().parent / "data" / "golden_run.npz"
+MACHINE_KEY = "machine"
+# XLA compiles for the host CPU's vector units, so another CPU model adds some float sums in
+# another order: the golden run's floats then differ by a few ulp (3e-16 seen between an Intel
+# and an AMD machine) while every discrete decision (tears, flakes, splits) is the same
+ROUNDING = 1e-13
+
+
+def machine() -> str:
+    """The CPU model and the vector extensions XLA's CPU code generation depends on."""
+    import platform
+
+    model, flags = platform.machine(), set()
+    try:
+        for line in open("/proc/cpuinfo"):
+            key, _, value = line.partition(":")
+            if key.strip() == "model name":
+                model = value.strip()
+            elif key.strip() == "flags":
+                flags = set(value.split())
+                break
+    except OSError:
+        pass
+    isa = sorted(f for f in flags if f.startswith(("avx", "fma", "sse4", "amx")))
+    return f"{model} [{' '.join(isa)}]"
 
 
 def run():
@@ -38,7 +62,7 @@ def run():
 def main():
     out, timings = run()
     PATH.parent.mkdir(exist_ok=True)
-    np.savez_compressed(PATH, **out)
+    np.savez_compressed(PATH, **out, **{MACHINE_KEY: np.array(machine())})
     print(f"wrote {PATH.name}: {len(out)} arrays, {timings.get('regrowths')} regrowth(s), "
           f"{PATH.stat().st_size / 1e3:.0f} kB")
 

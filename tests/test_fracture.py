@@ -181,16 +181,21 @@ def test_same_seed_is_bit_identical_and_seeds_differ():
     assert not np.array_equal(np.asarray(a.state.torn), np.asarray(c.state.torn))
 
 
-def test_crack_density_rises_in_time_and_with_tension_growth():
-    dens = []
+def test_crack_density_rises_in_time_and_sooner_with_faster_tension_growth():
+    # the far-field stress approaches its ceiling at the rate tension_growth, so the crack
+    # network reaches a given density sooner the faster it grows; compared while it forms
+    # (on this clock the whole plate has flaked by step 100, which freezes every density)
+    reached = []
     for growth in (0.002, 0.004, 0.008):
-        r = jaxfilm.simulate("plate", FAST.replace(tension_growth=growth), steps=200, seed=0,
-                             save_every=100, with_pbd=False)
-        d = r.observables["crack_density"]
+        r = jaxfilm.simulate("plate", FAST.replace(tension_growth=growth), steps=70, seed=0,
+                             save_every=70, with_pbd=False)
+        d = r.observables["crack_density_per_edge"]
         assert (np.diff(d) >= 0).all()
         assert d[-1] > d[0]
-        dens.append(d[-1])
-    assert dens[0] < dens[1] < dens[2]
+        reached.append([int(np.argmax(d >= level)) if (d >= level).any() else 10 ** 6
+                        for level in (0.01, 0.05)])
+    reached = np.array(reached)
+    assert (np.diff(reached, axis=0) < 0).all(), reached
 
 
 def _torn_clusters(model, state):

@@ -1,21 +1,39 @@
 """Behaviour unchanged: the golden run (tests/golden.py) gives its stored final state and
-observables bit for bit. A refactor must pass this as it is; a change meant to alter the model
-rewrites the file (``python tests/golden.py``) and says so."""
+observables. A refactor must pass this as it is; a change meant to alter the model rewrites the
+file (``python tests/golden.py``) and says so.
+
+On a CPU like the one that wrote the file, every array is compared bit for bit. On another CPU
+model XLA's code for its vector units adds some float sums in another order, so there the
+discrete arrays (torn, removed, faces, slots, steps) are still compared bit for bit and the
+floats within ``golden.ROUNDING`` of their scale."""
 
 import numpy as np
 
 import golden
 
 
-def test_golden_run_is_bit_for_bit_the_stored_one():
-    stored = np.load(golden.PATH)
+def test_golden_run_is_the_stored_one():
+    stored = dict(np.load(golden.PATH))
+    written_on = str(stored.pop(golden.MACHINE_KEY))
+    same_cpu = written_on == golden.machine()
     got, timings = golden.run()
     assert timings["regrowths"] >= 1                   # the run covers a capacity regrowth
     assert got["state.torn"].any() and got["state.removed"].any()
     assert np.abs(got["state.rust"]).max() > 0 and np.abs(got["state.dust"]).max() > 0
-    assert sorted(got) == sorted(stored.files)
-    differ = {k: (got[k].shape, stored[k].shape) if got[k].shape != stored[k].shape else
-              float(np.max(np.abs(got[k].astype(float) - stored[k].astype(float))))
-              for k in stored.files
-              if got[k].dtype != stored[k].dtype or not np.array_equal(got[k], stored[k])}
-    assert not differ, f"arrays that changed (max |difference| or shapes): {differ}"
+    assert sorted(got) == sorted(stored)
+
+    def changed(a, b):
+        if a.dtype != b.dtype or a.shape != b.shape:
+            return (a.dtype.name, a.shape, b.dtype.name, b.shape)
+        if np.array_equal(a, b):
+            return None
+        gap = float(np.max(np.abs(a.astype(float) - b.astype(float))))
+        if same_cpu or not np.issubdtype(a.dtype, np.floating):
+            return gap
+        scale = max(1.0, float(np.max(np.abs(b))))
+        return gap if gap > golden.ROUNDING * scale else None
+
+    differ = {k: d for k in stored if (d := changed(got[k], stored[k])) is not None}
+    assert not differ, (f"arrays that changed (max |difference|, or dtypes and shapes) on "
+                        f"{golden.machine()!r}, written on {written_on!r}"
+                        f"{'' if same_cpu else ' (floats compared within rounding)'}: {differ}")
