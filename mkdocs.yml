@@ -84,6 +84,19 @@ nav:
       - jaxfilm.topology: api/topology.md
       - jaxfilm.params: api/params.md
       - jaxfilm.rollout: api/rollout.md
+      - jaxfilm.core: api/core.md
+      - jaxfilm.core.types: api/core-types.md
+      - jaxfilm.core.step: api/core-step.md
+      - jaxfilm.core.separate: api/core-separate.md
+      - jaxfilm.core.relieve: api/core-relieve.md
+      - jaxfilm.core.tear: api/core-tear.md
+      - jaxfilm.core.flake: api/core-flake.md
+      - jaxfilm.core.split: api/core-split.md
+      - jaxfilm.core.bend: api/core-bend.md
+      - jaxfilm.core.stain: api/core-stain.md
+      - jaxfilm.core.slots: api/core-slots.md
+      - jaxfilm.core.observables: api/core-observables.md
+      - jaxfilm.core.scan: api/core-scan.md
       - jaxfilm.fracture: api/fracture.md
       - jaxfilm.stress: api/stress.md
       - jaxfilm.tearing: api/tearing.md

@@ -18,7 +18,7 @@ parameters, seed 0, PBD Jacobi 10 iterations, float32:
 3. Peak resident set of the subprocess (``ru_maxrss``, and psutil's current RSS where
    installed) after each stage; the peak includes XLA's compile-time memory.
 4. With ``--profile`` (default in a full run), the parts of one fracture step in the late
-   state (in the slot order simulate steps in, ``fracture.slot_order``), each jitted alone
+   state (in the slot order simulate steps in, ``core.slots.slot_order``), each jitted alone
    (minimum over repeats): separation, tearing, flaking, splits (and their corner grouping),
    the bend step and the observables.
 
@@ -81,7 +81,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     import numpy as np
 
     import jaxfilm
-    from jaxfilm import fracture
+    from jaxfilm import core, fracture
     from jaxfilm import mesh as meshmod
     from jaxfilm.rollout import _LOCALIZE_MIN_SLOTS, _chunk_scan  # simulate's chunks
 
@@ -126,7 +126,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
             jax.block_until_ready(out.x)
             walls.append(time.perf_counter() - w0)
             cpus.append(time.process_time() - c0)
-        obs = {k: float(v) for k, v in fracture.observables(model, out).items()}
+        obs = {k: float(v) for k, v in core.observables.observables(model, out).items()}
         # steps of the window in which some edge tore: only those run the (whole-mesh) split
         t_torn = np.asarray(out.t_torn)
         s0 = int(state.step)
@@ -142,7 +142,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
 
     phases = {}
     for phase, state in (("early", early_state), ("late", late_state)):
-        start = {k: float(v) for k, v in fracture.observables(model_pbd, state).items()}
+        start = {k: float(v) for k, v in core.observables.observables(model_pbd, state).items()}
         for name, model in (("pbd", model_pbd), ("fracture", model_frac)):
             phases[f"{phase}_{name}"] = {**window(model, state), "start_step": int(state.step),
                                          "separated_before": start["separated_fraction"],
@@ -152,10 +152,10 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     # 4. the parts of one step, late state
     parts = None
     if profile:
-        # in the slot order simulate's chunks step in (fracture.slot_order, large meshes)
+        # in the slot order simulate's chunks step in (core.slots.slot_order, large meshes)
         inner = late_state
         if late_state.n_slots >= _LOCALIZE_MIN_SLOTS:
-            inner = jax.jit(lambda s: fracture.permute_slots(s, fracture.slot_order(s)))(inner)
+            inner = jax.jit(lambda s: core.slots.permute_slots(s, core.slots.slot_order(s)))(inner)
         parts = _profile_parts(model_pbd, inner, repeats=max(repeats, 10))
         mark("profile")
 
@@ -182,18 +182,18 @@ def _profile_parts(model, state, repeats):
     import jax
     import numpy as np
 
-    from jaxfilm import fracture as fr
+    from jaxfilm import core
 
     t = state.step.astype(state.x.dtype) * model.forces.dt
     parts = {
-        "step (fracture + bend)": lambda m, s: fr.step(m, s),
-        "_separate": lambda m, s: fr._separate(m, s, t),
-        "_tear": lambda m, s: fr._tear(m, s, t),
-        "_flake": lambda m, s: fr._flake(m, s),
-        "_split": lambda m, s: fr._split(m, s),
-        "  _corner_groups": lambda m, s: fr._corner_groups(m, s)[0],
-        "_bend (PBD)": lambda m, s: fr._bend(m, s),
-        "observables": lambda m, s: fr.observables(m, s),
+        "step (fracture + bend)": lambda m, s: core.step.step(m, s),
+        "_separate": lambda m, s: core.separate.separate(m, s, t),
+        "_tear": lambda m, s: core.tear.tear(m, s, t),
+        "_flake": lambda m, s: core.flake.flake(m, s),
+        "_split": lambda m, s: core.split.split(m, s),
+        "  _corner_groups": lambda m, s: core.split.corner_groups(m, s)[0],
+        "_bend (PBD)": lambda m, s: core.bend.bend(m, s),
+        "observables": lambda m, s: core.observables.observables(m, s),
     }
     out = {}
     for name, f in parts.items():
@@ -290,9 +290,9 @@ def _reading(ok, exps, args):
     out.append(
         f"\n- Splits in the early window: {fa:.0%} of its steps at {a['faces']:,} faces, "
         f"{fb:.0%} at {b['faces']:,}. Any one tear anywhere runs the split that step "
-        f"(`lax.cond(any(torn changed), _split, ...)` in `fracture.step`); its corner grouping "
+        f"(`lax.cond(any(torn changed), split, ...)` in `core.step.step`); its corner grouping "
         f"passes over every half-edge, while the copies follow their number (chunks of "
-        f"`fracture._split_chunk`' capacity). The "
+        f"`core.slots.split_chunk`'s capacity). The "
         f"chance that some edge tears in a given step grows with the mesh, so while tears are "
         f"sparse the cost per step grows faster than the mesh, until every step splits.")
     arr = next(e for e in exps if e["quantity"].startswith("model + late state"))
@@ -308,7 +308,7 @@ def _reading(ok, exps, args):
                  f"as they outgrow the CPU caches. Meshes are renumbered for locality "
                  f"(`jaxfilm.mesh.reorder`), and on meshes of at least "
                  f"{_LOCALIZE_MIN_SLOTS:,} vertex slots simulate steps each chunk with the "
-                 f"copies that splits append put next to their vertex (`fracture.slot_order`); "
+                 f"copies that splits append put next to their vertex (`core.slots.slot_order`); "
                  f"the parts are timed in that order.")
     out.append(line)
     return out
@@ -484,7 +484,7 @@ def report(rows, args, machine=None):
         f"model and late state arrays themselves; 'above runtime' subtracts the "
         f"peak after importing jax and starting its CPU runtime. 'Steps with splits': steps "
         f"in which some edge tore, the only ones that run the vertex split "
-        f"(`lax.cond` in `fracture.step`). On a shared machine "
+        f"(`lax.cond` in `core.step.step`). On a shared machine "
         f"wall times move with the load (CPU-time and min-of-repeats exponents are given as a "
         f"check).")
     data = {"sizes": sizes, "cores": args.cores, "steps": args.steps, "repeats": args.repeats,

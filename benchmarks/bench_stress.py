@@ -4,7 +4,7 @@
    PBD (Jacobi 10 iterations, float32, seed 0) to the late step (default 600: separated,
    cracked into a network, partly flaked). In that state each of these is jitted alone and
    timed, median of ``--repeats`` calls after a warm-up (the calls interleaved, compile time
-   apart): the whole step ``fracture.step``; the same step with no sweeps at all
+   apart): the whole step ``core.step.step``; the same step with no sweeps at all
    (``stress_sweeps = round_sweeps = 0``; the difference is the sweeps' cost inside the step);
    the stress relaxation alone, ``stress.relax`` with the step's
    ``stress_sweeps + cascade_iterations x round_sweeps`` sweeps and the state's cracks and
@@ -16,7 +16,7 @@
    quarter each in [0.5, 4), of |binned mean sigma_xx - binned mean of 1 - exp(-d / l)|
    (float32, the simulation's dtype). After k sweeps in one call, Chebyshev-accelerated (the
    default) and plain Jacobi (``chebyshev=False``); and after n steps' worth of sweeps as
-   ``fracture.step`` runs them (one call of ``stress_sweeps``, then one of ``round_sweeps`` per
+   ``core.step.step`` runs them (one call of ``stress_sweeps``, then one of ``round_sweeps`` per
    tearing round, each call restarting the acceleration).
 3. Crack spacing. The default plate (3,000 faces), fracture only, seed 0, 1,000 steps, for
    several (stress_sweeps, stress_round_sweeps): spacing ``2 / crack_density`` (world units;
@@ -89,7 +89,7 @@ def cost_share(n_faces, late, repeats):
     import jax
 
     import jaxfilm
-    from jaxfilm import fracture, stress, tearing
+    from jaxfilm import core, stress, tearing
     from jaxfilm import mesh as meshmod
     from jaxfilm.rollout import _LOCALIZE_MIN_SLOTS
 
@@ -99,7 +99,7 @@ def cost_share(n_faces, late, repeats):
     sim_s = time.perf_counter() - t0
     model, state = r.model, r.state
     if state.n_slots >= _LOCALIZE_MIN_SLOTS:   # the slot order simulate steps in
-        state = jax.jit(lambda s: fracture.permute_slots(s, fracture.slot_order(s)))(state)
+        state = jax.jit(lambda s: core.slots.permute_slots(s, core.slots.slot_order(s)))(state)
     n = model.stress_sweeps + model.cascade_iterations * model.round_sweeps
     bare = dataclasses.replace(model, stress_sweeps=0, round_sweeps=0)
 
@@ -114,11 +114,11 @@ def cost_share(n_faces, late, repeats):
         return tearing.load(model, state.stress, state.torn.astype(dt),
                             state.removed.astype(dt), state.faces, t)[:2]
 
-    fns = {"step": lambda mo, s: fracture.step(mo, s),
-           "step_no_sweeps": lambda mo, s: fracture.step(bare, s),
+    fns = {"step": lambda mo, s: core.step.step(mo, s),
+           "step_no_sweeps": lambda mo, s: core.step.step(bare, s),
            "relax": relax, "load": load}
     t = _timed(fns, (model, state), repeats)
-    obs = {k: float(v) for k, v in fracture.observables(model, state).items()}
+    obs = {k: float(v) for k, v in core.observables.observables(model, state).items()}
     step = t["step"]["ms"]
     rounds = model.cascade_iterations
     return {"faces": m.n_faces, "slots": int(state.n_slots), "late_step": late,
@@ -186,7 +186,7 @@ def profile_by_sweeps(ps, ks):
 
 
 def profile_by_steps(ps, configs, steps):
-    """Error after n steps' sweeps as fracture.step runs them (one round per step)."""
+    """Error after n steps' sweeps as core.step.step runs them (one round per step)."""
     import jax
 
     from jaxfilm import stress
@@ -354,10 +354,10 @@ def main(argv=None):
         "tearing round); shares are of the whole step ('fastest calls': the minimum "
         "relaxation over the minimum step, a check against the machine's load). 'Step "
         "without sweeps' is "
-        "`fracture.step` with `stress_sweeps = round_sweeps = 0`: its difference to the step "
+        "`core.step.step` with `stress_sweeps = round_sweeps = 0`: its difference to the step "
         "is the sweeps' cost inside the fused step.")
     by_steps_notes = (
-        "Error after n steps' sweeps as `fracture.step` runs them (one call of `stress_sweeps`, "
+        "Error after n steps' sweeps as `core.step.step` runs them (one call of `stress_sweeps`, "
         "then one of `round_sweeps` for the tearing round; each call restarts the Chebyshev "
         "acceleration), from the far field: how settled the relief beside a crack is n steps "
         "after it opened.")
@@ -455,7 +455,7 @@ def _reading(shares, by_sweeps, by_steps, runs, spread, ks, nsteps, rel, last, c
     if d:
         n_ok = next((n for n in nsteps if d[n] < tol), None)
         out.append(
-            "- With the default sweeps, restarted every step as `fracture.step` runs them, a "
+            "- With the default sweeps, restarted every step as `core.step.step` runs them, a "
             "new crack's relief is within that tolerance "
             + (f"{n_ok} step{'s' * (n_ok > 1)} after it opened" if n_ok else
                f"only after more than {nsteps[-1]} steps")

@@ -30,7 +30,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import jaxfilm  # noqa: E402
 from _common import RESULTS, ROOT, add_threads_option, apply_threads, write_table  # noqa: E402
-from jaxfilm import fracture, pbd  # noqa: E402
+from jaxfilm import core, pbd  # noqa: E402
 from jaxfilm import mesh as meshmod  # noqa: E402
 
 PAPER = {"plate": (3005, 15.4), "curved_plate": (3012, 16.7), "bunny": (10000, 65.8)}
@@ -47,7 +47,7 @@ def films(quick: bool):
 def pbd_error(m, s):
     """RMS relative residuals of the active constraints of a state."""
     bstate = pbd.BendState(x=s.x, v=s.v, free=s.separated & s.live, faces=s.faces,
-                           twin=fracture.twin_now(m, s), face_alive=~s.removed)
+                           twin=core.tear.twin_now(m, s), face_alive=~s.removed)
     bmodel = dataclasses.replace(m.bend, rest_x=s.rest_x, rest_normal=s.rest_normal)
     r = pbd.residuals(bmodel, bstate)
     return float(r["length_rms"]), float(r["bend_rms"])
@@ -78,7 +78,7 @@ def timed(film, steps, repeats, **kw):
 
 def pbd_step_ms(model, state, repeats=20):
     """Median ms of one bend-simulation step (compiled beforehand)."""
-    f = jax.jit(fracture._bend).lower(model, state).compile()
+    f = jax.jit(core.bend.bend).lower(model, state).compile()
     jax.block_until_ready(f(model, state).x)
     ts = []
     for _ in range(repeats):

@@ -65,7 +65,7 @@ class Fragments:
 
 
 def fragments(frame: Frame) -> Fragments:
-    """Connected pieces of the remaining film (as ``fracture.fragment_count``)."""
+    """Connected pieces of the remaining film (as ``jaxfilm.core.observables.fragment_count``)."""
     import scipy.sparse
     import scipy.sparse.csgraph
 

@@ -27,6 +27,10 @@ import optax
 
 from . import distributed, fracture, measures, relaxed, stress as stressmod, tearing as tearlaw
 from . import analysis
+from .core import observables as obsmod, step as stepmod
+from .core.relieve import settle_stress
+from .core.tear import twin_now
+from .core.types import FORCE_NAMES, Forces
 from . import mesh as meshmod
 from .cache import compile_cache
 from .errors import JaxfilmError
@@ -67,8 +71,6 @@ def default_names(params: Params = Params()) -> tuple[str, ...]:
         return ("noise_amplitude", "tension_growth", "bond_decay")
     return ("relief_length", "tension_growth", "adhesion_decay")
 
-
-FORCE_NAMES = fracture.FORCE_NAMES
 
 
 class FitError(JaxfilmError, ValueError):
@@ -307,10 +309,10 @@ class _Problem:
 
     def _values(self, u):
         """``get(name)`` -> each parameter's value at ``u`` (the base's where not fitted), and
-        the :class:`jaxfilm.fracture.Forces`."""
+        the :class:`jaxfilm.core.types.Forces`."""
         p = dict(zip(self.names, self.from_u(u)))
         get = lambda n: p.get(n, jnp.asarray(getattr(self.base, n), self.dtype))  # noqa: E731
-        return get, fracture.Forces(**{n: get(n) for n in FORCE_NAMES})
+        return get, Forces(**{n: get(n) for n in FORCE_NAMES})
 
     def _adhesion(self, get, offset):
         """(V,) the initial adhesion of one seed's noise offset."""
@@ -332,7 +334,7 @@ class _Problem:
         run vmapped (``vectorize``, sharded over the devices) or one after another in a
         ``lax.map`` loop (whose ``lax.cond`` branches stay branches; see :func:`cmaes`).
 
-        The hard model is :func:`jaxfilm.fracture.step` (fracture only, as
+        The hard model is :func:`jaxfilm.core.step.step` (fracture only, as
         :func:`hard_check`), started with a vertex slot for every face corner, so no run
         outgrows its slots (``simulate`` grows them between chunks instead, to the same film)
         and the whole run is one traced scan. The initial stress is settled at each ``u``
@@ -347,7 +349,7 @@ class _Problem:
         model0, state0 = self.hard_start
         get, forces = self._values(u)
         model0 = dataclasses.replace(model0, forces=forces)
-        stress0 = None if state0.stress is None else fracture.settle_stress(
+        stress0 = None if state0.stress is None else settle_stress(
             model0, stressmod.identity(state0.stress.shape[0], self.dtype))
         at = np.asarray(self.record) - 1
 
@@ -358,8 +360,8 @@ class _Problem:
                                         adhesion0=state0.adhesion0.at[:a0.shape[0]].set(a0))
 
             def body(s, _):
-                s = fracture.step(model, s)
-                return s, fracture.observables(model, s)
+                s = stepmod.step(model, s)
+                return s, obsmod.observables(model, s)
 
             _, obs = jax.lax.scan(body, state, None, length=self.steps)
             return {k: v[at] for k, v in obs.items()}
@@ -915,7 +917,7 @@ def bend_problem(result, rollout_steps=30):
 
     m, s = result.model, result.state
     state = pbd.BendState(x=s.rest_x, v=jnp.zeros_like(s.x), free=s.separated & s.live,
-                          faces=s.faces, twin=fracture.twin_now(m, s), face_alive=~s.removed)
+                          faces=s.faces, twin=twin_now(m, s), face_alive=~s.removed)
     model = pbd.settle_compaction(
         dataclasses.replace(m.bend, rest_x=s.rest_x, rest_normal=s.rest_normal), state)
 

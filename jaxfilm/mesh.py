@@ -20,10 +20,10 @@ from .errors import MeshError, SceneError
 from .units import DEFAULT_UNIT, check_unit
 from .topology import (
     TopologyError,
-    _directed_twins,
     boundary_loop_labels,
     build_topology,
     corner_fans,
+    directed_twins,
 )
 
 __all__ = [
@@ -224,13 +224,13 @@ def prepare(vertices, faces, name: str = "mesh", repair: bool = True,
             f"faces), vertex pairs {_listed(map(tuple, uniq[counts > 2].tolist()))}"
         )
 
-    _, repeated, origin, target = _directed_twins(F, len(V))
+    _, repeated, origin, target = directed_twins(F, len(V))
     if repeated.any() and repair:
         before = F.copy()
         trimesh.repair.fix_winding(m)
         F = np.asarray(m.faces, dtype=np.int64)
         flipped = int((F != before).any(axis=1).sum())
-        _, repeated, origin, target = _directed_twins(F, len(V))
+        _, repeated, origin, target = directed_twins(F, len(V))
         if flipped:
             repairs.append(f"flipped the winding of {flipped} faces")
     if repeated.any():
@@ -239,7 +239,7 @@ def prepare(vertices, faces, name: str = "mesh", repair: bool = True,
             f"{name}: more than one film orientation: the surface is not orientable (or its "
             f"winding cannot be unified), conflicting faces {_listed(faces_bad)}"
         )
-    twin, _, origin, target = _directed_twins(F, len(V))
+    twin, _, origin, target = directed_twins(F, len(V))
     _, n_fans = corner_fans(twin, origin)
     bad = np.flatnonzero(n_fans > 1)
     if bad.size:

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["PERMUTATION", "perlin3", "fractal"]
+__all__ = ["PERMUTATION", "perlin3", "fractal", "corner_gradient"]
 
 # fmt: off
 PERMUTATION = np.array([
@@ -68,8 +68,9 @@ def _lerp(t, a, b):
     return a + t * (b - a)
 
 
-def _grad(hash_, x, y, z):
-    """Dot product of the reference's gradient vector for ``hash_ & 15`` with (x, y, z).
+def corner_gradient(hash_, x, y, z):
+    """Dot product of the gradient vector at a lattice corner of hash ``hash_`` (Perlin's
+    reference: the vector for ``hash_ & 15``) with the offset (x, y, z) from that corner.
 
     The 16 cases are the 12 cube-edge directions plus (1,1,0), (-1,1,0),
     (0,-1,1), (0,-1,-1) for h = 12..15. All arguments broadcast; integer hash.
@@ -121,17 +122,18 @@ def perlin3(points):
     BB = perm[B + 1] + Z
 
     x1, y1, z1 = x - 1, y - 1, z - 1
+    g = corner_gradient
     return _lerp(
         w,
         _lerp(
             v,
-            _lerp(u, _grad(perm[AA], x, y, z), _grad(perm[BA], x1, y, z)),
-            _lerp(u, _grad(perm[AB], x, y1, z), _grad(perm[BB], x1, y1, z)),
+            _lerp(u, g(perm[AA], x, y, z), g(perm[BA], x1, y, z)),
+            _lerp(u, g(perm[AB], x, y1, z), g(perm[BB], x1, y1, z)),
         ),
         _lerp(
             v,
-            _lerp(u, _grad(perm[AA + 1], x, y, z1), _grad(perm[BA + 1], x1, y, z1)),
-            _lerp(u, _grad(perm[AB + 1], x, y1, z1), _grad(perm[BB + 1], x1, y1, z1)),
+            _lerp(u, g(perm[AA + 1], x, y, z1), g(perm[BA + 1], x1, y, z1)),
+            _lerp(u, g(perm[AB + 1], x, y1, z1), g(perm[BB + 1], x1, y1, z1)),
         ),
     )
 

@@ -646,19 +646,18 @@ class Trajectory:
                 raise bad(f"{k} holds steps outside -1 .. {step - 1}")
 
     def state(self):
-        """The :class:`jaxfilm.fracture.FilmState` at the last committed frame."""
+        """The :class:`jaxfilm.core.types.FilmState` at the last committed frame."""
         import jax.numpy as jnp
 
-        from . import fracture
+        from .core.types import FilmState
 
         a = self.checkpoint()
-        fields = dataclasses.fields(fracture.FilmState)
+        fields = dataclasses.fields(FilmState)
         missing = [f.name for f in fields if f.name not in a
                    and f.default is dataclasses.MISSING]
         if missing:
             raise TrajectoryError(f"{self.path}: checkpoint lacks {', '.join(missing)}")
-        return fracture.FilmState(**{f.name: jnp.asarray(a[f.name]) for f in fields
-                                     if f.name in a})
+        return FilmState(**{f.name: jnp.asarray(a[f.name]) for f in fields if f.name in a})
 
     def stain_params(self):
         """The run's :class:`jaxfilm.stains.StainParams`, or None when it had no stains."""

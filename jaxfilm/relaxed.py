@@ -1,6 +1,7 @@
 """A relaxed (smoothed) fracture model, differentiable in the noise and force parameters.
 
-It shares the force laws of :mod:`jaxfilm.fracture` and replaces each hard decision by a
+It shares the force laws of the hard model's stages (:mod:`jaxfilm.core.separate`,
+:mod:`jaxfilm.core.tear`, :mod:`jaxfilm.tearing`) and replaces each hard decision by a
 smooth one with a temperature ``T``. Every element keeps a *drive*, the running maximum over
 past steps of the margin by which its event's condition held:
 
@@ -27,28 +28,28 @@ needed: crack density and area fractions do not depend on them.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import noise, stress as stressmod, tearing as tearlaw
-from .fracture import FilmModel, Forces, _corner_sum, edge_load, separation_margin
+from .core.separate import separation_margin
+from .core.slots import corner_sum
+from .core.tear import edge_load
+from .core.types import FilmModel, FilmState, Forces, pytree
 
 __all__ = ["RelaxedState", "Setup", "setup", "adhesion", "run", "observables"]
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
+@pytree
 class RelaxedState:
     """Drives (running-max margins): separate (S,), tear (E,), flake (F,); and the stress
     field (F, 3) under the shear-lag law (None under the paper law)."""
 
-    separate: Any
-    tear: Any
-    flake: Any
-    stress: Any = None
+    separate: jax.Array
+    tear: jax.Array
+    flake: jax.Array
+    stress: jax.Array | None = None
 
     def degrees(self, temperature):
         """Soft separated (S,), torn (E,), removed (F,) degrees in [0, 1]."""
@@ -56,22 +57,21 @@ class RelaxedState:
                 jax.nn.sigmoid(self.tear / temperature), jax.nn.sigmoid(self.flake / temperature))
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
+@pytree
 class Setup:
     """What the relaxed model needs of a mesh: rest positions scaled to noise space
     ``(S, 3)`` (unused slots zero), face corners, the fracture model, and the intact film's
     stress field (F, 3) it starts from (shear-lag law; as the hard model's initial state)."""
 
-    points: Any
-    live: Any
-    faces: Any
+    points: jax.Array
+    live: jax.Array
+    faces: jax.Array
     model: FilmModel
-    stress: Any = None
+    stress: jax.Array | None = None
 
 
-def setup(model: FilmModel, state) -> Setup:
-    """The relaxed model's view of an intact :class:`jaxfilm.fracture.FilmState`."""
+def setup(model: FilmModel, state: FilmState) -> Setup:
+    """The relaxed model's view of an intact :class:`jaxfilm.core.types.FilmState`."""
     x = np.asarray(state.rest_x, np.float64)
     live = np.asarray(state.live)
     extent = float(np.ptp(x[live], axis=0).max()) or 1.0
@@ -102,7 +102,7 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
         torn, removed = jax.lax.stop_gradient(torn), jax.lax.stop_gradient(removed)
     alive_corner = 1.0 - removed[jnp.arange(H) // 3]
     S = su.live.shape[0]
-    n_alive = _corner_sum(su.faces, alive_corner, S)
+    n_alive = corner_sum(su.faces, alive_corner, S)
     separate = jnp.maximum(rs.separate, separation_margin(forces, adhesion0, n_alive, t))
     model = dataclasses.replace(m, forces=forces)
     tear, stress = rs.tear, rs.stress

@@ -122,7 +122,7 @@ def figure(**kw):
 
 
 def render_state(model, state, path=None, *, vertex_colours=None, inset=INSET, **kw):
-    """Render a :class:`jaxfilm.fracture.FilmState`: the remaining film over the metal.
+    """Render a :class:`jaxfilm.core.types.FilmState`: the remaining film over the metal.
 
     vertex_colours: optional (S, 3) colours of the film's outside (default: the paint colour).
     inset: how far (in mean edge lengths) the metal is drawn inside the object's surface.

@@ -1,12 +1,12 @@
 """The library's main job: weather a film on a mesh over time.
 
-``simulate`` runs the fracture + bend step in jit-compiled chunks of ``save_every`` steps
-(``lax.scan``), records observables after every step, and handles split-budget overflow on the
-host: when a chunk runs out of vertex slots it doubles the capacity and redoes that chunk from
-its start, so the result is the one a large enough capacity would have given. On large meshes
-each chunk steps with the slots renumbered so that split copies sit next to their vertex
-(:func:`jaxfilm.fracture.slot_order`) and numbers them back after: the same result, bit for
-bit, with the bend sweeps' memory accesses local.
+``simulate`` runs the step (:mod:`jaxfilm.core.step`) in jit-compiled chunks of ``save_every``
+steps (:mod:`jaxfilm.core.scan`), records observables after every step, and handles split-budget
+overflow on the host (:mod:`jaxfilm.core.slots`): when a chunk runs out of vertex slots it
+doubles the capacity and redoes that chunk from its start, so the result is the one a large
+enough capacity would have given. On large meshes each chunk steps with the slots renumbered so
+that split copies sit next to their vertex (:func:`jaxfilm.core.slots.slot_order`) and numbers
+them back after: the same result, bit for bit, with the bend sweeps' memory accesses local.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fracture, pbd
+from .core import observables as obsmod, scan as scanmod, slots
 from . import trajectory as trajmod
 from . import mesh as meshmod
 from .cache import compile_cache
@@ -34,7 +35,7 @@ class Result:
     """What a run produced.
 
     mesh: the film mesh; params, seed: what it ran with.
-    model, state: final :class:`jaxfilm.fracture.FilmModel` / ``FilmState``.
+    model, state: final :class:`jaxfilm.core.types.FilmModel` / ``FilmState``.
     observables: per recorded step, arrays ``step``, ``crack_density`` (per world unit),
         ``crack_density_per_edge`` (per mean edge length), ``separated_fraction``,
         ``flaked_fraction`` (all after every step) and ``fragments`` (at saved steps, else -1).
@@ -55,8 +56,8 @@ class Result:
     def summary(self) -> dict:
         o = self.observables
         if len(o["crack_density"]) == 0:  # a run of no steps: the state it started from
-            o = {k: [v] for k, v in fracture.observables(self.model, self.state).items()}
-            o["fragments"] = [fracture.fragment_count(self.model, self.state)]
+            o = {k: [v] for k, v in obsmod.observables(self.model, self.state).items()}
+            o["fragments"] = [obsmod.fragment_count(self.model, self.state)]
         return {
             "steps": int(self.state.step),
             "faces": self.mesh.n_faces,
@@ -67,43 +68,6 @@ class Result:
             "fragments": int(o["fragments"][-1]),
             "vertex slots used": int(self.state.n_live),
         }
-
-
-@jax.jit
-def _scan_steps(model, state, marker):
-    def body(s, _):
-        s = fracture.step(model, s)
-        return s, fracture.observables(model, s)
-
-    return jax.lax.scan(body, state, None, length=marker.shape[0])
-
-
-# below this many vertex slots the positions stay in a core's cache in any order and putting
-# the slots in order only costs: late windows, CPU time, original / reordered: 10,000-face plate
-# (20,532 slots) 7.02 / 6.95 ms per step, 30,000 (60,916) 23.5 / 22.5, 100,000 (201,668)
-# 99.1 / 85.0
-_LOCALIZE_MIN_SLOTS = 32_768
-
-
-@jax.jit
-def _scan_localized(model, state, marker):
-    """``_scan_steps`` on the state with its slots in :func:`jaxfilm.fracture.slot_order`, the
-    result back in the caller's numbering (new copies keep the numbers they get in the scan,
-    which the permutation leaves in place): the same film, bit for bit, faster on large meshes
-    late in a run, whose split copies are otherwise scattered through memory."""
-    order = fracture.slot_order(state)
-    inner, obs = _scan_steps(model, fracture.permute_slots(state, order), marker)
-    return fracture.permute_slots(inner, fracture.inverse_order(order)), obs
-
-
-def _chunk_scan(model, state):
-    """The jitted chunk of steps simulate runs: in slot order where the bend sweeps gain by it.
-    Fracture-only steps do not gain: a 20-step window of the 100,000-face plate late in a run
-    took 11.0 ms per step reordered against 10.2 in the original numbering (CPU time, minimum
-    of 8)."""
-    if model.with_pbd and state.n_slots >= _LOCALIZE_MIN_SLOTS:
-        return _scan_localized
-    return _scan_steps
 
 
 def _as_mesh(scene) -> meshmod.Mesh:
@@ -236,13 +200,9 @@ def _resume_run(path, steps):
         fragments = np.full(t.last_step, -1, np.int64)
         later = frames["step"] > 0
         fragments[frames["step"][later] - 1] = frames["fragments"][later]
-        history = {k: [per_step[k]] for k in _OBSERVABLES}
+        history = {k: [per_step[k]] for k in obsmod.OBSERVABLES}
         history["fragments"] = [fragments]
         return mesh, t.params, t.seed, run, target, state, history, t.stain_params()
-
-
-_OBSERVABLES = ("crack_density", "crack_density_per_edge", "separated_fraction",
-                "flaked_fraction")
 
 
 def simulate(scene="plate", params: Params = Params(), steps: int | None = None, seed: int = 0,
@@ -285,7 +245,7 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
             steps = 1000 if steps is None else int(steps)
             seed, save_every = int(seed), int(save_every)
             start_state = None
-            history = {k: [] for k in _OBSERVABLES + ("fragments",)}
+            history = {k: [] for k in obsmod.OBSERVABLES + ("fragments",)}
             m = _as_mesh(scene)
             _check_mesh(m)
             if trajectory is not None:
@@ -363,26 +323,23 @@ def _run_chunks(model, state, m, steps, save_every, history, progress, on_chunk,
             key = (n, start.n_slots)
             if key not in compiled:
                 t1 = time.perf_counter()
-                scan = _chunk_scan(model, start)
+                scan = scanmod.chunk_scan(model, start)
                 compiled[key] = scan.lower(model, start, marker).compile()
                 compile_s += time.perf_counter() - t1
             t1 = time.perf_counter()
             new, chunk_obs = compiled[key](model, start, marker)
             jax.block_until_ready(new.x)
             run_s += time.perf_counter() - t1
-            if not bool(new.overflow):
+            if not slots.overflowed(new):
                 break
             regrowths += 1
-            capacity = min(2 * start.n_slots, 3 * m.n_faces)
-            if capacity <= start.n_slots:
-                raise JaxfilmError("vertex slots exhausted although every corner has its own")
-            start = fracture.grow(start, capacity)
+            start = slots.grow(start, slots.next_capacity(start, m.n_faces))
         state = new
-        chunk_obs = {k: np.asarray(chunk_obs[k]) for k in _OBSERVABLES}
-        for k in _OBSERVABLES:
+        chunk_obs = {k: np.asarray(chunk_obs[k]) for k in obsmod.OBSERVABLES}
+        for k in obsmod.OBSERVABLES:
             history[k].append(chunk_obs[k])
         frag = np.full(n, -1)
-        frag[-1] = fracture.fragment_count(model, state)
+        frag[-1] = obsmod.fragment_count(model, state)
         history["fragments"].append(frag)
         done += n
         if writer is not None:

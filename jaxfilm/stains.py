@@ -13,13 +13,11 @@ Both live per vertex slot and are carried to vertex copies when cracks split a v
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .core.types import StainParams
 from .topology import next_half_edge
 
 __all__ = ["StainParams", "rust_step", "rust_flow_links", "dust_rate", "colours"]
@@ -28,25 +26,10 @@ RUST = np.array([0.55, 0.24, 0.08])
 DUST = np.array([0.36, 0.33, 0.28])
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class StainParams:
-    """Stain parameters (traced scalars). Rates are per unit time.
-
-    gravity: (3,) direction of gravity (normalised internally).
-    """
-
-    gravity: Any
-    rust_rate: Any
-    rust_flow: Any
-    rust_fade: Any
-    dust_rate: Any
-    dust_height: Any
-    dust_crease: Any
-
-
 def make_params(gravity=(0.0, 0.0, -1.0), rust_rate=0.05, rust_flow=0.3, rust_fade=0.0,
-                dust_rate=0.0005, dust_height=20.0, dust_crease=1.0, dtype=jnp.float32):
+                dust_rate=0.0005, dust_height=20.0, dust_crease=1.0,
+                dtype=jnp.float32) -> StainParams:
+    """Checked :class:`jaxfilm.core.types.StainParams` (gravity normalised), in ``dtype``."""
     g = np.asarray(gravity, np.float64)
     if g.shape != (3,) or not np.isfinite(g).all() or np.linalg.norm(g) == 0:
         raise ValueError(f"gravity must be a finite non-zero 3-vector, got {gravity!r}")

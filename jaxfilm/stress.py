@@ -24,12 +24,11 @@ in [0, 1] mix the two, so the relaxed model uses the same sweep. The update is a
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .core.types import StressModel
 
 __all__ = ["StressModel", "make", "identity", "sweep", "relax", "residual", "normal_stress",
            "world", "spectral_radius"]
@@ -37,41 +36,9 @@ __all__ = ["StressModel", "make", "identity", "sweep", "relax", "residual", "nor
 _TINY = 1e-12
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class StressModel:
-    """What the stress field holds fixed for a mesh. Per half-edge arrays are (3, F), entry
-    ``[k, f]`` for half-edge ``3 f + k`` (so that the sums over a face's edges are sums of
-    contiguous rows).
-
-    neighbour: (3, F) int32 face across each half-edge in the intact mesh (its own face on the
-      boundary).
-    turn: (2, 3, F) ``cos, sin`` of twice the angle that turns the neighbour's frame onto the
-      face's across the hinge.
-    edge: (2, 3, F) ``cos, sin`` of twice the angle of the edge's in-plane normal in the face's
-      frame.
-    coupling: (3, F) ``L_h / d_h``, edge length over the distance between the centroids across
-      it along the edge normal, the mean of both sides' (on the boundary: to the face's mirror
-      image in the edge).
-    area: (F,) face area in mean edge lengths squared.
-    boundary: (3, F) bool the half-edge has no twin.
-    extent_edges: () the mesh's largest extent in mean edge lengths (``relief_length`` is a
-      fraction of it).
-    frame: (F, 2, 3) each face's tangent frame ``e1, e2`` in world coordinates.
-    """
-
-    neighbour: Any
-    turn: Any
-    edge: Any
-    coupling: Any
-    area: Any
-    boundary: Any
-    extent_edges: Any
-    frame: Any
-
-
 def make(vertices, faces, twin, dtype=jnp.float32) -> StressModel:
-    """Frames, hinge turns, edge normals and couplings of a mesh (host side, NumPy).
+    """Frames, hinge turns, edge normals and couplings of a mesh (host side, NumPy): its
+    :class:`jaxfilm.core.types.StressModel`.
 
     vertices: (V, 3) rest positions; faces: (F, 3); twin: (H,) intact twin, -1 on the boundary.
     Degenerate faces get an arbitrary frame and a tiny positive area; nothing is NaN."""

@@ -17,14 +17,13 @@ and handed to JAX as arrays.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
+from .core.types import pytree, static
 from .errors import MeshError
 
 __all__ = [
@@ -39,6 +38,7 @@ __all__ = [
     "boundary_loops",
     "boundary_loop_labels",
     "euler_characteristic",
+    "directed_twins",
 ]
 
 
@@ -67,15 +67,11 @@ def opposite_corner(faces, h):
     return faces.reshape(-1)[prev_half_edge(h)]
 
 
-def _field(static: bool = False, **kw):
-    return dataclasses.field(metadata={"static": static}, **kw)
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
+@pytree
 class Topology:
     """Half-edge connectivity and rest geometry of a film mesh.
 
+    Built on the host as NumPy arrays (:func:`build_topology`); :meth:`to_jax` converts them.
     Shapes: F = ``n_faces``, H = 3F half-edges, E edges, S = ``n_vert_slots``, K = ``max_valence``.
 
     faces: (F, 3) int32 vertex slot of each face corner.
@@ -97,22 +93,22 @@ class Topology:
     n_vert_slots: static vertex capacity (``n_verts`` plus the split budget).
     """
 
-    faces: Any
-    twin: Any
-    he_edge: Any
-    edges: Any
-    edge_he: Any
-    edge_boundary: Any
-    vert_he: Any
-    vert_he_mask: Any
-    vertex_boundary: Any
-    vertex_live: Any
-    rest_edge_length: Any
-    rest_face_area: Any
-    mean_edge_length: Any
-    mean_face_area: Any
-    n_verts: int = _field(static=True, default=0)
-    n_vert_slots: int = _field(static=True, default=0)
+    faces: np.ndarray | jax.Array
+    twin: np.ndarray | jax.Array
+    he_edge: np.ndarray | jax.Array
+    edges: np.ndarray | jax.Array
+    edge_he: np.ndarray | jax.Array
+    edge_boundary: np.ndarray | jax.Array
+    vert_he: np.ndarray | jax.Array
+    vert_he_mask: np.ndarray | jax.Array
+    vertex_boundary: np.ndarray | jax.Array
+    vertex_live: np.ndarray | jax.Array
+    rest_edge_length: np.ndarray | jax.Array
+    rest_face_area: np.ndarray | jax.Array
+    mean_edge_length: float | jax.Array
+    mean_face_area: float | jax.Array
+    n_verts: int = static(0)
+    n_vert_slots: int = static(0)
 
     @property
     def n_faces(self) -> int:
@@ -163,8 +159,13 @@ class TopologyError(MeshError):
     """The connectivity cannot be represented as an oriented 2-manifold with boundary."""
 
 
-def _directed_twins(faces: np.ndarray, n_verts: int):
-    """Twin of every half-edge (or -1) and the half-edges whose directed edge is repeated."""
+def directed_twins(faces: np.ndarray, n_verts: int):
+    """Twin of every half-edge and the half-edges whose directed edge is repeated (host side).
+
+    faces: (F, 3) vertex indices, n_verts: V. Returns ``(twin, repeated, origin, target)``, each
+    (H,): the half-edge with the reverse directed edge (-1 if none), whether another half-edge
+    runs the same way (a non-manifold or inconsistently wound edge), and each half-edge's ends.
+    Both :func:`build_topology` and :func:`jaxfilm.mesh.prepare` check a mesh with it."""
     origin = faces.reshape(-1).astype(np.int64)
     target = faces[:, [1, 2, 0]].reshape(-1).astype(np.int64)
     key = origin * n_verts + target
@@ -260,7 +261,7 @@ def build_topology(
     n_faces = faces.shape[0]
     n_he = 3 * n_faces
 
-    twin, repeated, origin, target = _directed_twins(faces, n_verts)
+    twin, repeated, origin, target = directed_twins(faces, n_verts)
     if repeated.any():
         bad = np.unique(np.sort(np.stack([origin[repeated], target[repeated]], 1), 1), axis=0)
         raise TopologyError(

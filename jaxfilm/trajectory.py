@@ -113,7 +113,7 @@ def _frame_values(a: dict, obs: dict, fragments: int) -> dict:
 
 
 def _observables(model, a: dict) -> dict:
-    """``fracture.observables`` on the host (frame 0), in the model's dtype."""
+    """``jaxfilm.core.observables.observables`` on the host (frame 0), in the model's dtype."""
     area = np.asarray(model.face_area_world, np.float64)
     length = np.asarray(model.edge_length_world, np.float64)
     torn = length[a["torn"] & np.asarray(model.interior)].sum()
@@ -127,12 +127,12 @@ def _observables(model, a: dict) -> dict:
 
 def _slot_fields(state, a):
     """(name, array, per-slot?) for every state field; per-slot fields grow with the
-    capacity (asked of ``fracture.grow`` only when a shape is ambiguous)."""
-    from . import fracture
+    capacity (asked of ``jaxfilm.core.slots.grow`` only when a shape is ambiguous)."""
+    from .core import slots
 
     S, F, E = a["x"].shape[0], a["faces"].shape[0], a["torn"].shape[0]
     if S in (F, E):
-        grown = _arrays(fracture.grow(state, S + 1))
+        grown = _arrays(slots.grow(state, S + 1))
         return [(k, v, grown[k].shape != v.shape) for k, v in a.items()]
     return [(k, v, v.ndim > 0 and v.shape[0] == S) for k, v in a.items()]
 
@@ -368,7 +368,8 @@ class TrajectoryWriter:
     @classmethod
     def _create(cls, f, path, mesh, params, seed, run, model, state, edges, edge_faces, lock,
                 reserve):
-        from . import __version__, fracture
+        from . import __version__
+        from .core.observables import fragment_count
 
         h5py = _h5py()
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -400,7 +401,7 @@ class TrajectoryWriter:
                 f["particles/film"].ref
             a = _arrays(state)
             obs = _observables(model, a)
-            row = _frame_values(a, obs, fracture.fragment_count(model, state))
+            row = _frame_values(a, obs, fragment_count(model, state))
             first = None
             for path_, v in row.items():
                 g = _element(f, path_, v, "frames", slotted=path_.startswith("particles/film/")

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxfilm.noise import PERMUTATION, _grad, fractal, perlin3
+from jaxfilm.noise import PERMUTATION, corner_gradient, fractal, perlin3
 
 # --------------------------------------------------------------------------
 # Independent float64 scalar transcription of ImprovedNoise.java (per point,
@@ -126,7 +126,7 @@ def test_grad_all_sixteen_cases():
     )  # fmt: skip
     vec = np.array([0.3, -0.7, 1.9], dtype=np.float64)
     hashes = np.arange(512, dtype=np.int32)  # & 15 must be applied
-    got = _grad(jnp.asarray(hashes), *(jnp.asarray(c, dtype=jnp.float64) for c in vec))
+    got = corner_gradient(jnp.asarray(hashes), *(jnp.asarray(c, dtype=jnp.float64) for c in vec))
     want = dirs[hashes & 15] @ vec
     np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-15)
     ref = np.array([_ref_grad(int(h), *vec) for h in hashes])

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxfilm
-from jaxfilm import fit, fracture, relaxed
+from jaxfilm import core, fit, fracture, relaxed
 from jaxfilm import mesh as meshmod
 
 FAST = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
@@ -34,7 +34,7 @@ def test_zero_temperature_reproduces_the_hard_model():
     V = m.n_vertices
     np.testing.assert_allclose(np.asarray(a0)[:V], np.asarray(state.adhesion0)[:V], rtol=1e-12)
     n = 150
-    hard = jax.jit(lambda mo, s: jax.lax.fori_loop(0, n, lambda i, s: fracture.step(mo, s),
+    hard = jax.jit(lambda mo, s: jax.lax.fori_loop(0, n, lambda i, s: core.step.step(mo, s),
                                                    s))(model, state)
     rs, obs = jax.jit(relaxed.run, static_argnums=(3,))(su, model.forces, a0, n, 1e-9)
     sep, torn, removed = (np.asarray(d) > 0.5 for d in rs.degrees(1e-9))
@@ -42,7 +42,7 @@ def test_zero_temperature_reproduces_the_hard_model():
     np.testing.assert_array_equal(sep[:V], np.asarray(hard.separated)[:V])
     np.testing.assert_array_equal(torn, np.asarray(hard.torn))
     np.testing.assert_array_equal(removed, np.asarray(hard.removed))
-    for k, v in fracture.observables(model, hard).items():
+    for k, v in core.observables.observables(model, hard).items():
         assert float(obs[k][0]) == pytest.approx(float(v), rel=1e-9), k
 
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxfilm import fracture, stains
+from jaxfilm import core, fracture, stains
 from jaxfilm import mesh as meshmod
 from jaxfilm.params import Params
 
@@ -61,7 +61,7 @@ def test_rust_appears_only_downhill_of_torn_edges():
     sp = stains.make_params()
     topo, model, state = fracture.build(v, f, FAST, seed=2, stains=sp, with_pbd=False,
                                         split_budget=3 * len(f))
-    run = jax.jit(lambda m, s: jax.lax.fori_loop(0, 150, lambda i, s: fracture.step(m, s), s))
+    run = jax.jit(lambda m, s: jax.lax.fori_loop(0, 150, lambda i, s: core.step.step(m, s), s))
     state = run(model, state)
     rust = np.asarray(state.rust)
     assert rust.max() > 0 and np.isfinite(rust).all()
@@ -124,7 +124,7 @@ def test_splits_carry_stains_to_copies():
     interior = np.asarray(model.interior)
     tear = (np.random.default_rng(2).random(interior.shape[0]) < 0.2) & interior
     torn = dataclasses.replace(state, torn=jnp.asarray(tear))
-    split = fracture._split(model, torn)
+    split = core.split.split(model, torn)
     n0, n1 = int(torn.n_live), int(split.n_live)
     assert n1 > n0
     old, new = np.asarray(torn.faces).reshape(-1), np.asarray(split.faces).reshape(-1)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxfilm
-from jaxfilm import analysis, fracture, stress, tearing
+from jaxfilm import analysis, core, fracture, stress, tearing
 from jaxfilm import mesh as meshmod
 from jaxfilm.reader import FilmGeometry, Frame
 from jaxfilm.topology import build_topology
@@ -147,8 +147,8 @@ def test_paper_literal_law_still_runs_and_shatters(plate):
 
 def test_saturating_drive_has_the_given_initial_slope_and_limit():
     f = jaxfilm.Params()
-    forces = fracture.Forces(**{k: jnp.asarray(getattr(f, k), jnp.float64)
-                                for k in fracture.FORCE_NAMES})
+    forces = core.types.Forces(**{k: jnp.asarray(getattr(f, k), jnp.float64)
+                                for k in core.types.FORCE_NAMES})
     t = jnp.asarray([0.0, 1e-4, 1e6])
     s = np.asarray(tearing.far_field(forces, t))
     b = np.asarray(tearing.bond_strength(forces, t))
@@ -176,7 +176,7 @@ def _crack_front(n_faces, steps, **kw):
     defect = np.zeros(mid.shape[0], bool)
     defect[np.argmin(np.where(np.asarray(model.interior), d, np.inf))] = True
     model = dataclasses.replace(model, defect=jnp.asarray(defect))
-    step = jax.jit(fracture.step)
+    step = jax.jit(core.step.step)
     front = []
     for _ in range(steps):
         state = step(model, state)

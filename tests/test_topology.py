@@ -109,9 +109,9 @@ def test_random_meshes(n_points, seed, drop):
 
 
 def _twin_origin(f, n):
-    from jaxfilm.topology import _directed_twins
+    from jaxfilm.topology import directed_twins
 
-    twin, _, origin, _ = _directed_twins(np.asarray(f), n)
+    twin, _, origin, _ = directed_twins(np.asarray(f), n)
     return twin, origin
 
 

@@ -30,8 +30,9 @@ and float32 uses a polynomial arctan2.
 
 The package, one concern per module (lower layers first):
 
-* :mod:`jaxfilm.pbd.model`: settings and types (:class:`SolverSettings`, :class:`BendModel`,
-  :class:`BendState`), :func:`make_bend` and :func:`colour_constraints` (host side);
+* :mod:`jaxfilm.core.types`: the settings and types (:class:`SolverSettings`,
+  :class:`BendModel`, :class:`BendState`), with the step's other types;
+* :mod:`jaxfilm.pbd.model`: :func:`make_bend` and :func:`colour_constraints` (host side);
 * :mod:`jaxfilm.pbd.cpu`: what the solvers do for XLA's CPU backend (stages, padding, blocks,
   the float32 arctan2);
 * :mod:`jaxfilm.pbd.constraints`: the constraint kernels (one length correction, one bend
@@ -45,7 +46,8 @@ The package, one concern per module (lower layers first):
 """
 
 from .jacobi import chebyshev_weights, settle_compaction
-from .model import BendModel, BendState, SolverSettings, colour_constraints, make_bend
+from ..core.types import BendModel, BendState, SolverSettings
+from .model import colour_constraints, make_bend
 from .solve import estimate_spectral_radius, residuals, rollout, step
 
 __all__ = [

@@ -1,147 +1,19 @@
-"""The bend model's settings and types, and their construction on the host.
-
-:class:`SolverSettings` (static), :class:`BendModel` (what the simulation holds fixed),
-:class:`BendState` (what changes), :func:`make_bend` (both from a mesh at rest) and
-:func:`colour_constraints` (the Gauss–Seidel colouring, computed once on the host).
+"""The bend model's construction on the host: :func:`make_bend` (a
+:class:`jaxfilm.core.types.BendModel` and ``BendState`` from a mesh at rest) and
+:func:`colour_constraints` (the Gauss–Seidel colouring, computed once). The types and
+:class:`jaxfilm.core.types.SolverSettings` live with the step's other types in
+:mod:`jaxfilm.core.types`.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any
-
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..core.types import BendModel, BendState, SolverSettings
 from ..topology import Topology, next_half_edge, prev_half_edge
 
-__all__ = ["SOLVER_NAMES", "SolverSettings", "BendModel", "BendState", "make_bend",
-           "colour_constraints", "mesh_colours"]
-
-SOLVER_NAMES = ("jacobi", "gauss_seidel")  # the solvers of jaxfilm.pbd.solve.SOLVERS
-
-
-def _static(**kw):
-    return dataclasses.field(metadata={"static": True}, **kw)
-
-
-@dataclasses.dataclass(frozen=True)
-class SolverSettings:
-    """Static solver settings (hashable: changing one recompiles).
-
-    iterations: constraint-projection sweeps per substep.
-    substeps: predict/project cycles per step (each with ``dt / substeps``).
-    solver: ``"jacobi"`` (averaged, relaxed) or ``"gauss_seidel"`` (graph-coloured).
-    relaxation: Jacobi over-relaxation factor applied to the averaged correction.
-    inertia: integrate velocities (with ``damping`` and ``gravity``); off: quasi-static.
-    substrate: keep separated vertices on the outer side of the substrate.
-    compact: Jacobi only: while at most ``compact`` of the faces touch a free vertex, sweep
-        only those faces, compacted into arrays of that size, so a step costs what is active (a
-        second compiled variant of the sweep, on meshes of 2,048 faces or more; 0 or 1: always
-        sweep everything).
-    chebyshev_rho: Jacobi only: estimated spectral radius in [0, 1) of the sweep for Chebyshev
-        semi-iterative acceleration (Wang 2015; weights :func:`chebyshev_weights`); 0: off (plain
-        Jacobi, bit for bit). Measure it with :func:`estimate_spectral_radius`. ``relaxation``
-        is the under-relaxation (Wang's gamma) of the sweep inside the acceleration.
-    chebyshev_delay: plain Jacobi iterations before the acceleration starts (Wang: about 10
-        for PBD; the first sweeps of a nonlinear problem are far from its linear regime).
-    """
-
-    iterations: int = 10
-    substeps: int = 1
-    solver: str = "jacobi"
-    relaxation: float = 1.0
-    inertia: bool = False
-    substrate: bool = False
-    compact: float = 0.25
-    chebyshev_rho: float = 0.0
-    chebyshev_delay: int = 2
-
-    def __post_init__(self):
-        if self.solver not in SOLVER_NAMES:
-            raise ValueError(f"unknown solver {self.solver!r}; choose one of {SOLVER_NAMES}")
-        if not (isinstance(self.iterations, int) and 0 <= self.iterations <= 100_000):
-            raise ValueError(f"iterations must be an int in [0, 100000], got {self.iterations!r}")
-        if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 10_000):
-            raise ValueError(f"substeps must be an int in [1, 10000], got {self.substeps!r}")
-        if not (0.0 <= float(self.compact) <= 1.0):
-            raise ValueError(f"compact must lie in [0, 1], got {self.compact!r}")
-        if not (0.0 < float(self.relaxation) < 2.0):
-            raise ValueError(f"relaxation must lie in (0, 2), got {self.relaxation!r}")
-        rho = self.chebyshev_rho
-        if not (isinstance(rho, (int, float)) and 0.0 <= float(rho) < 1.0):
-            raise ValueError(f"chebyshev_rho must be a number in [0, 1), got {rho!r}")
-        if not (isinstance(self.chebyshev_delay, int) and 0 <= self.chebyshev_delay <= 100_000):
-            raise ValueError("chebyshev_delay must be an int in [0, 100000], got "
-                             f"{self.chebyshev_delay!r}")
-        if rho > 0 and self.solver != "jacobi":
-            raise ValueError("chebyshev_rho > 0 accelerates the Jacobi solver only, got solver "
-                             f"{self.solver!r}")
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class BendModel:
-    """What the bend simulation holds fixed. S vertex slots, F faces, H = 3F half-edges.
-
-    rest_x: (S, 3) rest (substrate) positions; attached vertices stay there.
-    rest_normal: (S, 3) unit substrate normal at each vertex (for non-penetration).
-    rest_length: (H,) rest length of each half-edge's edge.
-    phi0: (H,) target dihedral angle of each half-edge's edge, radians in (0, 2 pi).
-    stiffness_length: () length stiffness in (0, 1].
-    stiffness_bend: () bending stiffness in (0, 1].
-    length_mask: (H,) user activity mask for length constraints (1 on, 0 off).
-    bend_mask: (H,) user activity mask for bending constraints.
-    dt: () time step (used with inertia).
-    damping: () velocity damping per step in [0, 1) (used with inertia).
-    gravity: (3,) acceleration (used with inertia).
-    length_colours: (C_l, M_l) int32 half-edges of each length colour, padded with H (colours of
-        canonical half-edges first, then those of the others, active only once torn).
-    bend_colours: (C_b, M_b) int32 bending pairs of each bend colour, padded with H: a pair is
-        a half-edge and its twin (the same four vertices), named by the lower of the two.
-    eps: () degeneracy tolerance relative to the mean edge length.
-    mean_edge_length: () length unit.
-    settings: static :class:`SolverSettings`.
-    """
-
-    rest_x: Any
-    rest_normal: Any
-    rest_length: Any
-    phi0: Any
-    stiffness_length: Any
-    stiffness_bend: Any
-    length_mask: Any
-    bend_mask: Any
-    dt: Any
-    damping: Any
-    gravity: Any
-    length_colours: Any
-    bend_colours: Any
-    eps: Any
-    mean_edge_length: Any
-    settings: SolverSettings = _static(default=SolverSettings())
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class BendState:
-    """What changes: positions and the current (possibly split) connectivity.
-
-    x: (S, 3) positions.
-    v: (S, 3) velocities (zero unless inertia is on).
-    free: (S,) bool separated from the substrate (inverse mass 1); others are attached.
-    faces: (F, 3) int32 vertex slot of each face corner.
-    twin: (H,) int32 opposite half-edge, -1 on a boundary or a torn edge.
-    face_alive: (F,) bool face not flaked off.
-    """
-
-    x: Any
-    v: Any
-    free: Any
-    faces: Any
-    twin: Any
-    face_alive: Any
+__all__ = ["make_bend", "colour_constraints", "mesh_colours"]
 
 
 def colour_constraints(constraint_vertices: np.ndarray, active: np.ndarray | None = None,

@@ -17,7 +17,7 @@ from . import gauss_seidel, jacobi
 from .activity import Activity, activity, corner_vertices
 from .constraints import bend_angle, dot, face_frame, safe_norm
 from .cpu import staged
-from .model import SOLVER_NAMES, BendModel, BendState
+from ..core.types import SOLVER_NAMES, BendModel, BendState
 
 __all__ = ["Solver", "SOLVERS", "project", "step", "rollout", "residuals",
            "estimate_spectral_radius"]

@@ -1,0 +1,78 @@
+"""Stage 5, vertex splits: every slot whose corners fall into several groups (joined through
+untorn edges) gets one new slot per extra group, at the same position, carrying its per-slot
+data (docs/model.md, "Vertex splits"). New slots come from the fixed capacity of
+:mod:`jaxfilm.core.slots`; running out sets the state's overflow flag."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from ..topology import next_half_edge, prev_half_edge
+from . import slots
+from .types import FilmModel, FilmState
+
+__all__ = ["corner_groups", "split"]
+
+
+def corner_groups(model: FilmModel, state: FilmState):
+    """Group label (H,) int32 of every corner, and which corners are alive (H,) bool: corners
+    of one slot joined through untorn edges, by min-label propagation around the vertex (labels
+    only fall, so it stops, within the max valence's rounds); a dead corner's label is H."""
+    H = model.twin0.shape[0]
+    h = jnp.arange(H, dtype=jnp.int32)
+    cut = state.torn[model.he_edge] | (model.twin0 < 0)
+    alive = ~state.removed[h // 3]
+    prev = prev_half_edge(h)
+    # the corner across the incoming and the outgoing edge; a corner itself where that is cut
+    # or the corner is gone (its label stays H, which no neighbour's minimum picks up)
+    back = jnp.where(cut[prev] | ~alive, h, model.twin0[prev])
+    fwd = jnp.where(cut | ~alive, h, next_half_edge(jnp.maximum(model.twin0, 0)))
+
+    def body(c):
+        label, _ = c
+        new = jnp.minimum(label, jnp.minimum(label[back], label[fwd]))
+        return new, jnp.any(new != label)
+
+    label, _ = jax.lax.while_loop(lambda c: c[1], body,
+                                  (jnp.where(alive, h, H), jnp.asarray(True)))
+    return label, alive
+
+
+def split(model: FilmModel, state: FilmState) -> FilmState:
+    """Give every extra corner group around a slot its own new slot.
+
+    New slots are copied in chunks of :func:`jaxfilm.core.slots.split_chunk`'s capacity, so
+    that a step's cost follows the copies it makes."""
+    H = model.twin0.shape[0]
+    S = state.n_slots
+    h = jnp.arange(H, dtype=jnp.int32)
+    label, alive = corner_groups(model, state)
+    slot = state.faces.reshape(-1)
+    main = jax.ops.segment_min(jnp.where(alive, label, H), slot, S)
+    keeps = ~alive | (label == main[slot])
+    leader = alive & (label == h) & ~keeps
+    rank = jnp.cumsum(leader.astype(jnp.int32)) - 1
+    n_new = rank[-1] + 1
+    new_id = jnp.where(leader, state.n_live + rank, S)        # S: dropped by scatters
+    overflow = state.overflow | (state.n_live + n_new > S)
+    new_slot = jnp.where(keeps, slot, new_id[jnp.minimum(label, H - 1)])
+    faces = new_slot.reshape(-1, 3)
+    C = slots.split_chunk(H)
+
+    def copy_chunk(c):
+        # the copies of ranks [k C, (k + 1) C): their leaders in rank order, one scatter
+        k, state = c
+        j = jnp.where(leader, rank - k * C, C)
+        first = jnp.full((C,), H, jnp.int32).at[jnp.where(j >= 0, j, C)].set(h, mode="drop")
+        ok = first < H
+        src = jnp.where(ok, slot[jnp.minimum(first, H - 1)], 0)
+        dst = jnp.where(ok, state.n_live + k * C + jnp.arange(C, dtype=jnp.int32), S)
+        return k + 1, slots.copy_slots(state, dst, src)
+
+    # usually one chunk; the first steps of a run, which split much of the film, take more
+    _, state = jax.lax.while_loop(lambda c: c[0] * C < n_new, copy_chunk, (jnp.int32(0), state))
+    return dataclasses.replace(state, n_live=jnp.minimum(state.n_live + n_new, S), faces=faces,
+                               overflow=overflow)

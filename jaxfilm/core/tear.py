@@ -1,0 +1,77 @@
+"""Stage 3, tearing: in ``tear_rounds`` rounds per step, an interior edge with both ends
+separated tears when its load exceeds its bond, under the shear-lag law of
+:mod:`jaxfilm.tearing` (normal stress from the field, tips, joining; one advance per tip) or
+the paper-literal law ``S_e = (T_f1 + T_f2) (1 + kappa tip_e)`` of :func:`edge_load`; the
+stress field relaxes after each round (:func:`jaxfilm.core.relieve.relieve`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from .. import tearing as tearlaw
+from ..topology import next_half_edge, prev_half_edge
+from .relieve import relieve
+from .slots import corner_sum
+from .types import FilmModel, FilmState
+
+__all__ = ["twin_now", "edge_load", "tear"]
+
+
+def twin_now(model: FilmModel, state: FilmState):
+    """(H,) current twin: -1 across torn edges and on the boundary."""
+    return jnp.where(state.torn[model.he_edge], -1, model.twin0)
+
+
+def edge_load(model: FilmModel, torn, removed, faces, n_slots: int, t):
+    """Per edge: tearing load S_e (E,) and bond B_e (E,) at time t under the paper law
+    (docs/model.md), and the slots ``(o, tt)`` (E,) each at the ends of each edge.
+
+    torn: (E,) and removed: (F,) degrees in [0, 1] (the hard model passes 0/1, the relaxed
+    model of :mod:`jaxfilm.relaxed` soft values); faces: (F, 3) the current face corners
+    (slots of ``n_slots``)."""
+    F = model.forces
+    H = model.twin0.shape[0]
+    h = jnp.arange(H)
+    torn_he = torn[model.he_edge] * model.interior[model.he_edge]
+    k_f = torn_he.reshape(-1, 3).sum(axis=1)
+    relief = 1.0 - F.rho * k_f / 3.0
+    tension = (F.tension + F.tension_growth * t) * model.face_area * relief * (1.0 - removed)
+    on_crack = jnp.minimum(1.0, corner_sum(faces, torn_he + torn_he[prev_half_edge(h)],
+                                            n_slots))
+    he = model.edge_he
+    flat = faces.reshape(-1)
+    o, tt = flat[he], flat[next_half_edge(he)]
+    f1, f2 = he // 3, jnp.maximum(model.twin0[he], 0) // 3
+    t2 = jnp.where(model.interior, tension[f2], 0.0)
+    tip = 1.0 - (1.0 - on_crack[o]) * (1.0 - on_crack[tt])
+    load = (tension[f1] + t2) * (1.0 + F.kappa * tip)
+    base = jnp.where(model.defect, F.defect_bond, F.bond)
+    bond = jnp.maximum(0.0, base - F.bond_decay * t) * 2.0 * model.edge_length
+    return load, bond, (o, tt)
+
+
+def tear(model: FilmModel, state: FilmState, t) -> FilmState:
+    """``model.tear_rounds`` rounds of tearing at time ``t``, recording the step in
+    ``t_torn``."""
+    dt = state.x.dtype
+
+    def round_(_, state):
+        if model.stress is None:
+            load, bond, (o, tt) = edge_load(model, state.torn.astype(dt),
+                                            state.removed.astype(dt), state.faces,
+                                            state.n_slots, t)
+        else:
+            load, bond, (o, tt) = tearlaw.load(model, state.stress, state.torn.astype(dt),
+                                               state.removed.astype(dt), state.faces, t)
+        both = state.separated[o] & state.separated[tt]
+        new = model.interior & ~state.torn & both & (load > bond)
+        if model.stress is not None:
+            new = new & (tearlaw.lead(model, jnp.where(new, load - bond, -jnp.inf)) > 0)
+        state = dataclasses.replace(state, torn=state.torn | new,
+                                    t_torn=jnp.where(new, state.step, state.t_torn))
+        return relieve(model, state, model.round_sweeps)
+
+    return jax.lax.fori_loop(0, model.tear_rounds, round_, state)

@@ -1,0 +1,73 @@
+"""The tearing stage (jaxfilm.core.tear): the rounds loop, the paper law against a reference."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxfilm import core, fracture
+from jaxfilm import mesh as meshmod
+from jaxfilm.params import Params
+
+LOAD_TOL = 1e-12     # float64 loads and bonds, reference summed edge by edge
+
+
+def test_tearing_rounds_are_a_loop_not_unrolled():
+    """The tearing rounds run as a lax loop: the traced step is the same size at 1 and 1000
+    rounds (an unrolled Python loop made 256 rounds take minutes to compile)."""
+    m = meshmod.scene("plate", n_faces=200)
+    sizes = []
+    for rounds in (1, 1000):
+        _, model, state = fracture.build(m.vertices, m.faces,
+                                         Params.paper_literal(cascade_iterations=rounds),
+                                         0, split_budget=600, with_pbd=False)
+        assert model.tear_rounds == rounds
+        jaxpr = jax.make_jaxpr(lambda s: core.step.step(model, s))(state)
+        sizes.append(len(jaxpr.jaxpr.eqns))
+    assert sizes[0] == sizes[1]
+
+
+def reference_edge_load(model, torn, removed, faces, t):
+    """The paper law edge by edge: ``S_e = (T_f1 + T_f2) (1 + kappa tip_e)`` with
+    ``T_f = (T + T' t) A_f (1 - rho k_f / 3) (1 - removed_f)``, ``tip_e`` set where an end
+    touches a torn interior edge, and ``B_e = max(0, B - B' t) 2 l_e``."""
+    f = {k: float(getattr(model.forces, k)) for k in ("tension", "tension_growth", "rho",
+                                                      "kappa", "bond", "defect_bond",
+                                                      "bond_decay")}
+    twin0, he_edge = np.asarray(model.twin0), np.asarray(model.he_edge)
+    interior, edge_he = np.asarray(model.interior), np.asarray(model.edge_he)
+    area, length = np.asarray(model.face_area), np.asarray(model.edge_length)
+    defect, flat = np.asarray(model.defect), np.asarray(faces).reshape(-1)
+    F = len(area)
+    cracked = torn & interior                          # (E,)
+    k = np.array([sum(cracked[he_edge[3 * i + j]] for j in range(3)) for i in range(F)])
+    tension = ((f["tension"] + f["tension_growth"] * t) * area * (1 - f["rho"] * k / 3)
+               * (1 - removed))
+    on_crack = set()
+    for e in np.flatnonzero(cracked):
+        h = edge_he[e]
+        on_crack |= {flat[h], flat[h - h % 3 + (h % 3 + 1) % 3]}
+    load, bond = [], []
+    for e, h in enumerate(edge_he):
+        o, tt = flat[h], flat[h - h % 3 + (h % 3 + 1) % 3]
+        t2 = tension[twin0[h] // 3] if interior[e] else 0.0
+        tip = float(o in on_crack or tt in on_crack)
+        load.append((tension[h // 3] + t2) * (1 + f["kappa"] * tip))
+        base = f["defect_bond"] if defect[e] else f["bond"]
+        bond.append(max(0.0, base - f["bond_decay"] * t) * 2 * length[e])
+    return np.array(load), np.array(bond)
+
+
+def test_paper_law_loads_match_the_reference():
+    m = meshmod.scene("plate", n_faces=200, seed=4)
+    _, model, state = fracture.build(m.vertices, m.faces, Params.paper_literal(), 0,
+                                     split_budget=0, with_pbd=False, dtype=jnp.float64)
+    rng = np.random.default_rng(1)
+    torn = (rng.random(model.interior.shape[0]) < 0.15) & np.asarray(model.interior)
+    removed = rng.random(m.n_faces) < 0.1
+    t = 30.0
+    load, bond, _ = core.tear.edge_load(model, jnp.asarray(torn, jnp.float64),
+                                        jnp.asarray(removed, jnp.float64), state.faces,
+                                        state.n_slots, t)
+    want_load, want_bond = reference_edge_load(model, torn, removed, state.faces, t)
+    np.testing.assert_allclose(np.asarray(load), want_load, rtol=0, atol=LOAD_TOL)
+    np.testing.assert_allclose(np.asarray(bond), want_bond, rtol=0, atol=LOAD_TOL)
