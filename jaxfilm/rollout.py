@@ -12,6 +12,7 @@ them back after: the same result, bit for bit, with the bend sweeps' memory acce
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import time
 from typing import Any
 
@@ -164,10 +165,9 @@ def _check_args(steps, seed, save_every, settings, with_pbd, split_budget, stain
 
 
 def _check_resume_args(resume, **given):
-    """With ``resume`` the run's definition comes from the file: refuse conflicting arguments."""
-    defaults = {"scene": "plate", "params": Params(), "seed": 0, "save_every": 10,
-                "settings": pbd.SolverSettings(), "with_pbd": True, "split_budget": None,
-                "dtype": jnp.float32, "trajectory": None, "stains": None}
+    """With ``resume`` the run's definition comes from the file: refuse conflicting arguments
+    (any that differs from :func:`simulate`'s own default, read from its signature)."""
+    defaults = {k: p.default for k, p in inspect.signature(simulate).parameters.items()}
     bad = [k for k, v in given.items() if not (v is defaults[k] or v == defaults[k])]
     if given["trajectory"] is not None and str(given["trajectory"]) == str(resume):
         bad.remove("trajectory")
