@@ -46,10 +46,8 @@ def films(quick: bool):
 
 def pbd_error(m, s):
     """RMS relative residuals of the active constraints of a state."""
-    bstate = pbd.BendState(x=s.x, v=s.v, free=s.separated & s.live, faces=s.faces,
-                           twin=core.tear.twin_now(m, s), face_alive=~s.removed)
     bmodel = dataclasses.replace(m.bend, rest_x=s.rest_x, rest_normal=s.rest_normal)
-    r = pbd.residuals(bmodel, bstate)
+    r = pbd.residuals(bmodel, core.bend.bend_state(m, s))
     return float(r["length_rms"]), float(r["bend_rms"])
 
 
