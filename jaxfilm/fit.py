@@ -72,7 +72,6 @@ def default_names(params: Params = Params()) -> tuple[str, ...]:
     return ("relief_length", "tension_growth", "adhesion_decay")
 
 
-
 class FitError(JaxfilmError, ValueError):
     """Targets that no parameters can reach, or a bad fitting request."""
 
