@@ -97,12 +97,24 @@ nav:
       - jaxfilm.pbd.cpu: api/pbd-cpu.md
       - jaxfilm.stains: api/stains.md
       - jaxfilm.noise: api/noise.md
-      - jaxfilm.trajectory: api/trajectory.md
-      - jaxfilm.reader: api/reader.md
+      - jaxfilm.io: api/io.md
+      - jaxfilm.io.layout: api/io-layout.md
+      - jaxfilm.io.writer: api/io-writer.md
+      - jaxfilm.io.safety: api/io-safety.md
+      - jaxfilm.io.hdf5: api/io-hdf5.md
+      - jaxfilm.io.reader: api/io-reader.md
+      - jaxfilm.io.frames: api/io-frames.md
+      - jaxfilm.io.xdmf: api/io-xdmf.md
+      - jaxfilm.recording: api/recording.md
       - jaxfilm.analysis: api/analysis.md
-      - jaxfilm.usd: api/usd.md
-      - jaxfilm.render: api/render.md
-      - jaxfilm.pbr: api/pbr.md
+      - jaxfilm.viz: api/viz.md
+      - jaxfilm.viz.look: api/viz-look.md
+      - jaxfilm.viz.render: api/viz-render.md
+      - jaxfilm.viz.plots: api/viz-plots.md
+      - jaxfilm.viz.pbr: api/viz-pbr.md
+      - jaxfilm.export: api/export.md
+      - jaxfilm.export.mesh: api/export-mesh.md
+      - jaxfilm.export.usd: api/export-usd.md
       - jaxfilm.units: api/units.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md

@@ -28,7 +28,7 @@ SCENES = ("plate", "curved_plate", "bunny")
 def run(film, steps, seed, mid=600):
     import jaxfilm
     from jaxfilm import analysis
-    from jaxfilm.reader import FilmGeometry, Frame
+    from jaxfilm.io import FilmGeometry, Frame
 
     shots = {}
     keep = {mid, steps}

@@ -1,4 +1,4 @@
-"""Seconds per picture: the matplotlib preview against Mitsuba (jaxfilm.pbr) at several samples
+"""Seconds per picture: the matplotlib preview against Mitsuba (jaxfilm.viz.pbr) at several samples
 per pixel, on the last frame of a short stained run per scene.
 
     python benchmarks/bench_render.py [--scenes plate,bunny] [--steps 300] [--spp 16,64]
@@ -35,8 +35,9 @@ def main(argv=None):
     threads = _common.apply_threads(args.threads)
     import jaxfilm
     from jaxfilm import mesh as meshmod
-    from jaxfilm import pbr, render, stains
-    from jaxfilm.trajectory import open_trajectory
+    from jaxfilm import stains
+    from jaxfilm.io import open_trajectory
+    from jaxfilm.viz import pbr, render
 
     t0 = time.perf_counter()
     variant = pbr.choose_variant(args.variant)

@@ -5,7 +5,7 @@ the paper's Figures 1 and 6), rendered from the default 1,000-step runs.
     python benchmarks/pictures.py --paper-literal     # the v1 law, into docs/images/v1
     python benchmarks/pictures.py --engine mitsuba    # physically based, into docs/images/pbr
 
-With ``--engine mitsuba`` the pictures are path traced with Mitsuba 3 (:mod:`jaxfilm.pbr`,
+With ``--engine mitsuba`` the pictures are path traced with Mitsuba 3 (:mod:`jaxfilm.viz.pbr`,
 ``--spp`` samples per pixel, ``--size``) and written as JPEG (quality 88: path-traced noise makes
 PNGs ten times larger); the seconds and the variant of every picture are printed and written
 to ``benchmarks/results/pictures_pbr.md``.
@@ -20,7 +20,8 @@ import numpy as np
 
 import jaxfilm
 from jaxfilm import mesh as meshmod
-from jaxfilm import render, stains
+from jaxfilm import stains
+from jaxfilm.viz import render
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -86,8 +87,8 @@ def _physically_based(film, state, path, size, spp, view):
     """Render a state with Mitsuba into a JPEG; (path, variant, spp, seconds)."""
     from PIL import Image
 
-    from jaxfilm import pbr
-    from jaxfilm.reader import FilmGeometry, Frame
+    from jaxfilm.io import FilmGeometry, Frame
+    from jaxfilm.viz import pbr
 
     geometry = FilmGeometry.from_mesh(film.vertices, film.faces, film.name, film.unit)
     r = pbr.render_frame(Frame.from_state(geometry, state), size=size, spp=spp, **view)

@@ -33,7 +33,7 @@ import sys
 
 COLOUR = "displayColor"      # per-vertex look (linear RGB as written)
 ROUGHNESS = "roughness"      # per-vertex roughness in [0, 1]
-PRIMER = (0.70, 0.65, 0.50)  # jaxfilm.render.UNDERSIDE (0.86, 0.83, 0.74) in linear RGB
+PRIMER = (0.70, 0.65, 0.50)  # jaxfilm.viz.look.UNDERSIDE (0.86, 0.83, 0.74) in linear RGB
 IRON = (0.53, 0.51, 0.49)    # base colour of the bare metal (metallic 1)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 import jaxfilm
 from jaxfilm import mesh as meshmod
-from jaxfilm.reader import FilmGeometry, Frame
+from jaxfilm.io import FilmGeometry, Frame
 
 FACES, SCENE_SEED, STEPS, SEED = 1500, 0, 600, 7
 HIDDEN = {"relief_length": 0.12, "tension_growth": 0.004, "adhesion_decay": 0.0001}

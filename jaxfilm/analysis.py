@@ -1,7 +1,7 @@
-"""Metrics of saved frames (docs/model.md, "Measures"), per-frame tables and plots, and export of frames
-(PLY/OBJ/GLB) and whole trajectories (XDMF sidecar for ParaView).
+"""Metrics of saved frames (docs/model.md, "Measures") and per-frame tables. Plots of them are
+in :mod:`jaxfilm.viz.plots`, exports of frames in :mod:`jaxfilm.export`.
 
-Every metric takes a :class:`jaxfilm.trajectory.Frame` (from a trajectory, from an in-memory
+Every metric takes a :class:`jaxfilm.io.Frame` (from a trajectory, from an in-memory
 state with ``Frame.from_state``, or built by hand with :func:`build_frame`) and measures the rest
 geometry: crack length uses rest edge lengths, areas use rest face areas.
 """
@@ -9,18 +9,14 @@ geometry: crack length uses rest edge lengths, areas use rest face areas.
 from __future__ import annotations
 
 import dataclasses
-import os
-import pathlib
 
 import numpy as np
 
-from .errors import JaxfilmError
-from .trajectory import FACE_FILL, STAINS, FilmGeometry, Frame, TrajectoryError, open_trajectory
+from .io import FACE_FILL, FilmGeometry, Frame, open_trajectory
 
 __all__ = ["crack_length", "crack_density", "area_fractions", "Fragments", "fragments",
            "size_distribution", "Junctions", "junctions", "peel_height", "flaking_grade",
-           "ISO_4628_5", "metrics", "analyze", "format_table", "plot", "build_frame",
-           "export_frame", "write_xdmf"]
+           "ISO_4628_5", "metrics", "analyze", "format_table", "build_frame"]
 
 #: reference flaked area fraction of ISO 4628-5 quantity grades 0 .. 5
 ISO_4628_5 = (0.0, 0.001, 0.003, 0.01, 0.03, 0.15)
@@ -269,7 +265,7 @@ _COLUMNS = (("frame", "frame", "d"), ("step", "step", "d"), ("time", "time", ".4
 
 def format_table(rows: list[dict], unit: str | None = None) -> str:
     """The rows as a fixed-width text table (fractions in percent). ``unit``: the mesh's length
-    unit (:attr:`FilmGeometry.unit <jaxfilm.reader.FilmGeometry.unit>`), named in the headers of
+    unit (:attr:`FilmGeometry.unit <jaxfilm.io.FilmGeometry.unit>`), named in the headers of
     the crack density (per unit length) and the peel height (a length)."""
     pct = {"separated_fraction", "flaked_fraction", "largest_fragment", "torn_beside_flakes"}
     heads = {"crack/unit": f"crack/{unit}", "peel max": f"peel max {unit}"} if unit else {}
@@ -278,41 +274,6 @@ def format_table(rows: list[dict], unit: str | None = None) -> str:
         cells.append([format(r[k] * (100 if k in pct else 1), f) for _, k, f in _COLUMNS])
     w = [max(len(c[i]) for c in cells) for i in range(len(_COLUMNS))]
     return "\n".join("  ".join(c.rjust(w[i]) for i, c in enumerate(row)) for row in cells)
-
-
-def plot(trajectory, rows: list[dict], path=None):
-    """The observables over time: per-step crack density and area fractions, and the
-    per-frame fragments, junctions and peel height of ``rows``; a matplotlib Figure, written as
-    PNG to ``path`` when given."""
-    from .render import figure
-
-    ps = trajectory.per_step
-    t = {k: np.array([r[k] for r in rows]) for k in rows[0]} if rows else {}
-    fig = figure(figsize=(10, 7))
-    ax = fig.subplots(2, 2)
-    ax[0, 0].plot(ps["step"], ps["crack_density_per_edge"], color="C3")
-    ax[0, 0].set_ylabel("crack density (per mean edge)")
-    ax[0, 1].plot(ps["step"], ps["separated_fraction"], label="separated")
-    ax[0, 1].plot(ps["step"], ps["flaked_fraction"], label="flaked")
-    ax[0, 1].set_ylabel("area fraction")
-    ax[0, 1].legend()
-    if rows:
-        ax[1, 0].plot(t["step"], t["fragments"], "o-", label="fragments")
-        ax[1, 0].plot(t["step"], t["junctions_T"], "s-", label="T junctions")
-        ax[1, 0].plot(t["step"], t["junctions_Y"], "^-", label="Y junctions")
-        ax[1, 0].legend()
-        ax[1, 1].plot(t["step"], t["peel_max"], "o-", label="max")
-        ax[1, 1].plot(t["step"], t["peel_mean"], "s-", label="mean over separated")
-        ax[1, 1].legend()
-    ax[1, 0].set_ylabel("count")
-    ax[1, 1].set_ylabel(f"peel height ({trajectory.geometry.unit})")
-    for a in ax.ravel():
-        a.set_xlabel("step")
-    fig.suptitle(trajectory.path.name)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=100)
-    return fig
 
 
 def build_frame(vertices, faces, *, torn=(), removed=(), separated=None, positions=None,
@@ -337,136 +298,3 @@ def build_frame(vertices, faces, *, torn=(), removed=(), separated=None, positio
     return Frame(-1, step, float(step), pos, np.arange(V), np.where(rem[:, None], FACE_FILL,
                                                                     g.faces),
                  sep, torn_mask, rem, g)
-
-
-# ---------------------------------------------------------------------------------------------
-# export
-
-
-def export_frame(frame: Frame, path, *, substrate: bool = False, thickness: float = 0.0) -> None:
-    """Write a frame as PLY, OBJ or GLB (by extension): the remaining film with the vertex
-    colours of its look (:meth:`Frame.appearance <jaxfilm.reader.Frame.appearance>`, 8-bit
-    RGBA) and unit vertex normals (:meth:`Frame.normals <jaxfilm.reader.Frame.normals>`); slots
-    no remaining face uses are left out so every format keeps the same vertices.
-
-    substrate: add the rest mesh (the metal object) in grey (:data:`jaxfilm.reader.METAL`),
-    pushed :data:`jaxfilm.render.INSET` mean edge lengths inward along its vertex normals
-    (:func:`jaxfilm.render.inset_points`, as pictures draw it) so it does not z-fight with the
-    attached film: in a GLB a second geometry "substrate" beside "film"; in a PLY or OBJ one
-    mesh, the substrate's vertices and faces after the film's.
-    thickness: in mean edge lengths (0: off). Above 0 the film is written as a closed shell:
-    its faces, a copy ``thickness`` mean edges behind them (against the normals, towards the
-    substrate; wound the other way, normals reversed, in primer colour
-    :data:`jaxfilm.render.UNDERSIDE`) and walls along every boundary edge (the rim, crack lips,
-    flake edges) joining the two, so chip edges show in a renderer. Vertices: the film's, then
-    the back copy's in the same order."""
-    import trimesh
-
-    from .reader import METAL, vertex_normals
-    from .render import UNDERSIDE, inset_points
-
-    path = pathlib.Path(path)
-    if path.suffix.lower() not in (".ply", ".obj", ".glb"):
-        raise TrajectoryError(f"{path}: unknown mesh format {path.suffix!r}; use .ply, .obj "
-                              "or .glb")
-    if isinstance(thickness, (bool, np.bool_)) or not isinstance(
-            thickness, (int, float, np.integer, np.floating)) or not 0 <= thickness < np.inf:
-        raise JaxfilmError(f"thickness must be a number of mean edge lengths >= 0, got "
-                           f"{thickness!r}")
-    g = frame.geometry
-    ell = float(g.edge_length.mean())
-    film = frame.to_trimesh(compact=True, look=True)
-    if thickness > 0:
-        v, f, n = film.vertices, film.faces, film.vertex_normals
-        k = len(v)
-        rim = film.edges[trimesh.grouping.group_rows(film.edges_sorted, require_count=1)]
-        a, b = rim[:, 0], rim[:, 1]
-        walls = np.concatenate([np.stack([a, a + k, b], 1), np.stack([b, a + k, b + k], 1)])
-        film = trimesh.Trimesh(
-            np.concatenate([v, inset_points(v, n, ell, thickness)]),
-            np.concatenate([f, f[:, ::-1] + k, walls]),
-            vertex_colors=np.concatenate([film.visual.vertex_colors,
-                                          trimesh.visual.color.to_rgba(np.tile(UNDERSIDE,
-                                                                               (k, 1)))]),
-            vertex_normals=np.concatenate([n, -n]), process=False)
-    parts = {"film": film}
-    if substrate:
-        parts["substrate"] = trimesh.Trimesh(
-            inset_points(g.vertices, g.vertex_normals, ell), g.faces,
-            vertex_colors=np.tile(METAL, (len(g.vertices), 1)),
-            vertex_normals=vertex_normals(g.vertices, g.faces, g.vertex_normals), process=False)
-    try:
-        if path.suffix.lower() == ".glb":
-            scene = trimesh.Scene()
-            for name, m in parts.items():
-                scene.add_geometry(m, node_name=name, geom_name=name)
-            scene.export(str(path), file_type="glb", include_normals=True)
-        else:
-            m = trimesh.util.concatenate(list(parts.values())) if substrate else film
-            opts = {"vertex_normal": True} if path.suffix.lower() == ".ply" else \
-                {"include_normals": True}
-            m.export(str(path), file_type=path.suffix.lower()[1:], **opts)
-    except OSError as exc:
-        raise TrajectoryError(f"{path}: cannot write it ({exc})") from None
-
-
-def write_xdmf(h5path, out=None) -> pathlib.Path:
-    """Write an XDMF 3 sidecar so ParaView opens the trajectory as a time series of triangle
-    meshes, with ``separated`` (per point), ``removed`` (per cell) and any stains as attributes.
-    It points into the HDF5 file (hyperslabs of ``position``, ``xdmf_faces``, ...; by a path
-    relative to ``out``), holding no data itself. Default ``out``: the trajectory path with
-    suffix ``.xdmf``."""
-    h5path = pathlib.Path(h5path)
-    out = pathlib.Path(out) if out is not None else h5path.with_suffix(".xdmf")
-    with open_trajectory(h5path) as t:
-        n = t.n_frames
-        live = t._read("particles/film/n_live/value", slice(0, n))
-        pos = t.f["particles/film/position/value"]
-        S, pdt = pos.shape[1], pos.dtype.itemsize
-        F = t.geometry.faces.shape[0]
-        stains = [(k, t.f[f"particles/film/{k}/value"].dtype.itemsize) for k in STAINS
-                  if k in t.f["particles/film"]]
-        times = t.times
-        rows = t._commit[5]
-        row_of = np.searchsorted(t._read("jaxfilm/xdmf_faces/step", slice(0, rows)), t.steps,
-                                 side="right") - 1
-    src = pathlib.Path(os.path.relpath(h5path.resolve(), out.resolve().parent)).as_posix()
-
-    def slab(key, i, count, full, ntype, prec):
-        k = len(full)
-        sel = [i] + [0] * (k - 1) + [1] * k + [1] + list(count)
-        return (f'<DataItem ItemType="HyperSlab" Dimensions="{" ".join(map(str, count))}" '
-                f'Type="HyperSlab"><DataItem Dimensions="3 {k}" Format="XML">'
-                f'{" ".join(map(str, sel))}</DataItem>'
-                f'<DataItem Dimensions="{" ".join(map(str, full))}" NumberType="{ntype}" '
-                f'Precision="{prec}" Format="HDF">{src}:/{key}</DataItem></DataItem>')
-
-    grids = []
-    for i in range(n):
-        L = int(live[i])
-        attrs = [("separated", "Node", "particles/film/separated/value", (L,), (n, S), "UChar",
-                  1), ("removed", "Cell", "connectivity/film/removed/value", (F,), (n, F),
-                       "UChar", 1)]
-        attrs += [(k, "Node", f"particles/film/{k}/value", (L,), (n, S), "Float", p)
-                  for k, p in stains]
-        a = "".join(f'<Attribute Name="{name}" AttributeType="Scalar" Center="{c}">'
-                    f'{slab(key, i, cnt, full, nt, pr)}</Attribute>'
-                    for name, c, key, cnt, full, nt, pr in attrs)
-        grids.append(
-            f'<Grid Name="frame {i}" GridType="Uniform"><Time Value="{float(times[i])!r}"/>'
-            f'<Topology TopologyType="Triangle" NumberOfElements="{F}">'
-            f'{slab("jaxfilm/xdmf_faces/value", row_of[i], (F, 3), (rows, F, 3), "Int", 4)}'
-            f'</Topology>'
-            f'<Geometry GeometryType="XYZ">'
-            f'{slab("particles/film/position/value", i, (L, 3), (n, S, 3), "Float", pdt)}'
-            f'</Geometry>{a}</Grid>')
-    text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0"><Domain>'
-            '<Grid Name="film" GridType="Collection" CollectionType="Temporal">\n'
-            + "\n".join(grids) + "\n</Grid></Domain></Xdmf>\n")
-    tmp = out.with_name(out.name + ".tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, out)
-    except OSError as exc:
-        raise TrajectoryError(f"{out}: cannot write the XDMF sidecar ({exc})") from None
-    return out

@@ -158,9 +158,11 @@ def _run_command(args: argparse.Namespace) -> int:
     import numpy as np
 
     from . import mesh as meshmod
+    from .export import export_result
     from .params import Params
     from .pbd import SolverSettings
     from .rollout import simulate
+    from .viz import plot_run, render_result
 
     if args.resume:
         given = [f"--{k.replace('_', '-')}" for k in ("scene", "mesh", "remesh", "params", "faces",
@@ -174,7 +176,7 @@ def _run_command(args: argparse.Namespace) -> int:
                                f"{args.resume}; drop {', '.join(given)}")
         if args.steps is not None and args.steps < 0:
             raise JaxfilmError(f"--steps must not be negative, got {args.steps}")
-        from .trajectory import open_trajectory
+        from .io import open_trajectory
 
         with open_trajectory(args.resume):  # refuses a bad file before anything runs
             pass
@@ -215,7 +217,7 @@ def _run_command(args: argparse.Namespace) -> int:
         traj = None if args.no_trajectory else (args.trajectory or out / "jaxfilm_run.h5")
         args._trajectory = traj  # what a Ctrl-C from here on names
         if traj is not None:
-            from .trajectory import check_new
+            from .io import check_new
 
             check_new(traj, args.overwrite)
         params = Params.from_toml(args.params) if args.params else Params()
@@ -261,9 +263,9 @@ def _run_command(args: argparse.Namespace) -> int:
             json.dump(record, fh)
 
     _write_output(f"{stem}.json", write_json)
-    _write_output(f"{stem}.png", lambda p: _write_plot(obs, p))
-    _write_output(f"{stem}_final.ply", lambda p: _write_final_mesh(film, result, p))
-    _write_output(f"{stem}_final_render.png", lambda p: _write_render(result, p))
+    _write_output(f"{stem}.png", lambda p: plot_run(obs, p))
+    _write_output(f"{stem}_final.ply", lambda p: export_result(film, result, p))
+    _write_output(f"{stem}_final_render.png", lambda p: render_result(result, p))
     wrote = [f"{stem}.json", f"{stem}.png", f"{stem}_final.ply", f"{stem}_final_render.png"]
     if result.trajectory:
         wrote.append(result.trajectory)
@@ -273,7 +275,8 @@ def _run_command(args: argparse.Namespace) -> int:
 
 def _analyze_command(args: argparse.Namespace) -> int:
     from . import analysis
-    from .trajectory import open_trajectory
+    from .io import open_trajectory
+    from .viz import plot_analysis
 
     with open_trajectory(args.file) as t:
         rows = analysis.analyze(t, every=args.every, reach=args.reach)
@@ -286,7 +289,7 @@ def _analyze_command(args: argparse.Namespace) -> int:
         out = pathlib.Path(args.out) if args.out else t.path.with_name(t.path.stem +
                                                                          "_analysis.png")
         try:
-            analysis.plot(t, rows, out)
+            plot_analysis(t, rows, out)
         except OSError as exc:
             _remove(out)
             raise JaxfilmError(f"{out}: cannot write the plot ({exc.strerror or exc}); pass "
@@ -296,8 +299,8 @@ def _analyze_command(args: argparse.Namespace) -> int:
 
 
 def _export_command(args: argparse.Namespace) -> int:
-    from . import analysis, usd  # usd imports pxr only when it writes a file
-    from .trajectory import open_trajectory
+    from .export import export_frame, usd  # usd imports pxr only when it writes a file
+    from .io import open_trajectory, write_xdmf
 
     out = pathlib.Path(args.output)
     if out.exists() and not args.overwrite:
@@ -308,7 +311,7 @@ def _export_command(args: argparse.Namespace) -> int:
         raise JaxfilmError(f"{' and '.join(shape)}: only for a .ply, .obj or .glb OUT (a USD "
                            "file always holds the substrate)")
     if out.suffix.lower() == ".xdmf":
-        analysis.write_xdmf(args.file, out)
+        write_xdmf(args.file, out)
         print(f"wrote {out} (open it in ParaView; it reads {args.file})")
         return 0
     if out.suffix.lower() in usd.USD_SUFFIXES:
@@ -322,7 +325,7 @@ def _export_command(args: argparse.Namespace) -> int:
         return 0
     with open_trajectory(args.file) as t:
         frame = t.frame(-1 if args.frame is None else args.frame)
-    analysis.export_frame(frame, out, substrate=args.substrate, thickness=args.thickness)
+    export_frame(frame, out, substrate=args.substrate, thickness=args.thickness)
     print(f"wrote {out}: frame {frame.index} (step {frame.step}), "
           f"{int((~frame.removed).sum())} faces"
           + (f", {args.thickness:g} mean edges thick" if args.thickness else "")
@@ -487,8 +490,8 @@ def _check_writable(path, overwrite: bool) -> pathlib.Path:
 
 
 def _render_command(args: argparse.Namespace) -> int:
-    from . import render
-    from .trajectory import open_trajectory
+    from .io import open_trajectory
+    from .viz import render
 
     render.check_size(args.size)
     if args.engine == "preview" and (args.spp is not None or args.variant != "auto"
@@ -496,7 +499,7 @@ def _render_command(args: argparse.Namespace) -> int:
         raise JaxfilmError("--spp, --variant and --seed are for --engine mitsuba")
     pbr = None
     if args.engine == "mitsuba":
-        from . import pbr
+        from .viz import pbr
 
         args.spp = pbr.check_spp(pbr.DEFAULT_SPP if args.spp is None else args.spp)
         pbr.require_mitsuba()
@@ -523,44 +526,6 @@ def _render_command(args: argparse.Namespace) -> int:
           f"{w} x {h} at {r.spp} spp in {r.seconds:.1f} s "
           f"({r.seconds / r.spp * 1e3:.0f} ms per sample)")
     return 0
-
-
-def _write_plot(obs, path):
-    from .render import figure
-
-    fig = figure(figsize=(10, 3.6))
-    ax = fig.subplots(1, 2)
-    ax[0].plot(obs["step"], obs["separated_fraction"], label="separated")
-    ax[0].plot(obs["step"], obs["flaked_fraction"], label="flaked")
-    ax[0].set_xlabel("step")
-    ax[0].set_ylabel("area fraction")
-    ax[0].legend()
-    ax[1].plot(obs["step"], obs["crack_density_per_edge"], color="C3")
-    ax[1].set_xlabel("step")
-    ax[1].set_ylabel("crack density (per mean edge length)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-
-
-def _write_render(result, path):
-    import numpy as np
-
-    from . import render, stains
-
-    st = result.state
-    colours = None
-    if st.rust is not None:
-        colours = np.asarray(stains.colours(st.rust, st.dust)[0])
-    render.render_state(result.model, st, path, vertex_colours=colours)
-
-
-def _write_final_mesh(film, result, path):
-    """The final film as ``jaxfilm export`` writes a frame: its look's colours and normals."""
-    from .analysis import export_frame
-    from .reader import FilmGeometry, Frame
-
-    geometry = FilmGeometry.from_mesh(film.vertices, film.faces)
-    export_frame(Frame.from_state(geometry, result.state, dt=result.params.dt), path)
 
 
 def _version() -> str:
@@ -736,7 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: $JAXFILM_PROCESS_ID)")
     f.set_defaults(func=_fit_command)
 
-    from .pbr import DEFAULT_SPP
+    from .viz.pbr import DEFAULT_SPP
 
     g = sub.add_parser("render", help="render frame N of a trajectory to a PNG",
                        description="Draw frame N of FILE (lit film over the bare metal): a fast "
@@ -821,7 +786,7 @@ def _interrupted(args) -> str:
     to go on."""
     path = getattr(args, "_trajectory", None)
     if path is not None and pathlib.Path(path).exists():
-        from .trajectory import TrajectoryError, open_trajectory
+        from .io import TrajectoryError, open_trajectory
 
         try:
             with open_trajectory(path) as t:

@@ -573,7 +573,7 @@ def hard_values(film, params: Params, targets, steps, seeds) -> np.ndarray:
     peel height (then with the bend simulation); the hard-only measures are taken on the
     frames of the target steps (:func:`jaxfilm.measures.frame_values`). Across processes each
     runs every P-th seed and the values are gathered (the same array everywhere)."""
-    from .reader import FilmGeometry, Frame
+    from .io import FilmGeometry, Frame
     from .rollout import simulate
 
     seeds = list(seeds)

@@ -81,7 +81,7 @@ def misfit(q: str, predicted, target: float, xp=np):
 
 
 def frame_values(frame, quantities, reach: int = 2, t_angle: float = 150.0) -> dict:
-    """The hard-only ``quantities`` of one :class:`jaxfilm.reader.Frame`: cell area and its
+    """The hard-only ``quantities`` of one :class:`jaxfilm.io.Frame`: cell area and its
     CV (:func:`jaxfilm.analysis.fragments`, rest areas), the T share of three-way junctions
     (:func:`jaxfilm.analysis.junctions` with ``reach`` and ``t_angle``) and the mean peel
     height of the separated film (:func:`jaxfilm.analysis.peel_height`)."""

@@ -20,7 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fracture, pbd
-from . import trajectory as trajmod
+from . import io as trajmod
+from . import recording
 from . import mesh as meshmod
 from .cache import compile_cache
 from .errors import JaxfilmError, MeshError
@@ -226,7 +227,7 @@ def _resume_run(path, steps):
         _check_mesh(meshmod.Mesh(g.vertices, g.faces, name=g.name, unit=g.unit))
         g = t.geometry
         mesh = meshmod.Mesh(g.vertices, g.faces, name=g.name, unit=g.unit)
-        state = t.state()
+        state = recording.film_state(t)
         per_step = t.per_step
         frames = t.observables
         target = int(run["steps"]) if steps is None else steps
@@ -238,7 +239,7 @@ def _resume_run(path, steps):
         fragments[frames["step"][later] - 1] = frames["fragments"][later]
         history = {k: [per_step[k]] for k in _OBSERVABLES}
         history["fragments"] = [fragments]
-        return mesh, t.params, t.seed, run, target, state, history, t.stain_params()
+        return mesh, t.params, t.seed, run, target, state, history, recording.stain_params(t)
 
 
 _OBSERVABLES = ("crack_density", "crack_density_per_edge", "separated_fraction",
@@ -259,7 +260,7 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
     ``on_chunk(step, state)`` is called after every completed chunk (e.g. to write a frame).
     stains: :func:`jaxfilm.stains.make_params` to grow rust and dust (default: none).
     trajectory: path of an HDF5 trajectory to write as the run goes, one frame per chunk
-    (:mod:`jaxfilm.trajectory`); an existing file is refused unless ``overwrite``.
+    (:mod:`jaxfilm.io`); an existing file is refused unless ``overwrite``.
     resume: path of a trajectory (complete, or cut short by a crash) to continue, in place, up
     to ``steps`` (default: the file's target): mesh, parameters, seed and settings come from the
     file, and the Result equals the one an uninterrupted run would have given.
@@ -320,7 +321,10 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
                 **{f.name: np.asarray(getattr(stains, f.name)).tolist()
                    for f in dataclasses.fields(stains)}}}
         writer = trajmod.TrajectoryWriter.create(
-            trajectory, mesh=m, params=params, seed=seed, run=run, model=model, state=state,
+            trajectory, mesh=m, params=params, seed=seed, run=run, state=state,
+            observables=recording.initial_observables(model, state),
+            fragments=fracture.fragment_count(model, state),
+            slotted=recording.slotted_fields(state),
             edges=topo.edges, edge_faces=np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)],
                                                   1), overwrite=overwrite, lock=lock)
     setup_s = time.perf_counter() - t0

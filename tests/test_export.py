@@ -8,14 +8,16 @@ import pytest
 import trimesh
 
 import jaxfilm
-from jaxfilm import analysis, reader, render, usd
+from jaxfilm import analysis, io
 from jaxfilm import stains as stainsmod
 from jaxfilm.cli import main
-from jaxfilm.trajectory import open_trajectory
+from jaxfilm.export import export_frame, frame_trimesh, usd
+from jaxfilm.io import open_trajectory
+from jaxfilm.viz import look, render
 
 EXTS = ("ply", "obj", "glb")
-RGBA_METAL = np.append(np.rint(255 * reader.METAL), 255)
-RGBA_UNDERSIDE = np.append(np.rint(255 * render.UNDERSIDE), 255)
+RGBA_METAL = np.append(np.rint(255 * look.METAL), 255)
+RGBA_UNDERSIDE = np.append(np.rint(255 * look.UNDERSIDE), 255)
 
 
 @pytest.fixture(scope="module")
@@ -61,17 +63,17 @@ def test_colours_show_the_look_and_normals_are_unit(run, tmp_path, ext):
     assert len(got.vertices) == len(used) and len(got.faces) == int((~fr.removed).sum())
     np.testing.assert_allclose(got.vertices, fr.positions[used], atol=1e-6)
     colours = got.visual.vertex_colors
-    np.testing.assert_array_equal(colours, rgba(fr.appearance()[used]))
-    assert not np.array_equal(colours, fr.colours()[used])          # not the state colours
+    np.testing.assert_array_equal(colours, rgba(look.frame_appearance(fr)[used]))
+    assert not np.array_equal(colours, look.frame_colours(fr)[used])   # not the state colours
     sep = fr.separated[used]
     assert 0 < sep.sum() < len(sep)
     # at step 300 the separated film shows its stains: not one colour
     assert len(np.unique(colours[sep], axis=0)) > 1
     # separated film is the paint's colour (with the same stains) a little darker
-    rgb, _ = reader.appearance(np.zeros(len(fr.separated), bool), fr.stains["rust"],
+    rgb, _ = look.appearance(np.zeros(len(fr.separated), bool), fr.stains["rust"],
                                fr.stains["dust"])
-    np.testing.assert_allclose(fr.appearance()[fr.separated],
-                               reader.SEPARATED_SHADE * rgb[fr.separated])
+    np.testing.assert_allclose(look.frame_appearance(fr)[fr.separated],
+                               look.SEPARATED_SHADE * rgb[fr.separated])
     n = np.asarray(got.vertex_normals)
     assert np.isfinite(n).all()
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
@@ -84,12 +86,13 @@ def test_colours_show_the_look_and_normals_are_unit(run, tmp_path, ext):
 
 def test_one_appearance_for_export_and_usd(run):
     _, fr = run
-    assert usd.appearance is reader.appearance and usd.vertex_normals is reader.vertex_normals
-    want = reader.appearance(fr.separated, fr.stains["rust"], fr.stains["dust"])[0]
-    np.testing.assert_array_equal(fr.appearance(), want)
-    assert fr.appearance().shape == (len(fr.positions), 3)
-    assert fr.appearance().min() >= 0 and fr.appearance().max() <= 1
-    assert fr.colours().dtype == np.uint8 and fr.colours().shape == (len(fr.positions), 4)
+    assert usd.appearance is look.appearance and usd.vertex_normals is io.vertex_normals
+    want = look.appearance(fr.separated, fr.stains["rust"], fr.stains["dust"])[0]
+    np.testing.assert_array_equal(look.frame_appearance(fr), want)
+    assert look.frame_appearance(fr).shape == (len(fr.positions), 3)
+    assert look.frame_appearance(fr).min() >= 0 and look.frame_appearance(fr).max() <= 1
+    colours = look.frame_colours(fr)
+    assert colours.dtype == np.uint8 and colours.shape == (len(fr.positions), 4)
 
 
 def test_normals_never_nan_for_isolated_and_flat_faces():
@@ -113,7 +116,7 @@ def test_degenerate_faces_export_without_nan(tmp_path):
     squashed[3] = [0.5, 0.5, 0.0]               # face 1 has no area
     fr = analysis.build_frame(v, f, positions=squashed, separated=[False, True, True, False])
     out = tmp_path / "flat.ply"
-    analysis.export_frame(fr, out, substrate=True, thickness=1.0)
+    export_frame(fr, out, substrate=True, thickness=1.0)
     got = trimesh.load(out, process=False)
     assert np.isfinite(got.vertices).all() and np.isfinite(got.vertex_normals).all()
     assert len(got.vertices) == 2 * 4 + 4
@@ -135,7 +138,7 @@ def test_substrate_lies_inside_the_rest_mesh(run, tmp_path, ext):
         assert len(got.faces) == faces + len(g.faces)
         pts, tri, col = got.vertices[k:], got.faces[faces:] - k, got.visual.vertex_colors[k:]
         np.testing.assert_array_equal(got.visual.vertex_colors[:k],
-                                      rgba(fr.appearance()[used_slots(fr)]))
+                                      rgba(look.frame_appearance(fr)[used_slots(fr)]))
     np.testing.assert_array_equal(tri, g.faces)
     np.testing.assert_array_equal(col, np.tile(RGBA_METAL, (len(g.vertices), 1)))
     ell = g.edge_length.mean()
@@ -154,7 +157,7 @@ def test_thickness_makes_a_closed_shell(run, tmp_path, ext):
     _, fr = run
     T = 0.5
     got = film_of(export(run, tmp_path / f"shell.{ext}", "--thickness", str(T)))
-    plain = fr.to_trimesh(compact=True, look=True)
+    plain = frame_trimesh(fr, compact=True, look=True)
     k, F = len(plain.vertices), len(plain.faces)
     rim = len(trimesh.grouping.group_rows(plain.edges_sorted, require_count=1))
     assert rim > 0
@@ -229,8 +232,8 @@ def test_a_film_that_flaked_off_entirely_exports(tmp_path, ext):
     f = np.array([[0, 1, 2], [0, 2, 3]])
     fr = analysis.build_frame(v, f, removed=[0, 1], separated=[True] * 4)
     out = tmp_path / f"gone.{ext}"
-    analysis.export_frame(fr, out)
+    export_frame(fr, out)
     assert out.stat().st_size > 0
-    analysis.export_frame(fr, tmp_path / f"metal.{ext}", substrate=True)
+    export_frame(fr, tmp_path / f"metal.{ext}", substrate=True)
     got = trimesh.load(tmp_path / f"metal.{ext}", force="mesh", process=False)
     assert len(got.faces) == 2 and np.isfinite(got.vertices).all()

@@ -11,7 +11,7 @@ import jaxfilm
 from jaxfilm import analysis, fit, measures
 from jaxfilm import mesh as meshmod
 from jaxfilm.cli import main
-from jaxfilm.reader import FilmGeometry, Frame
+from jaxfilm.io import FilmGeometry, Frame
 
 from meshes import cut_plate
 

@@ -256,7 +256,7 @@ def test_cli_default_run_matches_the_library(tmp_path, monkeypatch):
     # the final film as `jaxfilm export` writes its last frame: the look's colours, normals
     import trimesh
 
-    from jaxfilm.trajectory import open_trajectory
+    from jaxfilm.io import open_trajectory
 
     assert main(["export", "jaxfilm_run.h5", "last.ply"]) == 0
     final = trimesh.load(tmp_path / "jaxfilm_run_final.ply", process=False)

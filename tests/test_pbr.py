@@ -1,4 +1,4 @@
-"""Physically based rendering (jaxfilm.pbr, jaxfilm render --engine mitsuba): tiny renders."""
+"""Physically based rendering (jaxfilm.viz.pbr, jaxfilm render --engine mitsuba): tiny renders."""
 
 import dataclasses
 import sys
@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import jaxfilm
-from jaxfilm import pbr
 from jaxfilm import mesh as meshmod
 from jaxfilm import stains as stainsmod
 from jaxfilm.cli import main
-from jaxfilm.trajectory import open_trajectory
+from jaxfilm.io import open_trajectory
+from jaxfilm.viz import pbr
 
 TINY = dict(size=(64, 48), spp=4, variant="scalar_rgb")
 TOP = dict(size=(64, 64), spp=4, variant="scalar_rgb", elev=90.0, azim=-90.0)

@@ -20,11 +20,12 @@ import numpy as np
 import pytest
 
 import jaxfilm
-from jaxfilm import cli, fit, render
+from jaxfilm import cli, fit, recording
 from jaxfilm import mesh as meshmod
-from jaxfilm import trajectory as trajmod
+from jaxfilm import io as trajmod
 from jaxfilm.params import ParameterError, Params
-from jaxfilm.trajectory import TrajectoryError, open_trajectory
+from jaxfilm.io import TrajectoryError, open_trajectory
+from jaxfilm.viz import render
 
 RUN = ["--faces", "200", "--no-pbd", "--save-every", "10", "--quiet"]
 BASE_STEPS = 40
@@ -251,7 +252,7 @@ def test_disk_full_keeps_the_committed_frames_resumable_and_blocks_no_rerun(work
             for i in range(len(b)):                        # the same frames, intact
                 np.testing.assert_array_equal(t[i].positions, b[i].positions)
                 np.testing.assert_array_equal(t[i].torn, b[i].torn)
-            t.state()                                      # a valid checkpoint
+            recording.film_state(t)                        # a valid checkpoint
             held = t.last_step
         # nothing is left that blocks a rerun
         one_line_error(r_tiny, "no space left on device", "nothing was written")
@@ -413,7 +414,7 @@ def test_forged_checkpoints_are_refused_before_resuming(work, base, followups, c
         p = _copy(base, forged, f"more_{key}.h5")
         _edit_checkpoint(p, key, change)
         with open_trajectory(p) as t, pytest.raises(TrajectoryError, match=msg):
-            t.state()
+            recording.film_state(t)
 
 
 def _corrupt(path, how):
@@ -439,7 +440,7 @@ def test_hand_corrupted_trajectories_are_refused_when_opened(work, base, followu
 
     n_frames, slots = 5, None
     with open_trajectory(base) as t:
-        slots, F = t._commit[4], len(t.geometry.faces)
+        slots, F = t.commit.slots, len(t.geometry.faces)
         E = len(t.geometry.edges)
     cases = {
         "more frames than rows": (commit(0, 99), "holds 5 rows; the commit record names 99"),

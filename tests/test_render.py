@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxfilm import fracture, render
+from jaxfilm import fracture
 from jaxfilm import mesh as meshmod
+from jaxfilm.viz import render
 from jaxfilm.params import Params
 
 
@@ -102,7 +103,7 @@ def test_rendering_leaves_the_callers_matplotlib_backend_alone():
 
 
 def test_linear_rgb_is_the_srgb_transfer_function():
-    from jaxfilm.reader import linear_rgb
+    from jaxfilm.viz.look import linear_rgb
 
     c = np.array([0.0, 0.04045, 0.5, 1.0])
     np.testing.assert_allclose(linear_rgb(c), [0.0, 0.04045 / 12.92, 0.21404114, 1.0],

@@ -13,7 +13,7 @@ import pytest
 import jaxfilm
 from jaxfilm import analysis, fracture, stress, tearing
 from jaxfilm import mesh as meshmod
-from jaxfilm.reader import FilmGeometry, Frame
+from jaxfilm.io import FilmGeometry, Frame
 from jaxfilm.topology import build_topology
 
 SPACING_SCALE_TOL = 0.10    # s / l constant within +-10 % over relief lengths

@@ -18,12 +18,14 @@ import pytest
 import trimesh
 
 import jaxfilm
-from jaxfilm import analysis, fracture, stains
+from jaxfilm import analysis, fracture, recording, stains
 from jaxfilm import mesh as meshmod
-from jaxfilm import trajectory as trajmod
+from jaxfilm import io as trajmod
 from jaxfilm.cli import main
 from jaxfilm.params import Params
-from jaxfilm.trajectory import TrajectoryError, open_trajectory
+from jaxfilm.export import export_frame, frame_trimesh
+from jaxfilm.io import TrajectoryError, open_trajectory
+from jaxfilm.viz.look import frame_appearance
 
 FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
 STEPS, EVERY, SEED, BUDGET = 60, 10, 1, 30      # the budget runs out: capacity grows mid-run
@@ -41,12 +43,12 @@ def run(tmp_path_factory, film):
     path = tmp_path_factory.mktemp("traj") / "run.h5"
     seen = []
     r = jaxfilm.simulate(film, FAST, steps=STEPS, stains=stains.make_params(), trajectory=path,
-                         on_chunk=lambda step, s: seen.append(trajmod._arrays(s)), **RUN)
+                         on_chunk=lambda step, s: seen.append(trajmod.state_arrays(s)), **RUN)
     return r, path, seen
 
 
 def states_equal(a, b):
-    fa, fb = trajmod._arrays(a), trajmod._arrays(b)
+    fa, fb = trajmod.state_arrays(a), trajmod.state_arrays(b)
     assert fa.keys() == fb.keys()
     for k in fa:
         np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
@@ -75,7 +77,7 @@ def files_equal(pa, pb):
 
 def test_round_trip_frames_are_the_states(run, film):
     r, path, seen = run
-    final = trajmod._arrays(r.state)
+    final = trajmod.state_arrays(r.state)
     V = film.n_vertices
     assert int(final["n_live"]) > V + BUDGET, "the run must split vertices past the budget"
     assert r.timings["regrowths"] >= 1 and final["removed"].any()
@@ -85,7 +87,7 @@ def test_round_trip_frames_are_the_states(run, film):
     with open_trajectory(path) as t:
         assert len(t) == STEPS // EVERY + 1 and t.complete
         assert t.steps.tolist() == list(range(0, STEPS + 1, EVERY))
-        for fr, a in zip(t, [trajmod._arrays(s0)] + seen):
+        for fr, a in zip(t, [trajmod.state_arrays(s0)] + seen):
             n = int(a["n_live"])
             assert fr.step == int(a["step"]) and fr.time == fr.step * FAST.dt
             np.testing.assert_array_equal(fr.positions, a["x"][:n])
@@ -98,10 +100,10 @@ def test_round_trip_frames_are_the_states(run, film):
             for k in ("rust", "dust"):
                 np.testing.assert_array_equal(fr.stains[k], a[k][:n])
         last = t[-1]
-        m = last.to_trimesh()
+        m = frame_trimesh(last)
         assert len(m.vertices) == int(final["n_live"]) and len(m.faces) == (~last.removed).sum()
-        states_equal(t.state(), r.state)
-        got, want = t.stain_params(), stains.make_params()
+        states_equal(recording.film_state(t), r.state)
+        got, want = recording.stain_params(t), stains.make_params()
         for f in dataclasses.fields(stains.StainParams):
             np.testing.assert_array_equal(getattr(got, f.name), getattr(want, f.name))
 
@@ -109,7 +111,7 @@ def test_round_trip_frames_are_the_states(run, film):
 def test_observables_events_and_definition_round_trip(run, film):
     r, path, _ = run
     o = r.observables
-    final = trajmod._arrays(r.state)
+    final = trajmod.state_arrays(r.state)
     with open_trajectory(path) as t:
         assert t.params == FAST and t.seed == SEED and t.library_version == jaxfilm.__version__
         assert t.run["save_every"] == EVERY and t.run["steps"] == STEPS
@@ -327,7 +329,7 @@ def test_exported_frames_load_back(run, tmp_path, ext):
     _, path, _ = run
     with open_trajectory(path) as t:
         fr = t[-1]
-    want = fr.to_trimesh(compact=True, look=True)
+    want = frame_trimesh(fr, compact=True, look=True)
     out = tmp_path / f"frame.{ext}"
     assert main(["export", str(path), "--frame", "-1", str(out)]) == 0
     got = trimesh.load(out, force="mesh", process=False)
@@ -336,10 +338,10 @@ def test_exported_frames_load_back(run, tmp_path, ext):
     np.testing.assert_allclose(got.vertices, want.vertices, atol=1e-6)
     np.testing.assert_array_equal(got.visual.vertex_colors, want.visual.vertex_colors)
     # the look's colours (tests/test_export.py checks them), not the state's
-    look = np.rint(255 * fr.appearance()[np.unique(fr.faces[~fr.removed])])
+    look = np.rint(255 * frame_appearance(fr)[np.unique(fr.faces[~fr.removed])])
     np.testing.assert_array_equal(got.visual.vertex_colors[:, :3], look)
     with pytest.raises(TrajectoryError, match="unknown mesh format"):
-        analysis.export_frame(fr, tmp_path / "frame.stl")
+        export_frame(fr, tmp_path / "frame.stl")
     # an existing file is kept unless --overwrite
     before = out.read_bytes()
     assert main(["export", str(path), "--frame", "0", str(out)]) == 2

@@ -7,7 +7,7 @@ import jaxfilm
 from jaxfilm import mesh as meshmod
 from jaxfilm import scenes, units
 from jaxfilm.cli import main
-from jaxfilm.trajectory import TrajectoryError, open_trajectory
+from jaxfilm.io import TrajectoryError, open_trajectory
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,12 @@ import pytest
 import jaxfilm
 from jaxfilm import mesh as meshmod
 from jaxfilm import stains as stainsmod
-from jaxfilm import usd
+from jaxfilm import io
 from jaxfilm.cli import main
-from jaxfilm.reader import linear_rgb
-from jaxfilm.trajectory import open_trajectory
+from jaxfilm.export import usd
+from jaxfilm.io import open_trajectory
+from jaxfilm.viz import look
+from jaxfilm.viz.look import linear_rgb
 
 PRIMVARS = {"displayColor": 3, "st": 2, "rust": 1, "dust": 1, "roughness": 1, "normals": 3,
             "restPosition": 3}
@@ -123,7 +125,7 @@ def test_time_samples_follow_the_frames(pxr, runs, exported, name, suffix):
         else:
             for k in ("rust", "dust"):
                 np.testing.assert_allclose(values[k][:, 0], f.stains[k], rtol=1e-6)
-        rgb, rough = usd.appearance(f.separated, f.stains.get("rust"), f.stains.get("dust"))
+        rgb, rough = look.appearance(f.separated, f.stains.get("rust"), f.stains.get("dust"))
         np.testing.assert_allclose(values["displayColor"], linear_rgb(rgb), atol=1e-6)
         np.testing.assert_allclose(values["roughness"][:, 0], rough, atol=1e-6)
     assert all(b >= a for a, b in zip(sizes, sizes[1:])), sizes
@@ -230,7 +232,7 @@ def test_without_usd_core_the_error_names_the_extra(runs, tmp_path, capsys, monk
 
 
 def test_module_imports_without_usd_core():
-    code = "import sys; sys.modules['pxr'] = None; import jaxfilm.usd; print('ok')"
+    code = "import sys; sys.modules['pxr'] = None; import jaxfilm.export.usd; print('ok')"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0 and proc.stdout == "ok\n", proc.stderr
@@ -247,33 +249,33 @@ def test_normals_never_nan():
     faces = np.array([[0, 1, 2], [0, 1, 3], [1, 3, 0], [5, 0, 1]])   # two degenerate, one NaN
     fallback = np.array([[0, 0, 1], [0, 0, 1], [0, 0, 1], [0, 2, 0], [0, 0, 0], [1, 0, 0]],
                         float)
-    n = usd.vertex_normals(pts, faces, fallback)
+    n = io.vertex_normals(pts, faces, fallback)
     assert np.isfinite(n).all()
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
     np.testing.assert_allclose(n[:3], [[0, 0, 1]] * 3)
     np.testing.assert_allclose(n[3:], [[0, 1, 0], [0, 0, 1], [1, 0, 0]])  # fallback, then +z
-    np.testing.assert_allclose(usd.vertex_normals(pts[:3], np.zeros((0, 3), int),
+    np.testing.assert_allclose(io.vertex_normals(pts[:3], np.zeros((0, 3), int),
                                                   fallback[:3]), fallback[:3])
 
 
 def test_appearance_matches_the_library_colours():
-    from jaxfilm import render
+    from jaxfilm.viz import render
 
     stains = stainsmod
-    np.testing.assert_array_equal(usd.PAINT, render.PAINT)
-    np.testing.assert_array_equal(usd.METAL, render.METAL)
-    np.testing.assert_array_equal(usd.RUST, stains.RUST)
-    np.testing.assert_array_equal(usd.DUST, stains.DUST)
+    np.testing.assert_array_equal(render.PAINT, look.PAINT)
+    np.testing.assert_array_equal(render.METAL, look.METAL)
+    np.testing.assert_array_equal(look.RUST, stains.RUST)
+    np.testing.assert_array_equal(look.DUST, stains.DUST)
     rust = np.array([0.0, 0.5, 3.0, 0.0, 1.0])
     dust = np.array([0.0, 0.0, 0.1, 2.0, 1.0])
     sep = np.array([False, False, False, False, True])
-    rgb, rough = usd.appearance(sep, rust, dust)
+    rgb, rough = look.appearance(sep, rust, dust)
     want_rgb, want_rough = (np.asarray(a, np.float64) for a in stains.colours(rust, dust))
     np.testing.assert_allclose(rgb[:4], want_rgb[:4], atol=1e-6)
-    np.testing.assert_allclose(rgb[4], usd.SEPARATED_SHADE * want_rgb[4], atol=1e-6)
+    np.testing.assert_allclose(rgb[4], look.SEPARATED_SHADE * want_rgb[4], atol=1e-6)
     np.testing.assert_allclose(rough, want_rough, atol=1e-6)
-    plain, r0 = usd.appearance(sep)
-    np.testing.assert_allclose(plain[0], usd.PAINT)
+    plain, r0 = look.appearance(sep)
+    np.testing.assert_allclose(plain[0], look.PAINT)
     np.testing.assert_allclose(r0, 0.35)
 
 
@@ -318,12 +320,12 @@ def test_moved_film_keeps_rest_coordinates(pxr, tmp_path):
     for i in (0, 1):
         np.testing.assert_allclose(np.asarray(api.GetPrimvar("restPosition").Get(i)), v)
         np.testing.assert_allclose(np.asarray(api.GetPrimvar("st").Get(i)), v[:, :2])
-    want = usd.vertex_normals(lifted, f, np.zeros((4, 3)))
+    want = io.vertex_normals(lifted, f, np.zeros((4, 3)))
     assert not np.allclose(want, [0, 0, 1])
     np.testing.assert_allclose(np.asarray(api.GetPrimvar("normals").Get(1)), want, atol=1e-6)
     colour = np.asarray(api.GetPrimvar("displayColor").Get(1))
-    np.testing.assert_allclose(colour[0], linear_rgb(usd.PAINT), atol=1e-6)
-    np.testing.assert_allclose(colour[2], linear_rgb(usd.SEPARATED_SHADE * usd.PAINT),
+    np.testing.assert_allclose(colour[0], linear_rgb(look.PAINT), atol=1e-6)
+    np.testing.assert_allclose(colour[2], linear_rgb(look.SEPARATED_SHADE * look.PAINT),
                                atol=1e-6)
     assert film.GetPrim().GetAttribute("jaxfilm:step").Get(1) == 10
     sub = pxr.UsdGeom.Mesh(stage.GetPrimAtPath("/World/Substrate"))

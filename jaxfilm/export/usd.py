@@ -6,7 +6,7 @@ The stage (``.usda`` text, ``.usdc`` or ``.usd`` binary crate)::
     /World                 Xform, the default prim
     /World/Film            Mesh: the paint film, time-sampled (below)
     /World/Substrate       Mesh: the rest mesh (the object the paint lies on), static, pushed
-                           0.3 mean edge lengths inward (``jaxfilm.render.inset_points``) so it
+                           0.3 mean edge lengths inward (``jaxfilm.viz.render.inset_points``) so it
                            does not z-fight with the attached film
     /World/Looks/Paint     Material: UsdPreviewSurface reading the film's primvars
     /World/Looks/Metal     Material: grey metal, bound to the substrate
@@ -24,18 +24,18 @@ of the run in every sample: slots only ever get added, so point counts never fal
 points of slots no remaining face uses (under a flake that fell off) stay in the list, unused.
 Where two frames have the same point count a viewer interpolates the points linearly between
 them; otherwise it holds the earlier frame. Per-vertex primvars, sampled alike: ``displayColor``
-(the look, :func:`jaxfilm.reader.appearance`: paint, darkened a little where the film has
+(the look, :func:`jaxfilm.viz.look.appearance`: paint, darkened a little where the film has
 separated from the metal, tinted by rust and dust when the run has stains; as linear RGB,
-USD's convention, :func:`jaxfilm.reader.linear_rgb` of the display colours, so a DCC tool shows
+USD's convention, :func:`jaxfilm.viz.look.linear_rgb` of the display colours, so a DCC tool shows
 the colours of jaxfilm's own pictures), ``st`` (texture coordinates from the slot's rest
 position, so they stay put when a vertex splits), ``rust`` and ``dust`` (the stain amounts; zeros for a run without stains),
 ``roughness``, ``normals`` (area-weighted, from the frame's remaining faces:
-:meth:`jaxfilm.reader.Frame.normals`) and ``restPosition`` (the slot's substrate position: what
+:meth:`jaxfilm.io.Frame.normals`) and ``restPosition`` (the slot's substrate position: what
 Houdini calls rest).
 
 Units: ``upAxis`` is Z (jaxfilm's scenes are Z-up: the plate lies in z = 0 facing +z, the
 bunny stands on z = 0) and ``metersPerUnit`` is that of the trajectory's length unit
-(:attr:`jaxfilm.reader.FilmGeometry.unit`, :func:`jaxfilm.units.meters_per_unit`: 1.0 for the
+(:attr:`jaxfilm.io.FilmGeometry.unit`, :func:`jaxfilm.units.meters_per_unit`: 1.0 for the
 built-in scenes, which are in metres, 0.01 for a mesh run with ``--unit cm``); a trajectory
 written before units were recorded reads as metres, so it exports with 1.0 as before. The
 unit is also in the layer's ``customLayerData`` (``jaxfilm:unit``).
@@ -53,12 +53,11 @@ import pathlib
 
 import numpy as np
 
-from .errors import JaxfilmError
-from .reader import (DUST, METAL, PAINT, RUST, SEPARATED_SHADE,  # noqa: F401 (re-exported)
-                     Frame, Trajectory, appearance, linear_rgb, open_trajectory,
-                     vertex_normals)
-from .render import inset_points
-from .units import meters_per_unit
+from ..errors import JaxfilmError
+from ..io import Frame, Trajectory, open_trajectory, vertex_normals
+from ..units import meters_per_unit
+from ..viz.look import METAL, PAINT, appearance, linear_rgb
+from ..viz.render import inset_points
 
 __all__ = ["export_usd", "UsdExport", "USD_SUFFIXES", "texture_coordinates",
            "TIME_CODES_PER_SECOND"]
@@ -150,14 +149,14 @@ def _check_out(out: pathlib.Path, overwrite: bool) -> None:
 
 def export_usd(trajectory, out, *, frame: int | None = None,
                overwrite: bool = False) -> UsdExport:
-    """Write a trajectory (a path, or an open :class:`jaxfilm.trajectory.Trajectory`: anything
+    """Write a trajectory (a path, or an open :class:`jaxfilm.io.Trajectory`: anything
     with ``len``, ``frame(i)``, ``geometry`` and ``path``, which is left open) as a USD
     stage (layout in the module docstring): every saved frame as a time sample, or with
     ``frame`` (an index, negative counts from the end) that frame alone as default values, with
     no time samples. The format follows ``out``'s suffix (:data:`USD_SUFFIXES`). An existing
     ``out`` is refused unless ``overwrite``; the file appears complete or not at all (it is
     written beside ``out`` and moved into place). Raises :class:`jaxfilm.errors.JaxfilmError`
-    when usd-core is not installed, and :class:`jaxfilm.trajectory.TrajectoryError` for a bad
+    when usd-core is not installed, and :class:`jaxfilm.io.TrajectoryError` for a bad
     trajectory."""
     out = pathlib.Path(out)
     _check_out(out, overwrite)
@@ -198,7 +197,7 @@ def _build_stage(pxr, t: Trajectory, indices, timed: bool):
     """The stage of frames ``indices`` of ``t`` (read one at a time), and the frame indices
     and steps written."""
     Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt = pxr
-    from . import __version__
+    from .. import __version__
 
     g = t.geometry
     stage = Usd.Stage.CreateInMemory()

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["render_state", "render_frame", "render_mesh", "figure", "check_size", "inset_points",
-           "PAINT", "METAL", "UNDERSIDE", "INSET", "MIN_SIZE", "MAX_SIZE"]
+from .look import METAL, PAINT, UNDERSIDE
+
+__all__ = ["render_state", "render_result", "render_frame", "render_mesh", "figure", "check_size",
+           "inset_points", "PAINT", "METAL", "UNDERSIDE", "INSET", "MIN_SIZE", "MAX_SIZE"]
 
 MIN_SIZE, MAX_SIZE = 16, 8192  # pixels per side (8192 x 8192 RGBA is a 256 MB canvas)
 
-PAINT = np.array([0.25, 0.42, 0.62])      # blue-grey paint
-UNDERSIDE = np.array([0.86, 0.83, 0.74])  # primer on the back of the film
-METAL = np.array([0.55, 0.55, 0.58])      # bare steel
 #: how far (in mean edge lengths) the metal is drawn inside the object's surface
 INSET = 0.3
 
@@ -44,7 +43,7 @@ def _view_dir(elev, azim):
 
 def check_size(size) -> tuple[int, int]:
     """``size`` as (width, height) in pixels, each an integer in MIN_SIZE .. MAX_SIZE."""
-    from .errors import JaxfilmError
+    from ..errors import JaxfilmError
 
     try:
         w, h = size
@@ -144,12 +143,24 @@ def render_state(model, state, path=None, *, vertex_colours=None, inset=INSET, *
     return render_mesh(layers, path, **kw)
 
 
+def render_result(result, path=None, **kw):
+    """Render a run's final state (a :class:`jaxfilm.Result`), tinted by its stains when it has
+    them: the picture ``jaxfilm run`` writes."""
+    st = result.state
+    colours = None
+    if st.rust is not None:
+        from ..stains import colours as stain_colours
+
+        colours = np.asarray(stain_colours(st.rust, st.dust)[0])
+    return render_state(result.model, st, path, vertex_colours=colours, **kw)
+
+
 def render_frame(frame, path=None, *, inset=INSET, **kw):
-    """Render a saved trajectory frame (:class:`jaxfilm.trajectory.Frame`) over the metal."""
+    """Render a saved trajectory frame (:class:`jaxfilm.io.Frame`) over the metal."""
     g = frame.geometry
     film = frame.faces[~frame.removed]
     if "rust" in frame.stains and "dust" in frame.stains:
-        from .stains import colours
+        from ..stains import colours
 
         rgb = np.asarray(colours(frame.stains["rust"], frame.stains["dust"])[0], np.float64)
         front = rgb[film].mean(axis=1)

@@ -4,12 +4,12 @@ mitsuba``; the ``render`` extra: ``pip install 'jaxfilm[render]'``).
 The scene, built in memory (``mi.Mesh``, no files):
 
 * the film: the frame's remaining faces, smooth-shaded with :meth:`Frame.normals
-  <jaxfilm.reader.Frame.normals>`, a ``twosided`` BSDF: outside a ``principled`` paint whose
+  <jaxfilm.io.Frame.normals>`, a ``twosided`` BSDF: outside a ``principled`` paint whose
   ``base_color`` and ``roughness`` are per-vertex mesh attributes from
-  :func:`jaxfilm.reader.appearance` (paint, darker where separated, rust and dust mixed in by
+  :func:`jaxfilm.viz.look.appearance` (paint, darker where separated, rust and dust mixed in by
   their amounts; rust and dust roughen it), inside a pale ``principled`` primer
-  (:data:`jaxfilm.render.UNDERSIDE`), so curled flakes show their back;
-* the substrate: the rest mesh pushed :data:`jaxfilm.render.INSET` mean edges inward (as in the
+  (:data:`jaxfilm.viz.look.UNDERSIDE`), so curled flakes show their back;
+* the substrate: the rest mesh pushed :data:`jaxfilm.viz.render.INSET` mean edges inward (as in the
   preview), a ``roughconductor`` with iron's complex index of refraction given explicitly
   (:data:`IRON_ETA`, :data:`IRON_K`: Mitsuba has no built-in iron);
 * a ground plane under the object (left out when the camera looks from below), an area light
@@ -40,9 +40,10 @@ import time
 
 import numpy as np
 
-from .errors import JaxfilmError
-from .reader import Frame, appearance, linear_rgb
-from .render import INSET, UNDERSIDE, check_size, inset_points
+from ..errors import JaxfilmError
+from ..io import Frame
+from .look import UNDERSIDE, appearance, linear_rgb
+from .render import INSET, check_size, inset_points
 
 __all__ = ["render_frame", "PbrImage", "choose_variant", "variant_works", "smoke_render",
            "scene_dict", "paint_bsdf", "iron_bsdf", "check_spp", "require_mitsuba", "VARIANTS",
@@ -230,7 +231,7 @@ def variant_works(variant: str, timeout: float = 120.0) -> bool:
     if variant == "scalar_rgb":
         return True
     if variant not in _WORKS:
-        code = f"import jaxfilm.pbr as p; p.smoke_render({variant!r})"
+        code = f"import jaxfilm.viz.pbr as p; p.smoke_render({variant!r})"
         here = str(pathlib.Path(__file__).resolve().parents[1])   # this jaxfilm, in the child
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [here] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
@@ -263,7 +264,7 @@ def choose_variant(variant: str = "auto") -> str:
 def render_frame(frame: Frame, path=None, *, size=(800, 600), spp: int = DEFAULT_SPP,
                  elev: float = 35.0, azim: float = -60.0, variant: str = "auto", seed: int = 0,
                  inset: float = INSET) -> PbrImage:
-    """Render a trajectory frame (:class:`jaxfilm.reader.Frame`; ``Frame.from_state`` makes
+    """Render a trajectory frame (:class:`jaxfilm.io.Frame`; ``Frame.from_state`` makes
     one of a state) physically based (scene in the module docstring) at ``size`` (width,
     height) pixels and ``spp`` samples per pixel; write it as PNG to ``path`` if given.
     Raises :class:`jaxfilm.errors.JaxfilmError` when Mitsuba is not installed."""

@@ -1,0 +1,67 @@
+"""Between the physics and the trajectory files (:mod:`jaxfilm.io`, which imports no physics):
+what the writer needs of a model and a state (frame 0's observables, which state fields are
+per slot) and the state and stain parameters a trajectory's checkpoint resumes from."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import fracture
+from .io import TrajectoryError, state_arrays
+from .stains import StainParams
+
+__all__ = ["initial_observables", "slotted_fields", "film_state", "stain_params"]
+
+
+def initial_observables(model, state) -> dict:
+    """``fracture.observables`` on the host (frame 0), in the model's dtype: name -> scalar."""
+    a = state_arrays(state)
+    area = np.asarray(model.face_area_world, np.float64)
+    length = np.asarray(model.edge_length_world, np.float64)
+    torn = length[a["torn"] & np.asarray(model.interior)].sum()
+    sep = a["separated"][a["faces"]].all(axis=1) | a["removed"]
+    dt = np.asarray(model.face_area_world).dtype
+    return {"crack_density": dt.type(torn / area.sum()),
+            "crack_density_per_edge": dt.type(torn / area.sum() * length.mean()),
+            "separated_fraction": dt.type(area[sep].sum() / area.sum()),
+            "flaked_fraction": dt.type(area[a["removed"]].sum() / area.sum())}
+
+
+def slotted_fields(state) -> set:
+    """Names of the state's per-slot fields, which grow with the capacity (asked of
+    ``fracture.grow`` only when a shape is ambiguous)."""
+    a = state_arrays(state)
+    S, F, E = a["x"].shape[0], a["faces"].shape[0], a["torn"].shape[0]
+    if S in (F, E):
+        grown = state_arrays(fracture.grow(state, S + 1))
+        return {k for k, v in a.items() if grown[k].shape != v.shape}
+    return {k for k, v in a.items() if v.ndim > 0 and v.shape[0] == S}
+
+
+def film_state(trajectory) -> fracture.FilmState:
+    """The :class:`jaxfilm.fracture.FilmState` at a trajectory's last committed frame (its
+    validated :meth:`~jaxfilm.io.Trajectory.checkpoint`)."""
+    a = trajectory.checkpoint()
+    fields = dataclasses.fields(fracture.FilmState)
+    missing = [f.name for f in fields if f.name not in a and f.default is dataclasses.MISSING]
+    if missing:
+        raise TrajectoryError(f"{trajectory.path}: checkpoint lacks {', '.join(missing)}")
+    return fracture.FilmState(**{f.name: jnp.asarray(a[f.name]) for f in fields
+                                 if f.name in a})
+
+
+def stain_params(trajectory) -> StainParams | None:
+    """A trajectory's :class:`jaxfilm.stains.StainParams`, or None when its run had no stains."""
+    raw = trajectory.f["parameters"].attrs.get("stains", "null")
+    try:
+        d = json.loads(raw)
+        if d is None:
+            return None
+        dt = jnp.dtype(d.pop("dtype", trajectory.run["dtype"]))
+        return StainParams(**{k: jnp.asarray(np.asarray(v), dt) for k, v in d.items()})
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise trajectory.damaged(f"/parameters attribute stains ({exc})") from None
