@@ -118,9 +118,17 @@ nav:
       - jaxfilm.units: api/units.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md
-      - jaxfilm.measures: api/measures.md
-      - jaxfilm.photo: api/photo.md
-      - jaxfilm.distributed: api/distributed.md
+      - jaxfilm.fit.targets: api/fit-targets.md
+      - jaxfilm.fit.measures: api/fit-measures.md
+      - jaxfilm.fit.photo: api/fit-photo.md
+      - jaxfilm.fit.problem: api/fit-problem.md
+      - jaxfilm.fit.gradient: api/fit-gradient.md
+      - jaxfilm.fit.search: api/fit-search.md
+      - jaxfilm.fit.hard: api/fit-hard.md
+      - jaxfilm.fit.identify: api/fit-identify.md
+      - jaxfilm.fit.request: api/fit-request.md
+      - jaxfilm.fit.phi0: api/fit-phi0.md
+      - jaxfilm.fit.distributed: api/fit-distributed.md
       - jaxfilm.threads: api/threads.md
       - jaxfilm.cache: api/cache.md
       - jaxfilm.errors: api/errors.md

@@ -1,4 +1,4 @@
-"""Make jaxfilm/data/plate_cracks.png (jaxfilm.photo.EXAMPLE): a top-down crack map of a
+"""Make jaxfilm/data/plate_cracks.png (jaxfilm.fit.photo.EXAMPLE): a top-down crack map of a
 hard-model run, the example photo of `jaxfilm fit --photo` (docs/getting-started.md, "A photo
 as a target").
 

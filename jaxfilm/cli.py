@@ -335,7 +335,8 @@ def _export_command(args: argparse.Namespace) -> int:
 
 def _fit_command(args: argparse.Namespace) -> int:
     n_threads = _threads(args.threads)
-    from . import distributed, fit
+    from . import fit
+    from .fit import distributed
 
     # checked before anything else, so that every process of a bad run stops at once
     across = distributed.settings(args.coordinator, args.num_processes, args.process_id)

@@ -10,14 +10,14 @@ import sys
 import numpy as np
 import pytest
 
-from jaxfilm import distributed
+from jaxfilm.fit import distributed
 from jaxfilm.cli import main
 
 # a tiny fit under the paper-literal law (its relaxed model compiles in a fraction of the
 # shear-lag one's time); 3 check seeds over 2 processes: one runs two, the other one
 _SCRIPT = r"""
 import json
-from jaxfilm import distributed
+from jaxfilm.fit import distributed
 pid, n = distributed.initialize()  # from JAXFILM_COORDINATOR / _NUM_PROCESSES / _PROCESS_ID
 import jax
 import jaxfilm

@@ -80,9 +80,10 @@ def test_crack_spacing_is_a_target_in_the_meshs_units(capsys):
     assert float(fit.spacing(jnp.asarray(0.5))) == 4.0
     assert np.isfinite(float(fit.spacing(jnp.asarray(0.0))))
     film = meshmod.scene("plate", n_faces=300)
-    params = fit.Params()
-    check = fit.hard_check(film, params, [fit.Target(200, crack_spacing=0.3)], 200, range(2))
     import jaxfilm
+
+    params = jaxfilm.Params()
+    check = fit.hard_check(film, params, [fit.Target(200, crack_spacing=0.3)], 200, range(2))
 
     runs = [jaxfilm.simulate(film, params, steps=200, seed=s, save_every=200, with_pbd=False)
             for s in range(2)]

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import jaxfilm
-from jaxfilm import analysis, fit, measures
+from jaxfilm import analysis, fit
+from jaxfilm.fit import measures
 from jaxfilm import mesh as meshmod
 from jaxfilm.cli import main
 from jaxfilm.io import FilmGeometry, Frame

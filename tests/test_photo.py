@@ -1,4 +1,4 @@
-"""A crack photo as fit targets (jaxfilm.photo): synthetic crack maps with known answers, the
+"""A crack photo as fit targets (jaxfilm.fit.photo): synthetic crack maps with known answers, the
 shipped example image against the run it was made from, and clear errors."""
 
 import math
@@ -7,7 +7,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from jaxfilm import fit, photo
+from jaxfilm import fit
+from jaxfilm.fit import photo
 from jaxfilm.cli import main
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

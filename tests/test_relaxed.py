@@ -54,7 +54,7 @@ def test_gradients_match_finite_differences_for_every_fittable_parameter():
     # region flaking's gradient is truncated by design (jaxfilm.relaxed._loose), so the exact
     # gradient is checked on per-face flaking
     base = FAST.replace(region_flaking=False)
-    prob = fit._Problem(film, base, fit.fittable(base), targets, steps, range(2),
+    prob = fit.Problem(film, base, fit.fittable(base), targets, steps, range(2),
                         dtype=jnp.float64)
     u = prob.to_u(base)
     temperature = 0.3
@@ -80,9 +80,9 @@ def test_infeasible_targets_are_refused():
     ]
     for target, message in cases:
         with pytest.raises(fit.FitError, match=message):
-            fit._Problem(film, FAST, ("tension_growth",), [target], 100, range(1))
+            fit.Problem(film, FAST, ("tension_growth",), [target], 100, range(1))
     with pytest.raises(fit.FitError, match="cannot fit"):
-        fit._Problem(film, FAST, ("wobble",), [fit.Target(50, flaked_fraction=0.1)], 100,
+        fit.Problem(film, FAST, ("wobble",), [fit.Target(50, flaked_fraction=0.1)], 100,
                      range(1))
 
 
@@ -96,7 +96,7 @@ film = mesh.scene("plate", n_faces=200, seed=0)
 # the paper-literal law: sharding the seeds does not depend on the law, and its relaxed model
 # compiles in a fraction of the shear-lag one's time (two interpreters compile it here)
 p = jaxfilm.Params.paper_literal(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
-prob = fit._Problem(film, p, ("tension_growth", "bond_decay"),
+prob = fit.Problem(film, p, ("tension_growth", "bond_decay"),
                     [fit.Target(30, crack_density_per_edge=0.2)], 30, range(int(sys.argv[1])),
                     dtype=jnp.float64)
 u = prob.to_u(p)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import analysis
+from .. import analysis
 
 __all__ = ["QUANTITIES", "RELAXED", "HARD_ONLY", "NEEDS_BEND", "OBSERVED", "DESCRIPTIONS",
            "grade_interval", "frame_values", "misfit"]

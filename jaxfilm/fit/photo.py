@@ -20,14 +20,14 @@ import pathlib
 
 import numpy as np
 
-from .errors import JaxfilmError
+from ..errors import JaxfilmError
 
 __all__ = ["PhotoError", "PhotoMeasures", "read", "measure", "CRACKS", "EXAMPLE",
            "EXAMPLE_PIXEL_SIZE"]
 
 #: the example crack photo (made by fitting/make_crack_photo.py: the 1,500-face plate at step
 #: 600 of a hard-model run) and its pixel size in metres
-EXAMPLE = pathlib.Path(__file__).resolve().parent / "data" / "plate_cracks.png"
+EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "data" / "plate_cracks.png"
 EXAMPLE_PIXEL_SIZE = 0.0025
 
 #: which pixels are cracks: the darker class, the lighter one, or the smaller of the two

@@ -18,7 +18,7 @@ import os
 
 import numpy as np
 
-from .errors import JaxfilmError
+from ..errors import JaxfilmError
 
 __all__ = ["DistributedError", "ENV", "settings", "initialize", "is_main", "seed_array",
            "gather_rows"]
