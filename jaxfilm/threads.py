@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["cpu_threads", "available_cores"]
+__all__ = ["cpu_threads", "available_cores", "runtime_started"]
 
 
 def available_cores() -> int:
@@ -24,7 +24,8 @@ def available_cores() -> int:
     return os.cpu_count() or 1
 
 
-def _runtime_started() -> bool:
+def runtime_started() -> bool:
+    """Whether JAX's runtime (and so XLA's CPU thread pool) has started in this process."""
     try:
         from jax._src import xla_bridge
     except ImportError:  # pragma: no cover - JAX is a dependency
@@ -49,7 +50,7 @@ def cpu_threads(n: int) -> int:
     use = cores[:n]
     if len(use) == len(cores):
         return len(use)
-    if _runtime_started():
+    if runtime_started():
         raise RuntimeError("jaxfilm.cpu_threads must be called before the first JAX "
                            "computation: XLA sized its CPU thread pool when it started")
     os.sched_setaffinity(0, use)

@@ -21,6 +21,8 @@ import pytest
 
 import jaxfilm
 from jaxfilm import cli, fit, recording
+from jaxfilm.cli import options as cli_options
+from jaxfilm.export import run as run_outputs
 from jaxfilm import mesh as meshmod
 from jaxfilm import io as trajmod
 from jaxfilm.params import ParameterError, Params
@@ -126,7 +128,7 @@ def refusals(work):
     (r / "binary.toml").write_bytes(bytes(range(256)) * 4)
     used = r / "used"
     used.mkdir()
-    for name in cli._OUTPUTS:                      # an earlier run's outputs
+    for name in run_outputs.OUTPUTS:                      # an earlier run's outputs
         (used / name).write_text(f"the earlier run's {name}\n")
     work.used_digest = digest(used)
     cases = {  # one subprocess per item; their variants go through cli.main in-process
@@ -360,13 +362,13 @@ def test_a_reused_out_folder_is_refused_without_overwrite(work, refusals, base, 
     assert digest(used) == work.used_digest       # nothing replaced or added
     # a resume may replace the outputs its own earlier run wrote, not another run's
     src = work.root / "base"
-    assert cli._check_outputs(src, False, resume=src / "jaxfilm_run.h5") is None
+    assert run_outputs.check_outputs(src, False, resume=src / "jaxfilm_run.h5") is None
     other = work.root / "other_run"
     shutil.copytree(src, other)
     shutil.copy(base, other / "second.h5")
     with pytest.raises(jaxfilm.JaxfilmError, match="already holds the outputs"):
-        cli._check_outputs(other, False, resume=other / "second.h5")
-    assert cli._check_outputs(other, True, resume=other / "second.h5") is None
+        run_outputs.check_outputs(other, False, resume=other / "second.h5")
+    assert run_outputs.check_outputs(other, True, resume=other / "second.h5") is None
 
 
 def _copy(base, folder, name="run.h5"):
@@ -494,7 +496,7 @@ def test_resume_into_a_new_folder_creates_it_and_keeps_the_file_mode(work, follo
     src, r = followups["resume into a new folder"]
     assert r.returncode == 0, r.stderr
     new = work.root / "resume_new" / "deeper"
-    assert sorted(p.name for p in new.iterdir()) == sorted(cli._OUTPUTS)
+    assert sorted(p.name for p in new.iterdir()) == sorted(run_outputs.OUTPUTS)
     summary = json.loads((new / "jaxfilm_run.json").read_text())
     assert summary["summary"]["steps"] == 60
     with open_trajectory(src) as t:
@@ -711,7 +713,7 @@ def test_render_size_is_bounded(refusals, work, capsys):
 
 def test_huge_face_counts_are_refused_at_a_stated_limit(refusals, work, capsys,
                                                        monkeypatch):
-    limit = f"is above the command line's limit of {cli.MAX_FACES:,} faces"
+    limit = f"is above the command line's limit of {cli_options.MAX_FACES:,} faces"
     one_line_error(refusals["faces 5e6"], "--faces 5,000,000 " + limit)
     main_error(capsys, ["mesh", "--faces", "5000000", "-o", work.root / "big.obj"], limit)
     main_error(capsys, ["run", "--mesh", work.root / "any.obj", "--remesh", "2000000",
@@ -721,8 +723,8 @@ def test_huge_face_counts_are_refused_at_a_stated_limit(refusals, work, capsys,
     made = []
     monkeypatch.setattr(meshmod, "scene", lambda name, **kw: made.append((name, kw)))
     capsys.readouterr()
-    cli._scene("plate", n_faces=500_000)
-    cli._scene("plate", n_faces=3_000)
+    cli_options.announced_scene("plate", n_faces=500_000)
+    cli_options.announced_scene("plate", n_faces=3_000)
     assert capsys.readouterr().out == ("generating the plate scene with 500,000 faces (about a "
                                        "minute per million) ...\n")
     assert made == [("plate", {"n_faces": 500_000}), ("plate", {"n_faces": 3_000})]
