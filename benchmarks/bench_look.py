@@ -28,7 +28,8 @@ SCENES = ("plate", "curved_plate", "bunny")
 def run(film, steps, seed, mid=600):
     import jaxfilm
     from jaxfilm import analysis
-    from jaxfilm.io import FilmGeometry, Frame
+    from jaxfilm.io import Frame
+    from jaxfilm.recording import film_geometry
 
     shots = {}
     keep = {mid, steps}
@@ -36,7 +37,7 @@ def run(film, steps, seed, mid=600):
     r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=seed, save_every=100,
                          with_pbd=False,
                          on_chunk=lambda s, st: shots.__setitem__(s, st) if s in keep else None)
-    g = FilmGeometry.from_mesh(film.vertices, film.faces)
+    g = film_geometry(film.vertices, film.faces)
     late, middle = (Frame.from_state(g, shots[s]) for s in (steps, mid))
     j = analysis.junctions(late, reach=3)
     o = r.observables

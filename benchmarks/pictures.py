@@ -87,10 +87,11 @@ def _physically_based(film, state, path, size, spp, view):
     """Render a state with Mitsuba into a JPEG; (path, variant, spp, seconds)."""
     from PIL import Image
 
-    from jaxfilm.io import FilmGeometry, Frame
+    from jaxfilm.io import Frame
+    from jaxfilm.recording import film_geometry
     from jaxfilm.viz import pbr
 
-    geometry = FilmGeometry.from_mesh(film.vertices, film.faces, film.name, film.unit)
+    geometry = film_geometry(film.vertices, film.faces, film.name, film.unit)
     r = pbr.render_frame(Frame.from_state(geometry, state), size=size, spp=spp, **view)
     Image.fromarray(r.image).save(path, quality=88)
     print(f"wrote {path}: {r.variant}, {size[0]} x {size[1]} at {spp} spp in {r.seconds:.1f} s",

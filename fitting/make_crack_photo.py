@@ -19,7 +19,8 @@ import numpy as np
 
 import jaxfilm
 from jaxfilm import mesh as meshmod
-from jaxfilm.io import FilmGeometry, Frame
+from jaxfilm.io import Frame
+from jaxfilm.recording import film_geometry
 
 FACES, SCENE_SEED, STEPS, SEED = 1500, 0, 600, 7
 HIDDEN = {"relief_length": 0.12, "tension_growth": 0.004, "adhesion_decay": 0.0001}
@@ -57,7 +58,7 @@ def main(out=None):
     r = jaxfilm.simulate(film, jaxfilm.Params(**HIDDEN), steps=STEPS, seed=SEED,
                          save_every=STEPS, with_pbd=False,
                          on_chunk=lambda s, st: shots.__setitem__(s, st))
-    frame = Frame.from_state(FilmGeometry.from_mesh(film.vertices, film.faces), shots[STEPS])
+    frame = Frame.from_state(film_geometry(film.vertices, film.faces), shots[STEPS])
     skimage.io.imsave(out, crack_map(frame), check_contrast=False)
     d = float(r.observables["crack_density"][STEPS - 1])
     print(f"wrote {out}: crack spacing of the run {2 / d:.4f} m, flaked "

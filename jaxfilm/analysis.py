@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from .io import FACE_FILL, FilmGeometry, Frame, open_trajectory
+from .io import FACE_FILL, Frame, open_trajectory
 
 __all__ = ["crack_length", "crack_density", "area_fractions", "Fragments", "fragments",
            "size_distribution", "Junctions", "junctions", "peel_height", "flaking_grade",
@@ -282,7 +282,9 @@ def build_frame(vertices, faces, *, torn=(), removed=(), separated=None, positio
 
     torn: mesh vertex pairs (a, b) of torn edges; removed: face indices; separated: (V,) bool
     (default: none); positions: (V, 3) (default: at rest)."""
-    g = FilmGeometry.from_mesh(np.asarray(vertices, float), np.asarray(faces))
+    from .recording import film_geometry  # the physics' edge order (imports JAX)
+
+    g = film_geometry(np.asarray(vertices, float), np.asarray(faces))
     V, F, E = g.vertices.shape[0], g.faces.shape[0], g.edges.shape[0]
     key = {tuple(sorted(map(int, e))): i for i, e in enumerate(g.edges)}
     torn_mask = np.zeros(E, bool)

@@ -1,6 +1,7 @@
 """Between the physics and the trajectory files (:mod:`jaxfilm.io`, which imports no physics):
 what the writer needs of a model and a state (frame 0's observables, which state fields are
-per slot) and the state and stain parameters a trajectory's checkpoint resumes from."""
+per slot), the rest geometry in the simulation's edge order (:func:`film_geometry`), and the
+state and stain parameters a trajectory's checkpoint resumes from."""
 
 from __future__ import annotations
 
@@ -11,10 +12,24 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import fracture
-from .io import TrajectoryError, state_arrays
+from .io import FilmGeometry, TrajectoryError, state_arrays
 from .stains import StainParams
+from .topology import build_topology
+from .units import DEFAULT_UNIT
 
-__all__ = ["initial_observables", "slotted_fields", "film_state", "stain_params"]
+__all__ = ["film_geometry", "initial_observables", "slotted_fields", "film_state", "stain_params"]
+
+
+def film_geometry(vertices, faces, name: str = "mesh", unit: str = DEFAULT_UNIT) -> FilmGeometry:
+    """The :class:`jaxfilm.io.FilmGeometry` of a mesh, vertices (V, 3) and faces (F, 3): its
+    edges (E, 2) and their faces (E, 2) in the simulation's order, from the half-edge topology
+    (what a trajectory stores, so that frames of a state line up with it)."""
+    topo = build_topology(vertices, faces, split_budget=0)
+    he = np.asarray(topo.edge_he)
+    twin = np.asarray(topo.twin)[he]
+    ef = np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)], 1)
+    return FilmGeometry(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
+                        np.asarray(topo.edges, np.int64), ef.astype(np.int64), name, unit)
 
 
 def initial_observables(model, state) -> dict:

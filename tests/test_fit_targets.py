@@ -12,7 +12,8 @@ from jaxfilm import analysis, fit
 from jaxfilm.fit import measures
 from jaxfilm import mesh as meshmod
 from jaxfilm.cli import main
-from jaxfilm.io import FilmGeometry, Frame
+from jaxfilm.io import Frame
+from jaxfilm.recording import film_geometry
 
 from meshes import cut_plate
 
@@ -23,7 +24,7 @@ def _cut_frame(columns=3, size=0.5):
     from jaxfilm.topology import build_topology
 
     m, on_line = cut_plate(columns=columns, size=size, n_faces=200)
-    g = FilmGeometry.from_mesh(m.vertices, m.faces)
+    g = film_geometry(m.vertices, m.faces)
     he_edge = np.asarray(build_topology(m.vertices, m.faces, split_budget=0).he_edge)
     torn = np.zeros(g.edges.shape[0], bool)
     torn[he_edge[on_line]] = True
@@ -178,7 +179,7 @@ def test_hard_check_reports_every_target():
         got = {}
         r = jaxfilm.simulate(film, jaxfilm.Params(), steps=40, seed=s, save_every=40,
                              with_pbd=False, on_chunk=lambda k, st: got.__setitem__(k, st))
-        frame = Frame.from_state(FilmGeometry.from_mesh(film.vertices, film.faces), got[40])
+        frame = Frame.from_state(film_geometry(film.vertices, film.faces), got[40])
         shots.append((frame, r))
     area = [analysis.fragments(f).area.mean() for f, _ in shots]
     assert check[(40, "cell_area")]["mean"] == pytest.approx(np.mean(area))

@@ -13,7 +13,8 @@ import pytest
 import jaxfilm
 from jaxfilm import analysis, fracture, stress, tearing
 from jaxfilm import mesh as meshmod
-from jaxfilm.io import FilmGeometry, Frame
+from jaxfilm.io import Frame
+from jaxfilm.recording import film_geometry
 from jaxfilm.topology import build_topology
 
 SPACING_SCALE_TOL = 0.10    # s / l constant within +-10 % over relief lengths
@@ -24,7 +25,7 @@ def _run(film, params, steps=1000, seed=0, keep=(600, 1000)):
     shots = {}
     r = jaxfilm.simulate(film, params, steps=steps, seed=seed, save_every=100, with_pbd=False,
                          on_chunk=lambda s, st: shots.__setitem__(s, st) if s in keep else None)
-    g = FilmGeometry.from_mesh(film.vertices, film.faces)
+    g = film_geometry(film.vertices, film.faces)
     return r, {s: Frame.from_state(g, st) for s, st in shots.items()}
 
 
@@ -87,7 +88,7 @@ def test_the_default_run_looks_like_aged_paint(default_run, plate):
     sep = int(np.argmax(obs["separated_fraction"] >= 0.2))
     net = int(np.argmax(obs["crack_density"] >= 0.2 * obs["crack_density"][999]))
     assert sep + 100 < net
-    ell = float(np.mean(FilmGeometry.from_mesh(plate.vertices, plate.faces).edge_length))
+    ell = float(np.mean(film_geometry(plate.vertices, plate.faces).edge_length))
     assert 2.0 / float(obs["crack_density_per_edge"][599]) >= 6       # spacing in mean edges
     assert analysis.median_piece(frames[1000]) >= 20
     assert analysis.torn_beside_flakes(frames[600]) < 0.5

@@ -9,7 +9,7 @@ import pathlib
 import numpy as np
 
 from ..errors import JaxfilmError
-from ..io import FilmGeometry, Frame, TrajectoryError, vertex_normals
+from ..io import Frame, TrajectoryError, vertex_normals
 from ..viz.look import METAL, UNDERSIDE, frame_appearance, frame_colours
 from ..viz.render import inset_points
 
@@ -108,5 +108,7 @@ def export_result(mesh, result, path) -> None:
     """Write a run's final state (a :class:`jaxfilm.Result` on the :class:`jaxfilm.mesh.Mesh`
     ``mesh``) as :func:`export_frame` writes a trajectory frame: its look's colours and
     normals; the ``_final.ply`` of ``jaxfilm run``."""
-    geometry = FilmGeometry.from_mesh(mesh.vertices, mesh.faces)
+    from ..recording import film_geometry  # the physics' edge order (imports JAX)
+
+    geometry = film_geometry(mesh.vertices, mesh.faces)
     export_frame(Frame.from_state(geometry, result.state, dt=result.params.dt), path)

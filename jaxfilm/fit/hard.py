@@ -22,7 +22,8 @@ def hard_values(film, params: Params, targets, steps, seeds) -> np.ndarray:
     peel height (then with the bend simulation); the hard-only measures are taken on the
     frames of the target steps (:func:`jaxfilm.fit.measures.frame_values`). Across processes each
     runs every P-th seed and the values are gathered (the same array everywhere)."""
-    from ..io import FilmGeometry, Frame
+    from ..io import Frame
+    from ..recording import film_geometry
     from ..rollout import simulate
 
     seeds = list(seeds)
@@ -30,7 +31,7 @@ def hard_values(film, params: Params, targets, steps, seeds) -> np.ndarray:
     framed = {s for s, q in keys if q not in measures.OBSERVED}
     bend = any(q in measures.NEEDS_BEND for _, q in keys)
     every = math.gcd(steps, *framed) if framed else steps
-    geom = FilmGeometry.from_mesh(film.vertices, film.faces) if framed else None
+    geom = film_geometry(film.vertices, film.faces) if framed else None
     n_proc, me = jax.process_count(), jax.process_index()
     rows = np.full((-(-len(seeds) // n_proc), len(keys)), np.nan)
     for i, s in enumerate(seeds[me::n_proc]):

@@ -58,19 +58,6 @@ class FilmGeometry:
     name: str = "mesh"
     unit: str = DEFAULT_UNIT
 
-    @classmethod
-    def from_mesh(cls, vertices, faces, name: str = "mesh",
-                  unit: str = DEFAULT_UNIT) -> "FilmGeometry":
-        """Edges in the simulation's order, from the half-edge topology."""
-        from ..topology import build_topology  # host-side NumPy: the simulation's edge order
-
-        topo = build_topology(vertices, faces, split_budget=0)
-        he = np.asarray(topo.edge_he)
-        twin = np.asarray(topo.twin)[he]
-        ef = np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)], 1)
-        return cls(np.asarray(vertices, np.float64), np.asarray(faces, np.int64),
-                   np.asarray(topo.edges, np.int64), ef.astype(np.int64), name, unit)
-
     @cached_property
     def edge_length(self) -> np.ndarray:
         """(E,) rest length (world units)."""
