@@ -14,6 +14,8 @@ __all__ = ["fit_command"]
 
 
 def fit_command(args: argparse.Namespace) -> int:
+    """``jaxfilm fit``: the request (a file and/or the options), the fit, its report and the
+    fitted parameters as TOML (``--out``)."""
     n_threads = apply_threads(args.threads)
     from .. import fit
     from ..fit import distributed
@@ -21,6 +23,44 @@ def fit_command(args: argparse.Namespace) -> int:
     # checked before anything else, so that every process of a bad run stops at once
     across = distributed.settings(args.coordinator, args.num_processes, args.process_id)
 
+    req, m = _request(args, fit)
+    if args.out and pathlib.Path(args.out).exists() and not args.overwrite:
+        raise JaxfilmError(f"{args.out} exists; pass --overwrite to replace it")
+    if across is not None:
+        distributed.initialize(**across)
+    # across processes every one fits the same parameters; process 0 alone prints and writes
+    say = print if distributed.is_main() else (lambda *a, **k: None)
+    film = fit.request_film(req)
+    if args.unit:
+        film = dataclasses.replace(film, unit=check_unit(args.unit))
+    where = "" if across is None else (f", process {across['process_id']} of "
+                                       f"{across['num_processes']}")
+    say(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces (lengths in "
+        f"{film.unit}), fitting {', '.join(req['names'])} ({n_threads} CPU "
+        f"thread{'s' if n_threads > 1 else ''}{where})")
+    if args.photo:
+        say(f"photo {args.photo}: {m.shape[1]} x {m.shape[0]} pixels of {m.pixel_size:g} "
+            f"{film.unit}, {m.cells} cells, junctions T {m.T} Y {m.Y} X {m.X}")
+    if req["shown"]:
+        say(f"hard-only targets ({', '.join(q for t in req['shown'] for q in t.values())}) "
+            "are fitted by --method cmaes; the gradient fit shows them in the check only")
+    result, kind = _fit(fit, film, req, across, args.quiet)
+    if not distributed.is_main():
+        return 0
+    _report(result, req, film, kind, say)
+    _print_identifiability(result.identifiability)
+    if args.out:
+        import tomli_w
+
+        pathlib.Path(args.out).write_text(tomli_w.dumps(result.params.to_dict()))
+        print(f"wrote {args.out} (use it with jaxfilm run --params)")
+    return 0
+
+
+def _request(args, fit):
+    """The fitting request of a file (``--request``) and the options, checked: (request dict
+    as :func:`jaxfilm.fit.load_request` gives, the photo's measures or None)."""
+    m = None
     if args.request:
         req = fit.load_request(args.request)
         if args.method is not None and args.method != req["method"]:
@@ -76,26 +116,11 @@ def fit_command(args: argparse.Namespace) -> int:
             raise JaxfilmError(f"--{key} must be at least 1, got {v!r}")
     if req["steps"] is not None and (not isinstance(req["steps"], int) or req["steps"] < 1):
         raise JaxfilmError(f"--steps must be at least 1, got {req['steps']!r}")
-    if args.out and pathlib.Path(args.out).exists() and not args.overwrite:
-        raise JaxfilmError(f"{args.out} exists; pass --overwrite to replace it")
-    if across is not None:
-        distributed.initialize(**across)
-    # across processes every one fits the same parameters; process 0 alone prints and writes
-    say = print if distributed.is_main() else (lambda *a, **k: None)
-    film = fit.request_film(req)
-    if args.unit:
-        film = dataclasses.replace(film, unit=check_unit(args.unit))
-    where = "" if across is None else (f", process {across['process_id']} of "
-                                       f"{across['num_processes']}")
-    say(f"jaxfilm fit: {fit.describe_film(req)}, {film.n_faces} faces (lengths in "
-        f"{film.unit}), fitting {', '.join(req['names'])} ({n_threads} CPU "
-        f"thread{'s' if n_threads > 1 else ''}{where})")
-    if args.photo:
-        say(f"photo {args.photo}: {m.shape[1]} x {m.shape[0]} pixels of {m.pixel_size:g} "
-            f"{film.unit}, {m.cells} cells, junctions T {m.T} Y {m.Y} X {m.X}")
-    if req["shown"]:
-        say(f"hard-only targets ({', '.join(q for t in req['shown'] for q in t.values())}) "
-            "are fitted by --method cmaes; the gradient fit shows them in the check only")
+    return req, m
+
+
+def _fit(fit, film, req, across, quiet):
+    """Fit the request by its method: (FitResult, what its simulations were)."""
     if req["method"] == "cmaes":
         if across is not None:
             raise JaxfilmError("--method cmaes runs in one process (no --coordinator)")
@@ -111,10 +136,13 @@ def fit_command(args: argparse.Namespace) -> int:
     else:
         result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
                          seeds=range(req["seeds"]), iterations=req["iterations"],
-                         progress=not args.quiet, shown=req["shown"])
+                         progress=not quiet, shown=req["shown"])
         kind = "relaxed simulations"
-    if not distributed.is_main():
-        return 0
+    return result, kind
+
+
+def _report(result, req, film, kind, say):
+    """The fitted parameters and the hard check against the targets."""
     say(f"fitted in {result.seconds:.1f} s ({result.simulations} {kind})")
     for name in req["names"]:
         say(f"  {name} = {getattr(result.params, name):.6g}")
@@ -125,13 +153,6 @@ def fit_command(args: argparse.Namespace) -> int:
         say(f"  step {step:5d} {q:24s} target {row['target']:.4g}{u}  achieved "
             f"{row['mean']:.4g}{u} +- {row['std']:.2g}{u}  ({100 * row['relative_error']:.1f} "
             "% off)")
-    _print_identifiability(result.identifiability)
-    if args.out:
-        import tomli_w
-
-        pathlib.Path(args.out).write_text(tomli_w.dumps(result.params.to_dict()))
-        print(f"wrote {args.out} (use it with jaxfilm run --params)")
-    return 0
 
 
 def _print_identifiability(ident) -> None:
