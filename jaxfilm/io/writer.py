@@ -168,11 +168,11 @@ class TrajectoryWriter:
                 d[0] = d[1] = store
                 d.attrs["dtype"], d.attrs["slotted"] = v.dtype.str, slotted
             f.create_dataset("jaxfilm/commit", data=np.zeros(6, np.int64))
-            w = cls(f, path, lock, reserve)
-            w._write_frame(a, row)
-            w.xdmf_rows = w._xdmf_row(a, int(a["step"]))
-            w._written = tuple({k: v.copy() for k, v in a.items()} for _ in range(2))
-            f["jaxfilm/commit"][:] = [1, int(a["step"]), 0, 0, a["x"].shape[0], w.xdmf_rows]
+            self = cls(f, path, lock, reserve)
+            self._write_frame(a, row)
+            self.xdmf_rows = self._xdmf_row(a, int(a["step"]))
+            self._written = tuple({k: v.copy() for k, v in a.items()} for _ in range(2))
+            f["jaxfilm/commit"][:] = [1, int(a["step"]), 0, 0, a["x"].shape[0], self.xdmf_rows]
             f.swmr_mode = True
             f.flush()
         except BaseException:
@@ -180,9 +180,10 @@ class TrajectoryWriter:
             with contextlib.suppress(Exception):
                 f.close()
             raise
-        w.frames, w.step, w.copy, w.events, w.slots = 1, int(a["step"]), 0, 0, a["x"].shape[0]
-        w.write_s, w.write_cpu_s = time.perf_counter() - t0, time.thread_time() - c0
-        return w
+        self.frames, self.step, self.copy, self.events = 1, int(a["step"]), 0, 0
+        self.slots = a["x"].shape[0]
+        self.write_s, self.write_cpu_s = time.perf_counter() - t0, time.thread_time() - c0
+        return self
 
     @classmethod
     def reopen(cls, path, steps: int | None = None,
