@@ -110,18 +110,38 @@ nav:
       - jaxfilm.pbd.cpu: api/pbd-cpu.md
       - jaxfilm.stains: api/stains.md
       - jaxfilm.noise: api/noise.md
-      - jaxfilm.trajectory: api/trajectory.md
-      - jaxfilm.reader: api/reader.md
+      - jaxfilm.io: api/io.md
+      - jaxfilm.io.layout: api/io-layout.md
+      - jaxfilm.io.writer: api/io-writer.md
+      - jaxfilm.io.safety: api/io-safety.md
+      - jaxfilm.io.hdf5: api/io-hdf5.md
+      - jaxfilm.io.reader: api/io-reader.md
+      - jaxfilm.io.frames: api/io-frames.md
+      - jaxfilm.io.xdmf: api/io-xdmf.md
+      - jaxfilm.recording: api/recording.md
       - jaxfilm.analysis: api/analysis.md
-      - jaxfilm.usd: api/usd.md
-      - jaxfilm.render: api/render.md
-      - jaxfilm.pbr: api/pbr.md
+      - jaxfilm.viz: api/viz.md
+      - jaxfilm.viz.look: api/viz-look.md
+      - jaxfilm.viz.render: api/viz-render.md
+      - jaxfilm.viz.plots: api/viz-plots.md
+      - jaxfilm.viz.pbr: api/viz-pbr.md
+      - jaxfilm.export: api/export.md
+      - jaxfilm.export.mesh: api/export-mesh.md
+      - jaxfilm.export.usd: api/export-usd.md
       - jaxfilm.units: api/units.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md
-      - jaxfilm.measures: api/measures.md
-      - jaxfilm.photo: api/photo.md
-      - jaxfilm.distributed: api/distributed.md
+      - jaxfilm.fit.targets: api/fit-targets.md
+      - jaxfilm.fit.measures: api/fit-measures.md
+      - jaxfilm.fit.photo: api/fit-photo.md
+      - jaxfilm.fit.problem: api/fit-problem.md
+      - jaxfilm.fit.gradient: api/fit-gradient.md
+      - jaxfilm.fit.search: api/fit-search.md
+      - jaxfilm.fit.hard: api/fit-hard.md
+      - jaxfilm.fit.identify: api/fit-identify.md
+      - jaxfilm.fit.request: api/fit-request.md
+      - jaxfilm.fit.phi0: api/fit-phi0.md
+      - jaxfilm.fit.distributed: api/fit-distributed.md
       - jaxfilm.threads: api/threads.md
       - jaxfilm.cache: api/cache.md
       - jaxfilm.errors: api/errors.md

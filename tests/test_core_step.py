@@ -17,9 +17,9 @@ from jaxfilm import mesh as meshmod
 from films import FAST
 
 CORE = pathlib.Path(core.__file__).parent
-HOST_SIDE = ("h5py", "tqdm", "jaxfilm.cli", "jaxfilm.rollout", "jaxfilm.trajectory",
-             "jaxfilm.reader", "jaxfilm.analysis", "jaxfilm.render", "jaxfilm.fit",
-             "jaxfilm.usd", "jaxfilm.pbr")
+HOST_SIDE = ("h5py", "tqdm", "jaxfilm.cli", "jaxfilm.rollout", "jaxfilm.io",
+             "jaxfilm.recording", "jaxfilm.analysis", "jaxfilm.viz", "jaxfilm.export",
+             "jaxfilm.fit")
 
 
 def test_step_is_its_stages_in_order():
