@@ -84,6 +84,7 @@ nav:
       - jaxfilm.topology: api/topology.md
       - jaxfilm.params: api/params.md
       - jaxfilm.rollout: api/rollout.md
+      - jaxfilm.observables: api/observables.md
       - jaxfilm.core: api/core.md
       - jaxfilm.core.types: api/core-types.md
       - jaxfilm.core.step: api/core-step.md

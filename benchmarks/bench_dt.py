@@ -41,11 +41,11 @@ import _common  # noqa: E402
 
 import jaxfilm  # noqa: E402
 from jaxfilm import mesh as meshmod  # noqa: E402
+from jaxfilm.observables import LABELS  # noqa: E402
 
 FLOOR_EVENTS = 3      # errors within this many mean faces / mean edges: mesh resolution
-OBS = (("crack_density_per_edge", "crack density (per mean edge)"),
-       ("separated_fraction", "separated fraction"),
-       ("flaked_fraction", "flaked fraction"))
+OBS = tuple((k, LABELS[k]) for k in ("crack_density_per_edge", "separated_fraction",
+                                     "flaked_fraction"))
 
 
 def run(film, dt, t_max, times, *, with_pbd, seed, crack_speed=None):

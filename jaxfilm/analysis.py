@@ -13,6 +13,7 @@ import dataclasses
 import numpy as np
 
 from .io import FACE_FILL, Frame, open_trajectory
+from .observables import film_measures, fragment_labels
 
 __all__ = ["crack_length", "crack_density", "area_fractions", "Fragments", "fragments",
            "size_distribution", "Junctions", "junctions", "peel_height", "flaking_grade",
@@ -30,20 +31,23 @@ def crack_length(frame: Frame) -> float:
 
 def crack_density(frame: Frame) -> tuple[float, float]:
     """Crack length per film area: per world unit, and per mean edge length (dimensionless)."""
-    g = frame.geometry
-    d = crack_length(frame) / float(g.face_area.sum())
-    return d, d * float(g.edge_length.mean())
+    m = _measures(frame)
+    return float(m["crack_density"]), float(m["crack_density_per_edge"])
 
 
 def area_fractions(frame: Frame) -> tuple[float, float]:
     """Separated fraction (faces with all corners separated, or removed) and flaked fraction
     (removed faces) of the film area."""
-    area = frame.geometry.face_area
-    sep = np.zeros(frame.faces.shape[0], bool)
+    m = _measures(frame)
+    return float(m["separated_fraction"]), float(m["flaked_fraction"])
+
+
+def _measures(frame: Frame) -> dict:
+    g = frame.geometry
     alive = ~frame.removed
+    sep = np.zeros(frame.faces.shape[0], bool)
     sep[alive] = frame.separated[frame.faces[alive]].all(axis=1)
-    total = float(area.sum())
-    return float(area[sep | frame.removed].sum()) / total, float(area[frame.removed].sum()) / total
+    return film_measures(g.face_area, g.edge_length, g.interior, frame.torn, sep, frame.removed)
 
 
 @dataclasses.dataclass
@@ -61,22 +65,13 @@ class Fragments:
 
 
 def fragments(frame: Frame) -> Fragments:
-    """Connected pieces of the remaining film (as ``jaxfilm.core.observables.fragment_count``)."""
-    import scipy.sparse
-    import scipy.sparse.csgraph
-
+    """Connected pieces of the remaining film (:func:`jaxfilm.observables.fragment_labels`, as
+    the run's ``fragments`` count), largest first."""
     g = frame.geometry
-    F = frame.faces.shape[0]
-    a, b = g.edge_faces[:, 0], g.edge_faces[:, 1]
-    keep = g.interior & ~frame.torn
-    keep[keep] &= ~frame.removed[a[keep]] & ~frame.removed[b[keep]]
-    graph = scipy.sparse.coo_matrix((np.ones(keep.sum()), (a[keep], b[keep])), shape=(F, F))
-    _, lab = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    n, labels = fragment_labels(frame.faces.shape[0], g.edge_faces[:, 0], g.edge_faces[:, 1],
+                                g.interior & ~frame.torn, frame.removed)
     alive = ~frame.removed
-    uniq, lab_alive = np.unique(lab[alive], return_inverse=True)
-    labels = np.full(F, -1)
-    labels[alive] = lab_alive
-    n = uniq.size
+    lab_alive = labels[alive]
     faces = np.bincount(lab_alive, minlength=n)
     area = np.bincount(lab_alive, weights=g.face_area[alive], minlength=n)
     order = np.argsort(-area, kind="stable")

@@ -14,6 +14,7 @@ import numpy as np
 from .core import slots
 from .core.types import FilmState
 from .io import FilmGeometry, TrajectoryError, state_arrays
+from .observables import film_measures
 from .stains import StainParams
 from .topology import build_topology
 from .units import DEFAULT_UNIT
@@ -37,15 +38,12 @@ def initial_observables(model, state) -> dict:
     """:func:`jaxfilm.core.observables.observables` on the host (frame 0), in the model's
     dtype: name -> scalar."""
     a = state_arrays(state)
-    area = np.asarray(model.face_area_world, np.float64)
-    length = np.asarray(model.edge_length_world, np.float64)
-    torn = length[a["torn"] & np.asarray(model.interior)].sum()
-    sep = a["separated"][a["faces"]].all(axis=1) | a["removed"]
+    got = film_measures(np.asarray(model.face_area_world, np.float64),
+                        np.asarray(model.edge_length_world, np.float64),
+                        np.asarray(model.interior), a["torn"],
+                        a["separated"][a["faces"]].all(axis=1), a["removed"])
     dt = np.asarray(model.face_area_world).dtype
-    return {"crack_density": dt.type(torn / area.sum()),
-            "crack_density_per_edge": dt.type(torn / area.sum() * length.mean()),
-            "separated_fraction": dt.type(area[sep].sum() / area.sum()),
-            "flaked_fraction": dt.type(area[a["removed"]].sum() / area.sum())}
+    return {k: dt.type(v) for k, v in got.items()}
 
 
 def slotted_fields(state) -> set:

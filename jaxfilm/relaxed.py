@@ -37,6 +37,7 @@ from .core.separate import separation_margin
 from .core.slots import corner_sum
 from .core.tear import edge_load
 from .core.types import FilmModel, FilmState, Forces, pytree
+from .observables import film_measures
 
 __all__ = ["RelaxedState", "Setup", "setup", "adhesion", "run", "observables"]
 
@@ -175,20 +176,11 @@ def _relieve(model, stress, torn, removed, sweeps):
 
 def observables(su: Setup, rs: RelaxedState, temperature) -> dict:
     """Expected crack density (per world unit and per mean edge length), separated and flaked
-    area fractions."""
+    area fractions: :func:`jaxfilm.observables.film_measures` of the soft degrees."""
     m = su.model
     sep, torn, removed = rs.degrees(temperature)
-    area = m.face_area_world
-    total = area.sum()
-    torn_len = (torn * m.interior * m.edge_length_world).sum()
-    face_sep = sep[su.faces].prod(axis=1)
-    sep_or_gone = face_sep + removed - face_sep * removed
-    return {
-        "crack_density": torn_len / total,
-        "crack_density_per_edge": torn_len / total * m.edge_length_world.mean(),
-        "separated_fraction": (area * sep_or_gone).sum() / total,
-        "flaked_fraction": (area * removed).sum() / total,
-    }
+    return film_measures(m.face_area_world, m.edge_length_world, m.interior, torn,
+                         sep[su.faces].prod(axis=1), removed)
 
 
 def run(su: Setup, forces: Forces, adhesion0, steps: int, temperature, record=None,

@@ -22,6 +22,7 @@ import numpy as np
 
 from . import fracture, pbd
 from .core import observables as obsmod, scan as scanmod, slots
+from .observables import NAMES, PER_STEP
 from . import io as trajmod
 from . import recording
 from . import mesh as meshmod
@@ -56,20 +57,15 @@ class Result:
     trajectory: str | None = None
 
     def summary(self) -> dict:
+        """The run's last values under the :mod:`jaxfilm.observables` names, with ``steps``,
+        ``faces`` and ``vertex_slots`` (slots in use)."""
         o = self.observables
         if len(o["crack_density"]) == 0:  # a run of no steps: the state it started from
             o = {k: [v] for k, v in obsmod.observables(self.model, self.state).items()}
             o["fragments"] = [obsmod.fragment_count(self.model, self.state)]
-        return {
-            "steps": int(self.state.step),
-            "faces": self.mesh.n_faces,
-            "crack density (1/unit)": float(o["crack_density"][-1]),
-            "crack density (per mean edge)": float(o["crack_density_per_edge"][-1]),
-            "separated fraction": float(o["separated_fraction"][-1]),
-            "flaked fraction": float(o["flaked_fraction"][-1]),
-            "fragments": int(o["fragments"][-1]),
-            "vertex slots used": int(self.state.n_live),
-        }
+        return {"steps": int(self.state.step), "faces": self.mesh.n_faces,
+                **{k: float(o[k][-1]) for k in PER_STEP}, "fragments": int(o["fragments"][-1]),
+                "vertex_slots": int(self.state.n_live)}
 
 
 def _as_mesh(scene) -> meshmod.Mesh:
@@ -201,7 +197,7 @@ def _resume_run(path, steps):
         fragments = np.full(t.last_step, -1, np.int64)
         later = frames["step"] > 0
         fragments[frames["step"][later] - 1] = frames["fragments"][later]
-        history = {k: [per_step[k]] for k in obsmod.OBSERVABLES}
+        history = {k: [per_step[k]] for k in PER_STEP}
         history["fragments"] = [fragments]
         return mesh, t.params, t.seed, run, target, state, history, recording.stain_params(t)
 
@@ -246,7 +242,7 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
             steps = 1000 if steps is None else int(steps)
             seed, save_every = int(seed), int(save_every)
             start_state = None
-            history = {k: [] for k in obsmod.OBSERVABLES + ("fragments",)}
+            history = {k: [] for k in NAMES}
             m = _as_mesh(scene)
             _check_mesh(m)
             if trajectory is not None:
@@ -339,8 +335,8 @@ def _run_chunks(model, state, m, steps, save_every, history, progress, on_chunk,
             regrowths += 1
             start = slots.grow(start, slots.next_capacity(start, m.n_faces))
         state = new
-        chunk_obs = {k: np.asarray(chunk_obs[k]) for k in obsmod.OBSERVABLES}
-        for k in obsmod.OBSERVABLES:
+        chunk_obs = {k: np.asarray(chunk_obs[k]) for k in PER_STEP}
+        for k in PER_STEP:
             history[k].append(chunk_obs[k])
         frag = np.full(n, -1)
         frag[-1] = obsmod.fragment_count(model, state)

@@ -518,7 +518,7 @@ def test_steps_zero_and_faces_zero(refusals, work, capsys):
     m = meshmod.scene("plate", n_faces=200)
     res = jaxfilm.simulate(m, steps=0, with_pbd=False)
     s = res.summary()
-    assert s["steps"] == 0 and s["flaked fraction"] == 0.0 and s["fragments"] == 1
+    assert s["steps"] == 0 and s["flaked_fraction"] == 0.0 and s["fragments"] == 1
 
 
 def test_solver_settings_errors_are_jaxfilm_errors(refusals, work, capsys):

@@ -18,6 +18,7 @@ import pytest
 import trimesh
 
 import jaxfilm
+from jaxfilm.observables import PER_STEP
 from jaxfilm import analysis, fracture, recording, stains
 from jaxfilm import mesh as meshmod
 from jaxfilm import io as trajmod
@@ -118,7 +119,7 @@ def test_observables_events_and_definition_round_trip(run, film):
         assert t.run["split_budget"] == BUDGET and t.run["with_pbd"] is False
         np.testing.assert_array_equal(t.geometry.vertices, film.vertices)
         np.testing.assert_array_equal(t.geometry.faces, film.faces)
-        for k in trajmod.FLOAT_OBSERVABLES:
+        for k in PER_STEP:
             np.testing.assert_array_equal(t.per_step[k], o[k])
             np.testing.assert_array_equal(t.observables[k][1:], o[k][EVERY - 1::EVERY])
             assert t.observables[k][0] == 0

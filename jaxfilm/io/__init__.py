@@ -5,7 +5,7 @@ reader (:mod:`~jaxfilm.io.reader`, :mod:`~jaxfilm.io.frames`) and the ParaView s
 arrays between a run and an HDF5 file."""
 
 from .frames import FilmGeometry, Frame, vertex_normals
-from .layout import (EVENT_KINDS, FACE_FILL, FLOAT_OBSERVABLES, STAINS, Commit, TrajectoryError,
+from .layout import (EVENT_KINDS, FACE_FILL, STAINS, Commit, TrajectoryError,
                      state_arrays)
 from .reader import Trajectory, open_trajectory
 from .safety import WriteLock, check_new
@@ -14,4 +14,4 @@ from .xdmf import write_xdmf
 
 __all__ = ["TrajectoryError", "Trajectory", "Frame", "FilmGeometry", "open_trajectory",
            "TrajectoryWriter", "WriteLock", "check_new", "write_xdmf", "vertex_normals",
-           "state_arrays", "Commit", "FACE_FILL", "EVENT_KINDS", "FLOAT_OBSERVABLES", "STAINS"]
+           "state_arrays", "Commit", "FACE_FILL", "EVENT_KINDS", "STAINS"]

@@ -76,16 +76,15 @@ import typing
 import numpy as np
 
 from ..errors import JaxfilmError
+from ..observables import PER_STEP
 
 __all__ = ["TrajectoryError", "H5MD_VERSION", "LAYOUT_VERSION", "FACE_FILL", "EVENT_KINDS",
-           "FLOAT_OBSERVABLES", "STAINS", "Commit", "state_arrays", "frame_values"]
+           "STAINS", "Commit", "state_arrays", "frame_values"]
 
 H5MD_VERSION = (1, 1)
 LAYOUT_VERSION = (1, 0)
 FACE_FILL = -1
 EVENT_KINDS = {"separated": 0, "torn": 1, "removed": 2}
-FLOAT_OBSERVABLES = ("crack_density", "crack_density_per_edge", "separated_fraction",
-                     "flaked_fraction")
 STAINS = ("rust", "dust")
 #: the first bytes of every HDF5 file
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
@@ -145,6 +144,6 @@ def frame_values(a: dict, obs: dict, fragments: int) -> dict:
          "connectivity/film/torn": a["torn"].astype(np.uint8),
          "connectivity/film/removed": a["removed"].astype(np.uint8),
          "observables/fragments": np.int64(fragments)}
-    v.update({f"observables/{k}": np.asarray(obs[k]) for k in FLOAT_OBSERVABLES})
+    v.update({f"observables/{k}": np.asarray(obs[k]) for k in PER_STEP})
     v.update({f"particles/film/{k}": a[k] for k in STAINS if k in a})
     return v

@@ -12,10 +12,11 @@ import pathlib
 import numpy as np
 
 from ..errors import JaxfilmError
+from ..observables import NAMES, PER_STEP
 from ..units import DEFAULT_UNIT, UNITS, check_unit
 from .frames import FilmGeometry, Frame
 from .hdf5 import open_h5
-from .layout import (EVENT_KINDS, FACE_FILL, FLOAT_OBSERVABLES, H5MD_VERSION, LAYOUT_VERSION,
+from .layout import (EVENT_KINDS, FACE_FILL, H5MD_VERSION, LAYOUT_VERSION,
                      REQUIRED, STAINS, Commit, TrajectoryError)
 
 __all__ = ["Trajectory", "open_trajectory"]
@@ -185,13 +186,12 @@ class Trajectory:
                      "connectivity/film/removed": ((F,), ())}
         per_frame.update({f"particles/film/{k}": ((S,), (0,)) for k in STAINS
                           if k in f["particles/film"]})
-        per_frame.update({f"observables/{k}": ((), ()) for k in
-                          FLOAT_OBSERVABLES + ("fragments",)})
+        per_frame.update({f"observables/{k}": ((), ()) for k in NAMES})
         for key, (tail, at_least) in per_frame.items():
             for part in ("step", "time"):
                 rows(f"{key}/{part}", N, ())
             rows(f"{key}/value", N, tail, at_least)
-        for k in FLOAT_OBSERVABLES:
+        for k in PER_STEP:
             for part in ("step", "time", "value"):
                 rows(f"observables/per_step/{k}/{part}", last, ())
         for k in ("element", "kind", "step"):
@@ -268,7 +268,7 @@ class Trajectory:
             raise self.damaged(f"frame {i} has slot vertices outside 0 .. {V - 1}")
         stains = {k: r(f"particles/film/{k}")[:live] for k in STAINS if k in
                   self.f["particles/film"]}
-        obs = {k: r(f"observables/{k}").item() for k in FLOAT_OBSERVABLES + ("fragments",)}
+        obs = {k: r(f"observables/{k}").item() for k in NAMES}
         return Frame(i, int(self.steps[i]), float(self.times[i]),
                      r("particles/film/position")[:live].astype(np.float64), vertex, faces,
                      r("particles/film/separated")[:live].astype(bool),
@@ -285,7 +285,7 @@ class Trajectory:
         """Per frame: step, time and every stored observable, each (N,)."""
         n = self.n_frames
         out = {"step": self.steps, "time": self.times}
-        for k in FLOAT_OBSERVABLES + ("fragments",):
+        for k in NAMES:
             out[k] = self.read(f"observables/{k}/value", slice(0, n))
         return out
 
@@ -296,7 +296,7 @@ class Trajectory:
         g = "observables/per_step/"
         out = {"step": self.read(g + "crack_density/step", slice(0, n)),
                "time": self.read(g + "crack_density/time", slice(0, n))}
-        for k in FLOAT_OBSERVABLES:
+        for k in PER_STEP:
             out[k] = self.read(g + k + "/value", slice(0, n))
         return out
 

@@ -14,9 +14,10 @@ import time
 
 import numpy as np
 
+from ..observables import PER_STEP
 from ..units import DEFAULT_UNIT, check_unit
 from .hdf5 import append_elements, append_rows, copy_committed, create_element, write_block
-from .layout import (EVENT_KINDS, FLOAT_OBSERVABLES, GZIP, H5MD_VERSION, LAYOUT_VERSION, LIBVER,
+from .layout import (EVENT_KINDS, GZIP, H5MD_VERSION, LAYOUT_VERSION, LIBVER,
                      TrajectoryError, frame_values, load_h5py, state_arrays)
 from .reader import open_trajectory
 from .safety import Reserve, WriteLock, check_new, disk_full, reserve_bytes
@@ -67,7 +68,7 @@ class TrajectoryWriter:
         """A new trajectory holding the run's definition and ``state`` as frame 0.
 
         state: a FilmState (any dataclass of arrays); observables: its four float observables
-        (:data:`FLOAT_OBSERVABLES`, scalars in the run's dtype); fragments: its fragment count;
+        (:data:`jaxfilm.observables.PER_STEP`, scalars in the run's dtype); fragments: its fragment count;
         slotted: the names of the state's per-slot fields (they grow with the capacity).
 
         run: steps, save_every, with_pbd, split_budget, dtype, solver_settings (a dict),
@@ -149,7 +150,7 @@ class TrajectoryWriter:
                 first = first or g
             create_element(f, "jaxfilm/xdmf_faces", row["connectivity/film/faces"], "xdmf")
             first = None
-            for k in FLOAT_OBSERVABLES:
+            for k in PER_STEP:
                 g = create_element(f, f"observables/per_step/{k}", obs[k], "steps", share=first)
                 first = first or g
             ev = f.create_group("events")
@@ -309,8 +310,8 @@ class TrajectoryWriter:
                     d.resize(S, axis=1)
         self._write_frame(a, frame_values(a, {k: v[-1] for k, v in obs.items()}, fragments))
         steps = np.arange(self.step + 1, step + 1)
-        append_elements([self._el(f"observables/per_step/{k}") for k in FLOAT_OBSERVABLES],
-                         self.step, steps, steps * self.dt, [obs[k] for k in FLOAT_OBSERVABLES])
+        append_elements([self._el(f"observables/per_step/{k}") for k in PER_STEP],
+                         self.step, steps, steps * self.dt, [obs[k] for k in PER_STEP])
         ev = self._events(a, self.step, step)
         for name, v in ev.items():
             append_rows(self._get(f"events/{name}"), self.events, v)

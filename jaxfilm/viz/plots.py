@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..observables import LABELS
+
 from .render import figure
 
 __all__ = ["plot_run", "plot_analysis"]
@@ -25,7 +27,7 @@ def plot_run(observables, path) -> None:
     ax[0].legend()
     ax[1].plot(obs["step"], obs["crack_density_per_edge"], color="C3")
     ax[1].set_xlabel("step")
-    ax[1].set_ylabel("crack density (per mean edge length)")
+    ax[1].set_ylabel(LABELS["crack_density_per_edge"])
     fig.tight_layout()
     fig.savefig(path, dpi=100)
 
@@ -40,7 +42,7 @@ def plot_analysis(trajectory, rows: list[dict], path=None):
     fig = figure(figsize=(10, 7))
     ax = fig.subplots(2, 2)
     ax[0, 0].plot(ps["step"], ps["crack_density_per_edge"], color="C3")
-    ax[0, 0].set_ylabel("crack density (per mean edge)")
+    ax[0, 0].set_ylabel(LABELS["crack_density_per_edge"])
     ax[0, 1].plot(ps["step"], ps["separated_fraction"], label="separated")
     ax[0, 1].plot(ps["step"], ps["flaked_fraction"], label="flaked")
     ax[0, 1].set_ylabel("area fraction")
