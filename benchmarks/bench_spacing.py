@@ -76,6 +76,20 @@ def jobs(args):
     return sorted(out, key=lambda j: -(j[1] or 3000))
 
 
+def job_key(job):
+    """What identifies a run's row: study, faces, relief length, sweeps setting, seed."""
+    import jaxfilm
+
+    study, faces, kw, _, seed = job
+    p = jaxfilm.Params().replace(**kw)
+    return (study, 3000 if faces is None else faces, p.relief_length,
+            f"{p.stress_sweeps:g}+{p.stress_round_sweeps:g}", seed)
+
+
+def row_key(row):
+    return (row["study"], row["faces"], row["relief_length"], row["setting"], row["seed"])
+
+
 def mean(rows, **where):
     """(mean, sd) of the spacing over the rows that match ``where``."""
     import numpy as np
@@ -98,8 +112,19 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=1,
                     help="runs in parallel, each in a process on one core of its own")
     ap.add_argument("--out", default=str(RESULTS / "spacing.md"))
+    ap.add_argument("--reuse", metavar="JSON",
+                    help="rows of an earlier run of this benchmark (its .json) to keep: only "
+                         "the runs it lacks are run (same steps; for adding seeds or sizes)")
     args = ap.parse_args(argv)
     todo = jobs(args)
+    reused = []
+    if args.reuse:
+        import json
+
+        have = {row_key(r): r for r in json.loads(pathlib.Path(args.reuse).read_text())["rows"]}
+        reused = [have[job_key(j)] for j in todo if job_key(j) in have]
+        todo = [j for j in todo if job_key(j) not in have]
+        print(f"reusing {len(reused)} rows of {args.reuse}; running {len(todo)}", flush=True)
     if args.jobs > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -119,6 +144,7 @@ def main(argv=None):
         for j in todo:
             rows.append(run(j))
             print(rows[-1], flush=True)
+    rows += reused
     order = {"relief length": 0, "resolution": 1, "sweeps": 2}
     rows.sort(key=lambda r: (order[r["study"]], r["faces"], r["relief_length"],
                              float(r["setting"].split("+")[0]), r["seed"]))
@@ -143,7 +169,10 @@ def main(argv=None):
              f"(mean spacing, seed sd, change against {sizes[0]} faces): "
              + ", ".join(f"{n}: {res[n][0]:.4f} (sd {res[n][1]:.4f}, {change[n]:+.1%})"
                          for n in sizes)
-             + f"; largest change {max(abs(c) for c in change.values()):.1%} (target 15 %).")
+             + f"; largest change {max(abs(c) for c in change.values()):.1%} (target 15 %)."
+             + (f" {len(reused)} of the {len(rows)} rows were kept from earlier runs of this "
+                "benchmark (--reuse: the same model, run then, possibly on another machine)."
+                if reused else ""))
     extra = ""
     if args.sweeps:
         ref = {n: mean(rows, study="sweeps", faces=n, setting="%g+%g" % SWEEPS[-1])[0]
