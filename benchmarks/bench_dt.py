@@ -64,7 +64,8 @@ def run(film, dt, t_max, times, *, with_pbd, seed, crack_speed=None):
     params = jaxfilm.Params(dt=dt, **({} if crack_speed is None else
                                       {"crack_speed": crack_speed}))
     t0 = time.perf_counter()
-    r = jaxfilm.simulate(film, params, steps=n, seed=seed, save_every=every, with_pbd=with_pbd)
+    r = jaxfilm.simulate(film, params, steps=n, seed=seed, with_pbd=with_pbd,
+                         save=jaxfilm.SaveAt(every=every))
     wall = time.perf_counter() - t0
     o = r.observables
     at = {}

@@ -51,8 +51,8 @@ def main(argv=None):
     film = mesh.scene("plate")
     base = jaxfilm.Params.paper_literal()
     hidden = base.replace(noise_amplitude=1.0, tension_growth=0.002, bond_decay=0.0006)
-    runs = [jaxfilm.simulate(film, hidden, steps=args.steps, seed=s, save_every=args.steps,
-                             with_pbd=False) for s in range(4)]
+    runs = [jaxfilm.simulate(film, hidden, steps=args.steps, seed=s, with_pbd=False,
+                             save=jaxfilm.SaveAt(every=args.steps)) for s in range(4)]
     mean = lambda q: float(np.mean([r.observables[q][-1] for r in runs]))  # noqa: E731
     targets = [fit.Target(args.steps, crack_density_per_edge=mean("crack_density_per_edge"),
                           flaked_fraction=mean("flaked_fraction"))]

@@ -38,14 +38,15 @@ def timed(film, **kw):
 
 def measure(film, steps, every, repeats) -> dict:
     """Medians over ``repeats`` alternating runs without and with a trajectory."""
-    kw = dict(steps=steps, seed=0, save_every=every)
+    kw = dict(steps=steps, seed=0)
+    written_to = lambda p: jaxfilm.SaveAt(every=every, trajectory=p, overwrite=True)  # noqa: E731
     with tempfile.TemporaryDirectory() as tmp:
         path = pathlib.Path(tmp) / "bunny.h5"
-        timed(film, trajectory=path, overwrite=True, **kw)                     # compile
+        timed(film, save=written_to(path), **kw)                                # compile
         plain, written = [], []
         for _ in range(repeats):
-            plain.append(timed(film, **kw))
-            written.append(timed(film, trajectory=path, overwrite=True, **kw))
+            plain.append(timed(film, save=jaxfilm.SaveAt(every=every), **kw))
+            written.append(timed(film, save=written_to(path), **kw))
         size = os.path.getsize(path) + os.path.getsize(path.with_suffix(".xdmf"))
     med = lambda xs: float(np.median(xs))  # noqa: E731
     wall0, wall1 = med([w for w, _, _ in plain]), med([w for w, _, _ in written])

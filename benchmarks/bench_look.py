@@ -33,10 +33,15 @@ def run(film, steps, seed, mid=600):
 
     shots = {}
     keep = {mid, steps}
+
+    def shoot(step, state):
+        if step in keep:
+            shots[step] = state
+
     t0 = time.perf_counter()
-    r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=seed, save_every=100,
-                         with_pbd=False,
-                         on_chunk=lambda s, st: shots.__setitem__(s, st) if s in keep else None)
+    r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=seed, with_pbd=False,
+                         save=jaxfilm.SaveAt(every=100),
+                         progress=jaxfilm.Progress(on_chunk=shoot))
     g = film_geometry(film.vertices, film.faces)
     late, middle = (Frame.from_state(g, shots[s]) for s in (steps, mid))
     j = analysis.junctions(late, reach=3)

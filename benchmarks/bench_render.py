@@ -48,8 +48,9 @@ def main(argv=None):
             film = meshmod.scene(name)
             path = pathlib.Path(tmp) / f"{name}.h5"
             jaxfilm.simulate(film, jaxfilm.Params(), steps=args.steps, seed=0,
-                             save_every=args.steps, trajectory=path,
-                             stains=stains.make_params(), progress=False)
+                             stains=stains.make_params(),
+                             save=jaxfilm.SaveAt(every=args.steps, trajectory=path),
+                             progress=jaxfilm.Progress(bar=False))
             with open_trajectory(path) as t:
                 frame = t.frame(-1)
             t0 = time.perf_counter()

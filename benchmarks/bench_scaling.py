@@ -100,7 +100,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
 
     # 1. the whole run up to the late phase
     t0 = time.perf_counter()
-    r = jaxfilm.simulate(film, params, steps=late, seed=0, save_every=steps)
+    r = jaxfilm.simulate(film, params, steps=late, seed=0, save=jaxfilm.SaveAt(every=steps))
     sim_wall = time.perf_counter() - t0
     mark("simulate")
     capacity = r.state.n_slots

@@ -34,7 +34,8 @@ def run(job):
     film = meshmod.scene("plate") if faces is None else meshmod.scene("plate", n_faces=faces)
     params = jaxfilm.Params().replace(**kw)
     t0 = time.perf_counter()
-    r = jaxfilm.simulate(film, params, steps=steps, seed=seed, save_every=100, with_pbd=False)
+    r = jaxfilm.simulate(film, params, steps=steps, seed=seed, with_pbd=False,
+                         save=jaxfilm.SaveAt(every=100))
     o = r.observables
     return {"study": study, "faces": film.n_faces, "relief_length": params.relief_length,
             "setting": f"{params.stress_sweeps:g}+{params.stress_round_sweeps:g}",

@@ -37,7 +37,8 @@ def main(argv=None):
             if step == 300:
                 clusters["torn"] = int(np.asarray(state.torn).sum())
 
-        r = jaxfilm.simulate(scene, steps=args.steps, seed=0, save_every=100, on_chunk=at_300)
+        r = jaxfilm.simulate(scene, steps=args.steps, seed=0, save=jaxfilm.SaveAt(every=100),
+                             progress=jaxfilm.Progress(on_chunk=at_300))
         o = r.observables
         sep, crack, flaked = (np.asarray(o[k]) for k in ("separated_fraction",
                                                           "crack_density_per_edge",

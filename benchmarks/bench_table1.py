@@ -58,8 +58,9 @@ def timed(film, steps, repeats, **kw):
     for i in range(repeats):
         hook = (lambda step, s: saved.append(s)) if i == repeats - 1 else None
         t0 = time.perf_counter()
-        r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=0, save_every=100,
-                             on_chunk=hook, **kw)
+        r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=0,
+                             save=jaxfilm.SaveAt(every=100),
+                             progress=jaxfilm.Progress(on_chunk=hook), **kw)
         runs.append((r, time.perf_counter() - t0))
     r = runs[-1][0]
     # later runs of the same shapes reuse JAX's in-memory compilation cache: the first compiles
@@ -88,7 +89,7 @@ def pbd_step_ms(model, state, repeats=20):
 
 def activity(name, film):
     """PBD step time with a 10 % patch of the film separated vs all of it separated."""
-    r = jaxfilm.simulate(film, jaxfilm.Params(), steps=1, seed=0, save_every=1)
+    r = jaxfilm.simulate(film, jaxfilm.Params(), steps=1, seed=0, save=jaxfilm.SaveAt(every=1))
     s = r.state
     live = np.asarray(s.live)
     d = np.linalg.norm(np.asarray(s.rest_x) - np.asarray(s.rest_x)[live].mean(0), axis=1)

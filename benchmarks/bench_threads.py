@@ -78,7 +78,8 @@ def worker(kind, mesh, solver, steps, threads, repeats, out):
         settings = SolverSettings(solver=solver, iterations=10)
         compile_s = None
         for _ in range(repeats):
-            r = jaxfilm.simulate(m, steps=steps, seed=0, save_every=50, settings=settings)
+            r = jaxfilm.simulate(m, steps=steps, seed=0, settings=settings,
+                                 save=jaxfilm.SaveAt(every=50))
             compile_s = r.timings["compile_s"] if compile_s is None else compile_s
             times.append(r.timings["run_s"])
         x = np.asarray(r.state.x)

@@ -59,8 +59,9 @@ def main(argv=None):
                 shots[step] = state
 
         result = jaxfilm.simulate(film, params, steps=args.steps, seed=0,
-                                  save_every=args.steps // 10, on_chunk=keep,
-                                  stains=stains.make_params())
+                                  stains=stains.make_params(),
+                                  save=jaxfilm.SaveAt(every=args.steps // 10),
+                                  progress=jaxfilm.Progress(on_chunk=keep))
         for step, state in sorted(shots.items()):
             if pbr:
                 times.append(_physically_based(film, state, out / f"{name}_{step:04d}.jpg",

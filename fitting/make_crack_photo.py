@@ -55,9 +55,9 @@ def main(out=None):
                        / "plate_cracks.png")
     film = meshmod.scene("plate", n_faces=FACES, seed=SCENE_SEED)
     shots = {}
-    r = jaxfilm.simulate(film, jaxfilm.Params(**HIDDEN), steps=STEPS, seed=SEED,
-                         save_every=STEPS, with_pbd=False,
-                         on_chunk=lambda s, st: shots.__setitem__(s, st))
+    r = jaxfilm.simulate(film, jaxfilm.Params(**HIDDEN), steps=STEPS, seed=SEED, with_pbd=False,
+                         save=jaxfilm.SaveAt(every=STEPS),
+                         progress=jaxfilm.Progress(on_chunk=lambda s, st: shots.__setitem__(s, st)))
     frame = Frame.from_state(film_geometry(film.vertices, film.faces), shots[STEPS])
     skimage.io.imsave(out, crack_map(frame), check_contrast=False)
     d = float(r.observables["crack_density"][STEPS - 1])

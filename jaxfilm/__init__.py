@@ -12,16 +12,18 @@ from .params import ParameterError, Params  # noqa: E402
 from .cache import compile_cache  # noqa: E402
 from .threads import cpu_threads  # noqa: E402
 
-__all__ = ["simulate", "Result", "Params", "cpu_threads", "compile_cache", "JaxfilmError",
-           "MeshError", "SceneError", "ParameterError", "__version__"]
+__all__ = ["simulate", "Result", "SaveAt", "Progress", "Capacity", "Params", "cpu_threads",
+           "compile_cache", "JaxfilmError", "MeshError", "SceneError", "ParameterError",
+           "__version__"]
 
-_LAZY = {"simulate": "rollout", "Result": "rollout"}
+_LAZY = {name: "rollout" for name in ("simulate", "Result", "SaveAt", "Progress", "Capacity")}
 
 
 def __getattr__(name):
-    """``simulate`` and ``Result`` import JAX on first use, not with the package: the CLI sets
-    its Ctrl-C handling and thread count before JAX loads (an interrupt during JAX's import
-    then ends as one line, not a traceback)."""
+    """``simulate``, ``Result`` and simulate's options (``SaveAt``, ``Progress``, ``Capacity``)
+    import JAX on first use, not with the package: the CLI sets its Ctrl-C handling and thread
+    count before JAX loads (an interrupt during JAX's import then ends as one line, not a
+    traceback)."""
     if name in _LAZY:
         import importlib
 

@@ -30,7 +30,37 @@ from .cache import compile_cache
 from .errors import JaxfilmError, MeshError
 from .params import Params
 
-__all__ = ["simulate", "Result"]
+__all__ = ["simulate", "Result", "SaveAt", "Progress", "Capacity"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SaveAt:
+    """What a run keeps (``simulate(..., save=SaveAt(...))``). Observables are recorded after
+    every step; every ``every`` steps the run also counts the fragments, calls
+    :attr:`Progress.on_chunk` and, with a ``trajectory`` path, writes an HDF5 frame there
+    (:mod:`jaxfilm.io`; an existing file is refused unless ``overwrite``)."""
+
+    every: int = 10
+    trajectory: Any = None
+    overwrite: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Progress:
+    """How a run reports as it goes: a progress ``bar`` (tqdm) and ``on_chunk(step, state)``,
+    called after every completed chunk of :attr:`SaveAt.every` steps."""
+
+    bar: bool = False
+    on_chunk: Any = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Capacity:
+    """Vertex slots for the splits that open cracks: ``split_budget`` spare slots to start with
+    (None: the mesh's vertex count); a chunk that runs out doubles them and is redone
+    (:mod:`jaxfilm.core.slots`), so the budget changes speed, never the result."""
+
+    split_budget: Any = None
 
 
 @dataclasses.dataclass
@@ -132,42 +162,52 @@ def _check_mesh(m: meshmod.Mesh) -> None:
                                 f"0 .. {len(v) - 1} (first: face {out[0]} = {f[out[0]].tolist()})")
 
 
-def _check_args(steps, seed, save_every, settings, with_pbd, split_budget, stains, progress,
-                on_chunk, trajectory, overwrite, resume):
+def _check_args(steps, seed, save, progress, capacity, settings, with_pbd, stains, resume):
     """Types and ranges of simulate's arguments, each refused with a JaxfilmError naming it."""
     from .stains import StainParams
+
+    for name, v, cls in (("save", save, SaveAt), ("progress", progress, Progress),
+                         ("capacity", capacity, Capacity)):
+        if not isinstance(v, cls):
+            raise JaxfilmError(f"{name} must be a jaxfilm.{cls.__name__}, got {v!r}")
+    save_every, trajectory, overwrite = save.every, save.trajectory, save.overwrite
+    on_chunk, split_budget = progress.on_chunk, capacity.split_budget
 
     if steps is not None and not (_is_int(steps) and steps >= 0):
         raise JaxfilmError(f"steps must be a non-negative integer, got {steps!r}")
     _check_seed(seed)
     if not (_is_int(save_every) and save_every >= 1):
-        raise JaxfilmError(f"save_every must be a positive integer, got {save_every!r}")
+        raise JaxfilmError(f"SaveAt.every must be a positive integer, got {save_every!r}")
     if not isinstance(settings, pbd.SolverSettings):
         raise JaxfilmError(f"settings must be a jaxfilm.pbd.SolverSettings, got {settings!r}")
     if split_budget is not None and not (_is_int(split_budget) and split_budget >= 0):
-        raise JaxfilmError(f"split_budget must be None or a non-negative integer, got "
+        raise JaxfilmError(f"Capacity.split_budget must be None or a non-negative integer, got "
                            f"{split_budget!r}")
     if stains is not None and not isinstance(stains, StainParams):
         raise JaxfilmError(f"stains must be None or jaxfilm.stains.make_params(), got "
                            f"{stains!r}")
-    for name, v in (("with_pbd", with_pbd), ("progress", progress), ("overwrite", overwrite)):
+    for name, v in (("with_pbd", with_pbd), ("Progress.bar", progress.bar),
+                    ("SaveAt.overwrite", overwrite)):
         if not isinstance(v, (bool, np.bool_)):
             raise JaxfilmError(f"{name} must be True or False, got {v!r}")
     if on_chunk is not None and not callable(on_chunk):
-        raise JaxfilmError(f"on_chunk must be None or a function (step, state), got "
+        raise JaxfilmError(f"Progress.on_chunk must be None or a function (step, state), got "
                            f"{on_chunk!r}")
-    for name, v in (("trajectory", trajectory), ("resume", resume)):
+    for name, v in (("SaveAt.trajectory", trajectory), ("resume", resume)):
         if v is not None and not _is_path(v):
             raise JaxfilmError(f"{name} must be None or a file path, got {v!r}")
 
 
 def _check_resume_args(resume, **given):
     """With ``resume`` the run's definition comes from the file: refuse conflicting arguments
-    (any that differs from :func:`simulate`'s own default, read from its signature)."""
+    (any that differs from :func:`simulate`'s own default, read from its signature; ``save``
+    may name the resumed file itself and ask to overwrite)."""
     defaults = {k: p.default for k, p in inspect.signature(simulate).parameters.items()}
+    save = given["save"]
+    if save.trajectory is not None and str(save.trajectory) == str(resume):
+        save = dataclasses.replace(save, trajectory=None)
+    given["save"] = dataclasses.replace(save, overwrite=False)
     bad = [k for k, v in given.items() if not (v is defaults[k] or v == defaults[k])]
-    if given["trajectory"] is not None and str(given["trajectory"]) == str(resume):
-        bad.remove("trajectory")
     if bad:
         raise JaxfilmError(f"resume={str(resume)!r} takes the mesh, parameters, seed and "
                            f"settings from the file; do not also pass {', '.join(bad)}")
@@ -203,35 +243,32 @@ def _resume_run(path, steps):
 
 
 def simulate(scene="plate", params: Params = Params(), steps: int | None = None, seed: int = 0,
-             *, save_every: int = 10, settings: pbd.SolverSettings = pbd.SolverSettings(),
-             with_pbd: bool = True, split_budget: int | None = None, dtype=jnp.float32,
-             stains=None, progress: bool = False, on_chunk=None, trajectory=None,
-             overwrite: bool = False, resume=None) -> Result:
+             *, save: SaveAt = SaveAt(), progress: Progress = Progress(),
+             capacity: Capacity = Capacity(), settings: pbd.SolverSettings = pbd.SolverSettings(),
+             with_pbd: bool = True, stains=None, dtype=jnp.float32, resume=None) -> Result:
     """Run the whole simulation: separation, tearing, flaking, splits and bending.
 
     scene: a built-in scene name, a :class:`jaxfilm.mesh.Mesh`, or ``(vertices, faces)``.
-    steps: number of steps (default 1000); observables are recorded after each, fragments every
-    ``save_every`` steps. ``with_pbd=False`` runs fracture only. ``split_budget`` is the
-    initial number of spare vertex slots (default: the vertex count); it grows as needed.
-    ``on_chunk(step, state)`` is called after every completed chunk (e.g. to write a frame).
-    stains: :func:`jaxfilm.stains.make_params` to grow rust and dust (default: none).
-    trajectory: path of an HDF5 trajectory to write as the run goes, one frame per chunk
-    (:mod:`jaxfilm.io`); an existing file is refused unless ``overwrite``.
+    steps: number of steps (default 1000); observables are recorded after each.
+    save: what to keep besides (:class:`SaveAt`: fragments and a trajectory frame every
+    ``every`` steps); progress: a bar and a callback per chunk (:class:`Progress`); capacity:
+    the vertex slots splits start with (:class:`Capacity`). ``with_pbd=False`` runs fracture
+    only. stains: :func:`jaxfilm.stains.make_params` to grow rust and dust (default: none).
     resume: path of a trajectory (complete, or cut short by a crash) to continue, in place, up
     to ``steps`` (default: the file's target): mesh, parameters, seed and settings come from the
     file, and the Result equals the one an uninterrupted run would have given.
     """
-    _check_args(steps, seed, save_every, settings, with_pbd, split_budget, stains, progress,
-                on_chunk, trajectory, overwrite, resume)
+    _check_args(steps, seed, save, progress, capacity, settings, with_pbd, stains, resume)
+    save_every, trajectory, overwrite = save.every, save.trajectory, save.overwrite
+    on_chunk, split_budget = progress.on_chunk, capacity.split_budget
     if not isinstance(params, Params):
         raise JaxfilmError(f"params must be a jaxfilm.Params, got {params!r}")
     lock = None  # one writer per trajectory: taken before the file is read or created
     try:
         if resume is not None:
-            _check_resume_args(resume, scene=scene, params=params, seed=seed,
-                               save_every=save_every, settings=settings, with_pbd=with_pbd,
-                               split_budget=split_budget, dtype=dtype, trajectory=trajectory,
-                               stains=stains)
+            _check_resume_args(resume, scene=scene, params=params, seed=seed, save=save,
+                               capacity=capacity, settings=settings, with_pbd=with_pbd,
+                               dtype=dtype, stains=stains)
             lock = trajmod.WriteLock(resume)
             m, params, seed, run, steps, start_state, history, stains = _resume_run(resume,
                                                                                     steps)
@@ -285,7 +322,7 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
                                                   1), overwrite=overwrite, lock=lock)
     setup_s = time.perf_counter() - t0
     try:
-        state, timings = _run_chunks(model, state, m, steps, save_every, history, progress,
+        state, timings = _run_chunks(model, state, m, steps, save_every, history, progress.bar,
                                      on_chunk, writer)
     finally:
         if writer is not None:

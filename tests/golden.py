@@ -51,8 +51,9 @@ def run():
 
     film = meshmod.scene("plate", n_faces=400, seed=3)
     params = jaxfilm.Params(tension_growth=0.006, adhesion_decay=0.002)
-    r = jaxfilm.simulate(film, params, steps=160, seed=5, save_every=40, split_budget=4,
-                         dtype=jnp.float64, stains=stains.make_params(dtype=jnp.float64))
+    r = jaxfilm.simulate(film, params, steps=160, seed=5, dtype=jnp.float64,
+                         stains=stains.make_params(dtype=jnp.float64),
+                         save=jaxfilm.SaveAt(every=40), capacity=jaxfilm.Capacity(split_budget=4))
     out = {"observables/" + k: np.asarray(v) for k, v in r.observables.items()}
     leaves, _ = jax.tree_util.tree_flatten_with_path(r.state)
     out.update({"state" + jax.tree_util.keystr(p): np.asarray(x) for p, x in leaves})

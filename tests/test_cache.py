@@ -19,7 +19,8 @@ def count(event, **kw):
     elif event == "/jax/compilation_cache/cache_misses":
         events["misses"] += 1
 jax.monitoring.register_event_listener(count)
-r = jaxfilm.simulate(mesh.scene("plate", n_faces=200), steps=5, save_every=5, with_pbd=False)
+r = jaxfilm.simulate(mesh.scene("plate", n_faces=200), steps=5, with_pbd=False,
+                     save=jaxfilm.SaveAt(every=5))
 print(json.dumps({**events, "folder": jax.config.jax_compilation_cache_dir,
                   "compile_s": r.timings["compile_s"]}))
 """

@@ -10,9 +10,9 @@ from films import FAST
 
 def test_region_flaking_removes_loose_fragments():
     base = jaxfilm.simulate("plate", FAST.replace(region_flaking=False), steps=200, seed=2,
-                            save_every=100, with_pbd=False)
+                            with_pbd=False, save=jaxfilm.SaveAt(every=100))
     region = jaxfilm.simulate("plate", FAST.replace(region_flaking=True), steps=200, seed=2,
-                              save_every=100, with_pbd=False)
+                              with_pbd=False, save=jaxfilm.SaveAt(every=100))
     assert region.observables["flaked_fraction"][-1] > base.observables["flaked_fraction"][-1]
     # what is left under region flaking: no fragment that is both cut loose and all separated
     m, s = region.model, region.state

@@ -33,8 +33,9 @@ def test_simulate_in_slot_order_gives_the_same_result(monkeypatch):
     runs = []
     for threshold in (0, 10**9):
         monkeypatch.setattr(core.scan, "LOCALIZE_MIN_SLOTS", threshold)
-        runs.append(jaxfilm.simulate(meshmod.scene("plate", n_faces=600), FAST, steps=60,
-                                     seed=1, save_every=20, split_budget=20))  # and a regrowth
+        runs.append(jaxfilm.simulate(meshmod.scene("plate", n_faces=600), FAST, steps=60, seed=1,
+                                     save=jaxfilm.SaveAt(every=20),
+                                     capacity=jaxfilm.Capacity(split_budget=20)))  # and a regrowth
     a, b = runs
     assert a.timings["regrowths"] >= 1 and int(a.state.n_live) > a.mesh.n_vertices
     monkeypatch.setattr(core.scan, "LOCALIZE_MIN_SLOTS", 0)

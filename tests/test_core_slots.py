@@ -61,8 +61,10 @@ def test_copy_slots_copies_per_slot_data_and_drops_past_the_capacity():
 
 def test_tiny_split_budget_regrows_to_the_same_result():
     plate = meshmod.scene("plate", n_faces=1000)
-    big = jaxfilm.simulate(plate, FAST, steps=150, seed=1, save_every=50, split_budget=3000)
-    tiny = jaxfilm.simulate(plate, FAST, steps=150, seed=1, save_every=50, split_budget=4)
+    big = jaxfilm.simulate(plate, FAST, steps=150, seed=1, save=jaxfilm.SaveAt(every=50),
+                           capacity=jaxfilm.Capacity(split_budget=3000))
+    tiny = jaxfilm.simulate(plate, FAST, steps=150, seed=1, save=jaxfilm.SaveAt(every=50),
+                            capacity=jaxfilm.Capacity(split_budget=4))
     assert tiny.timings["regrowths"] >= 1 and big.timings["regrowths"] == 0
     n = int(big.state.n_live)
     assert int(tiny.state.n_live) == n

@@ -25,9 +25,9 @@ def run(tmp_path_factory):
     """A run with bending and stains (300 steps, a frame every 100): separated film, splits and
     flakes by the end; its trajectory and last frame."""
     path = tmp_path_factory.mktemp("export") / "run.h5"
-    jaxfilm.simulate(jaxfilm.mesh.scene("plate", n_faces=600), jaxfilm.Params(), steps=300,
-                     seed=0, save_every=100, with_pbd=True, stains=stainsmod.make_params(),
-                     trajectory=path)
+    jaxfilm.simulate(jaxfilm.mesh.scene("plate", n_faces=600), jaxfilm.Params(), steps=300, seed=0,
+                     with_pbd=True, stains=stainsmod.make_params(),
+                     save=jaxfilm.SaveAt(every=100, trajectory=path))
     with open_trajectory(path) as t:
         return path, t[-1]
 

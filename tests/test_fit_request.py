@@ -85,7 +85,8 @@ def test_crack_spacing_is_a_target_in_the_meshs_units(capsys):
     params = jaxfilm.Params()
     check = fit.hard_check(film, params, [fit.Target(200, crack_spacing=0.3)], 200, range(2))
 
-    runs = [jaxfilm.simulate(film, params, steps=200, seed=s, save_every=200, with_pbd=False)
+    runs = [jaxfilm.simulate(film, params, steps=200, seed=s, with_pbd=False,
+                             save=jaxfilm.SaveAt(every=200))
             for s in range(2)]
     want = np.mean([2.0 / float(r.observables["crack_density"][-1]) for r in runs])
     assert check[(200, "crack_spacing")]["mean"] == pytest.approx(want, rel=1e-6)

@@ -177,8 +177,9 @@ def test_hard_check_reports_every_target():
     shots = []
     for s in range(2):
         got = {}
-        r = jaxfilm.simulate(film, jaxfilm.Params(), steps=40, seed=s, save_every=40,
-                             with_pbd=False, on_chunk=lambda k, st: got.__setitem__(k, st))
+        r = jaxfilm.simulate(film, jaxfilm.Params(), steps=40, seed=s, with_pbd=False,
+                             save=jaxfilm.SaveAt(every=40),
+                             progress=jaxfilm.Progress(on_chunk=got.__setitem__))
         frame = Frame.from_state(film_geometry(film.vertices, film.faces), got[40])
         shots.append((frame, r))
     area = [analysis.fragments(f).area.mean() for f, _ in shots]

@@ -56,9 +56,9 @@ def test_invariants_on_the_bunny(bunny_10k):
 
 def test_same_seed_is_bit_identical_and_seeds_differ():
     plate = meshmod.scene("plate", n_faces=1000)
-    a = jaxfilm.simulate(plate, FAST, steps=120, seed=3, save_every=40)
-    b = jaxfilm.simulate(plate, FAST, steps=120, seed=3, save_every=40)
-    c = jaxfilm.simulate(plate, FAST, steps=120, seed=4, save_every=40)
+    a = jaxfilm.simulate(plate, FAST, steps=120, seed=3, save=jaxfilm.SaveAt(every=40))
+    b = jaxfilm.simulate(plate, FAST, steps=120, seed=3, save=jaxfilm.SaveAt(every=40))
+    c = jaxfilm.simulate(plate, FAST, steps=120, seed=4, save=jaxfilm.SaveAt(every=40))
     for k in ("x", "torn", "removed", "faces", "separated"):
         np.testing.assert_array_equal(np.asarray(getattr(a.state, k)),
                                       np.asarray(getattr(b.state, k)))
@@ -72,7 +72,7 @@ def test_crack_density_rises_in_time_and_sooner_with_faster_tension_growth():
     reached = []
     for growth in (0.002, 0.004, 0.008):
         r = jaxfilm.simulate("plate", FAST.replace(tension_growth=growth), steps=70, seed=0,
-                             save_every=70, with_pbd=False)
+                             with_pbd=False, save=jaxfilm.SaveAt(every=70))
         d = r.observables["crack_density_per_edge"]
         assert (np.diff(d) >= 0).all()
         assert d[-1] > d[0]
@@ -93,7 +93,8 @@ def _torn_clusters(model, state):
 
 
 def test_default_stages_and_connected_cracks():
-    r = jaxfilm.simulate("plate", Params(), steps=1000, seed=0, save_every=100, with_pbd=False)
+    r = jaxfilm.simulate("plate", Params(), steps=1000, seed=0, with_pbd=False,
+                         save=jaxfilm.SaveAt(every=100))
     o = r.observables
     reach = lambda k, level: int(np.argmax(o[k] >= level))  # noqa: E731
     # stages: the film separates, then a crack network grows, then pieces flake off
@@ -104,15 +105,15 @@ def test_default_stages_and_connected_cracks():
     # the band for the paper's look (5-70 % of the area flaked)
     assert 0 < o["flaked_fraction"][299] < 0.05 and 0.05 <= o["flaked_fraction"][-1] <= 0.7
     # connected crack network on the way: at step 300 cracks form clusters of many edges
-    mid = jaxfilm.simulate("plate", Params(), steps=300, seed=0, save_every=100,
-                           with_pbd=False)
+    mid = jaxfilm.simulate("plate", Params(), steps=300, seed=0, with_pbd=False,
+                           save=jaxfilm.SaveAt(every=100))
     sizes = _torn_clusters(mid.model, mid.state)
     assert np.mean(sizes) >= 10, sizes[:20]
 
 
 def test_paper_literal_variant_runs():
     r = jaxfilm.simulate("plate", FAST.replace(kappa=0.0, rho=0.0), steps=150, seed=0,
-                         save_every=50)
+                         save=jaxfilm.SaveAt(every=50))
     assert r.observables["crack_density"][-1] > 0
     assert np.isfinite(np.asarray(r.state.x)).all()
 
@@ -123,7 +124,8 @@ def test_cli_default_run_matches_the_library(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["run", "--steps", "200", "--quiet"]) == 0
     data = json.loads((tmp_path / "jaxfilm_run.json").read_text())
-    lib = jaxfilm.simulate("plate", Params(), steps=200, seed=0, save_every=50).summary()
+    lib = jaxfilm.simulate("plate", Params(), steps=200, seed=0,
+                           save=jaxfilm.SaveAt(every=50)).summary()
     for k, v in lib.items():
         assert data["summary"][k] == pytest.approx(v, rel=1e-6), k
     assert (tmp_path / "jaxfilm_run.png").stat().st_size > 1000

@@ -23,8 +23,8 @@ def run(tmp_path_factory):
     """A short stained run on a small plate: its trajectory file."""
     path = tmp_path_factory.mktemp("pbr") / "run.h5"
     jaxfilm.simulate(meshmod.scene("plate", n_faces=300, seed=1), jaxfilm.Params(), steps=40,
-                     seed=0, save_every=20, with_pbd=False, trajectory=path,
-                     stains=stainsmod.make_params())
+                     seed=0, with_pbd=False, stains=stainsmod.make_params(),
+                     save=jaxfilm.SaveAt(every=20, trajectory=path))
     return path
 
 

@@ -81,7 +81,7 @@ def test_the_example_photo_matches_its_run():
     spec.loader.exec_module(make)
     film = meshmod.scene("plate", n_faces=make.FACES, seed=make.SCENE_SEED)
     r = jaxfilm.simulate(film, jaxfilm.Params(**make.HIDDEN), steps=make.STEPS, seed=make.SEED,
-                         save_every=make.STEPS, with_pbd=False)
+                         with_pbd=False, save=jaxfilm.SaveAt(every=make.STEPS))
     truth = 2.0 / float(r.observables["crack_density"][-1])
     m = photo.read(EXAMPLE, make.PIXEL)
     assert m.crack_spacing == pytest.approx(truth, rel=0.15)

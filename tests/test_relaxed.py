@@ -133,8 +133,8 @@ def test_fit_recovers_targets_made_by_hidden_parameters():
     base = jaxfilm.Params.paper_literal()
     hidden = base.replace(noise_amplitude=1.0, tension_growth=0.002, bond_decay=0.0006)
     steps = 300
-    runs = [jaxfilm.simulate(film, hidden, steps=steps, seed=s, save_every=steps,
-                             with_pbd=False) for s in range(4)]
+    runs = [jaxfilm.simulate(film, hidden, steps=steps, seed=s, with_pbd=False,
+                             save=jaxfilm.SaveAt(every=steps)) for s in range(4)]
     mean = lambda q, i: float(np.mean([r.observables[q][i] for r in runs]))  # noqa: E731
     targets = [fit.Target(steps, crack_density_per_edge=mean("crack_density_per_edge", -1),
                           flaked_fraction=mean("flaked_fraction", -1)),
@@ -149,7 +149,7 @@ def test_fit_recovers_targets_made_by_hidden_parameters():
 def test_bend_gradient_and_phi0_fit_on_a_fixed_fracture_history():
     film = meshmod.scene("plate", n_faces=500, seed=0)
     run = jaxfilm.simulate(film, FAST_V1.replace(phi0=0.8 * np.pi), steps=120, seed=0,
-                           save_every=60, with_pbd=False, dtype=jnp.float64)
+                           with_pbd=False, dtype=jnp.float64, save=jaxfilm.SaveAt(every=60))
     peel, _ = fit.bend_problem(run, rollout_steps=10)
     # the peel height depends on phi0 (the bend rollout's reverse-mode gradient is checked
     # against finite differences in tests/test_pbd.py; compiling it again here costs a minute)

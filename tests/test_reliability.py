@@ -656,14 +656,22 @@ def test_float64_needs_x64_and_is_never_recorded_falsely(work, followups):
 def test_library_misuse_is_named(tmp_path):
     m = meshmod.scene("plate", n_faces=200)
     cases = {"settings": ({"settings": "jacobi"}, "settings must be"),
-             "save_every": ({"save_every": True}, "save_every must be"),
-             "split_budget": ({"split_budget": -1}, "split_budget must be"),
+             "save": ({"save": 10}, "save must be a jaxfilm.SaveAt"),
+             "save_every": ({"save": jaxfilm.SaveAt(every=True)}, "SaveAt.every must be"),
+             "progress": ({"progress": True}, "progress must be a jaxfilm.Progress"),
+             "bar": ({"progress": jaxfilm.Progress(bar="yes")}, "Progress.bar must be"),
+             "capacity": ({"capacity": 8}, "capacity must be a jaxfilm.Capacity"),
+             "split_budget": ({"capacity": jaxfilm.Capacity(split_budget=-1)},
+                              "Capacity.split_budget must be"),
              "stains": ({"stains": "yes"}, "stains must be"),
-             "trajectory": ({"trajectory": 123}, "trajectory must be"),
+             "trajectory": ({"save": jaxfilm.SaveAt(trajectory=123)},
+                            "SaveAt.trajectory must be"),
+             "overwrite": ({"save": jaxfilm.SaveAt(overwrite="no")}, "SaveAt.overwrite must be"),
              "steps": ({"steps": True}, "steps must be"),
              "steps float": ({"steps": 2.5}, "steps must be"),
              "with_pbd": ({"with_pbd": "no"}, "with_pbd must be"),
-             "on_chunk": ({"on_chunk": 5}, "on_chunk must be"),
+             "on_chunk": ({"progress": jaxfilm.Progress(on_chunk=5)},
+                          "Progress.on_chunk must be"),
              "params": ({"params": {"kappa": 1}}, "params must be"),
              "resume": ({"resume": 5}, "resume must be")}
     for name, (kw, msg) in cases.items():

@@ -23,8 +23,14 @@ RESOLUTION_TOL = 0.15       # s changes at most 15 % from 3k to 12k faces
 
 def _run(film, params, steps=1000, seed=0, keep=(600, 1000)):
     shots = {}
-    r = jaxfilm.simulate(film, params, steps=steps, seed=seed, save_every=100, with_pbd=False,
-                         on_chunk=lambda s, st: shots.__setitem__(s, st) if s in keep else None)
+
+    def shoot(step, state):
+        if step in keep:
+            shots[step] = state
+
+    r = jaxfilm.simulate(film, params, steps=steps, seed=seed, with_pbd=False,
+                         save=jaxfilm.SaveAt(every=100),
+                         progress=jaxfilm.Progress(on_chunk=shoot))
     g = film_geometry(film.vertices, film.faces)
     return r, {s: Frame.from_state(g, st) for s, st in shots.items()}
 

@@ -30,7 +30,11 @@ from jaxfilm.viz.look import frame_appearance
 
 FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
 STEPS, EVERY, SEED, BUDGET = 60, 10, 1, 30      # the budget runs out: capacity grows mid-run
-RUN = dict(seed=SEED, save_every=EVERY, with_pbd=False, split_budget=BUDGET)
+RUN = dict(seed=SEED, with_pbd=False, capacity=jaxfilm.Capacity(split_budget=BUDGET))
+
+
+def save(path=None, overwrite=False):
+    return jaxfilm.SaveAt(every=EVERY, trajectory=path, overwrite=overwrite)
 
 
 @pytest.fixture(scope="module")
@@ -43,8 +47,10 @@ def run(tmp_path_factory, film):
     """A fracture-only run with stains, written as it goes; the states seen after each chunk."""
     path = tmp_path_factory.mktemp("traj") / "run.h5"
     seen = []
-    r = jaxfilm.simulate(film, FAST, steps=STEPS, stains=stains.make_params(), trajectory=path,
-                         on_chunk=lambda step, s: seen.append(trajmod.state_arrays(s)), **RUN)
+    r = jaxfilm.simulate(film, FAST, steps=STEPS, stains=stains.make_params(), save=save(path),
+                         progress=jaxfilm.Progress(
+                             on_chunk=lambda step, s: seen.append(trajmod.state_arrays(s))),
+                         **RUN)
     return r, path, seen
 
 
@@ -178,7 +184,7 @@ def test_analysis_agrees_with_the_recorded_observables(run):
 def test_resume_in_process_equals_the_uninterrupted_run(run, film, tmp_path):
     full, full_path, _ = run
     part = tmp_path / "part.h5"
-    jaxfilm.simulate(film, FAST, steps=STEPS // 2, stains=stains.make_params(), trajectory=part,
+    jaxfilm.simulate(film, FAST, steps=STEPS // 2, stains=stains.make_params(), save=save(part),
                      **RUN)
     with pytest.raises(jaxfilm.JaxfilmError, match="do not also pass scene, params"):
         jaxfilm.simulate(film, FAST, resume=part)
@@ -199,12 +205,12 @@ def test_existing_trajectory_is_not_overwritten_unless_asked(run, film, tmp_path
     shutil.copy(path, p)
     before = p.read_bytes()
     with pytest.raises(TrajectoryError, match="already exists"):
-        jaxfilm.simulate(film, FAST, steps=STEPS, trajectory=p, **RUN)
+        jaxfilm.simulate(film, FAST, steps=STEPS, save=save(p), **RUN)
     assert p.read_bytes() == before
     assert main(["run", "--scene", "plate", "--faces", "300", "--steps", "0", "--out",
                  str(tmp_path), "--trajectory", str(p), "--quiet"]) == 2
     assert p.read_bytes() == before
-    jaxfilm.simulate(film, FAST, steps=0, trajectory=p, overwrite=True, **RUN)
+    jaxfilm.simulate(film, FAST, steps=0, save=save(p, overwrite=True), **RUN)
     with open_trajectory(p) as t:
         assert len(t) == 1 and t.last_step == 0
 

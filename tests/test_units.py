@@ -55,7 +55,7 @@ def test_a_resumed_run_keeps_its_unit(cm_run, tmp_path):
 
     copy = tmp_path / "copy.h5"
     shutil.copy(cm_run, copy)
-    r = jaxfilm.simulate(resume=copy, steps=30, progress=False)
+    r = jaxfilm.simulate(resume=copy, steps=30, progress=jaxfilm.Progress(bar=False))
     assert r.mesh.unit == "cm"
     with open_trajectory(copy) as t:
         assert t.geometry.unit == "cm" and t.last_step == 30

@@ -41,10 +41,11 @@ def runs(tmp_path_factory):
     d = tmp_path_factory.mktemp("usd")
     film = meshmod.scene("plate", n_faces=600)
     plain, stained = d / "run.h5", d / "stains.h5"
-    jaxfilm.simulate(film, jaxfilm.Params(), steps=300, seed=0, save_every=50, with_pbd=False,
-                     trajectory=plain)
-    jaxfilm.simulate(film, jaxfilm.Params(), steps=100, seed=0, save_every=50, with_pbd=False,
-                     trajectory=stained, stains=stainsmod.make_params())
+    jaxfilm.simulate(film, jaxfilm.Params(), steps=300, seed=0, with_pbd=False,
+                     save=jaxfilm.SaveAt(every=50, trajectory=plain))
+    jaxfilm.simulate(film, jaxfilm.Params(), steps=100, seed=0, with_pbd=False,
+                     stains=stainsmod.make_params(),
+                     save=jaxfilm.SaveAt(every=50, trajectory=stained))
     return {"plain": plain, "stains": stained}
 
 

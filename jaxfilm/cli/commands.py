@@ -57,7 +57,7 @@ def mesh_command(args: argparse.Namespace) -> int:
 
 def _resume(args, n_threads):
     """Continue ``--resume FILE``: (result, film, params, seed, out folder)."""
-    from ..rollout import simulate
+    from ..rollout import Progress, simulate
 
     given = [f"--{k.replace('_', '-')}" for k in ("scene", "mesh", "remesh", "params", "faces",
                                                   "seed", "save_every", "solver",
@@ -81,8 +81,8 @@ def _resume(args, n_threads):
     print(f"jaxfilm run: resuming {args.resume} ({n_threads} CPU "
           f"thread{'s' if n_threads > 1 else ''})")
     check_ctrl_c()
-    result = simulate(resume=args.resume, steps=args.steps, progress=not args.quiet,
-                      on_chunk=check_ctrl_c)
+    result = simulate(resume=args.resume, steps=args.steps,
+                      progress=Progress(bar=not args.quiet, on_chunk=check_ctrl_c))
     film, params, seed = result.mesh, result.params, result.seed
     return result, film, params, seed, out
 
@@ -92,7 +92,7 @@ def _new_run(args, n_threads):
     from .. import mesh as meshmod
     from ..params import Params
     from ..pbd import SolverSettings
-    from ..rollout import simulate
+    from ..rollout import Progress, SaveAt, simulate
 
     for k, v in RUN_DEFAULTS.items():
         if getattr(args, k) is None:
@@ -144,10 +144,11 @@ def _new_run(args, n_threads):
           f"{args.steps} steps, seed {seed}, PBD {pbd}, {n_threads} CPU "
           f"thread{'s' if n_threads > 1 else ''}")
     check_ctrl_c()
-    result = simulate(film, params, steps=args.steps, seed=seed,
-                      save_every=args.save_every, settings=settings,
-                      with_pbd=not args.no_pbd, stains=stains, progress=not args.quiet,
-                      trajectory=traj, overwrite=args.overwrite, on_chunk=check_ctrl_c)
+    result = simulate(film, params, steps=args.steps, seed=seed, settings=settings,
+                      with_pbd=not args.no_pbd, stains=stains,
+                      save=SaveAt(every=args.save_every, trajectory=traj,
+                                  overwrite=args.overwrite),
+                      progress=Progress(bar=not args.quiet, on_chunk=check_ctrl_c))
     return result, film, params, seed, out
 
 

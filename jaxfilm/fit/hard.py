@@ -24,7 +24,7 @@ def hard_values(film, params: Params, targets, steps, seeds) -> np.ndarray:
     runs every P-th seed and the values are gathered (the same array everywhere)."""
     from ..io import Frame
     from ..recording import film_geometry
-    from ..rollout import simulate
+    from ..rollout import Progress, SaveAt, simulate
 
     seeds = list(seeds)
     keys = [(t.step, q) for t in targets for q in t.values()]
@@ -36,8 +36,9 @@ def hard_values(film, params: Params, targets, steps, seeds) -> np.ndarray:
     rows = np.full((-(-len(seeds) // n_proc), len(keys)), np.nan)
     for i, s in enumerate(seeds[me::n_proc]):
         shots = {}
-        r = simulate(film, params, steps=steps, seed=s, save_every=every, with_pbd=bend,
-                     on_chunk=lambda k, st: shots.__setitem__(k, st) if k in framed else None)
+        r = simulate(film, params, steps=steps, seed=s, with_pbd=bend, save=SaveAt(every=every),
+                     progress=Progress(
+                         on_chunk=lambda k, st: shots.__setitem__(k, st) if k in framed else None))
         values = {step: measures.frame_values(Frame.from_state(geom, shots[step]),
                                               [q for k, q in keys if k == step
                                                and q not in measures.OBSERVED])
