@@ -130,6 +130,7 @@ nav:
       - jaxfilm.export.mesh: api/export-mesh.md
       - jaxfilm.export.usd: api/export-usd.md
       - jaxfilm.units: api/units.md
+      - jaxfilm.progress: api/progress.md
       - jaxfilm.relaxed: api/relaxed.md
       - jaxfilm.fit: api/fit.md
       - jaxfilm.fit.targets: api/fit-targets.md

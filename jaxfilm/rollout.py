@@ -29,6 +29,7 @@ from . import mesh as meshmod
 from .cache import compile_cache
 from .errors import JaxfilmError, MeshError
 from .params import Params
+from .progress import bar as progress_bar
 
 __all__ = ["simulate", "Result", "SaveAt", "Progress", "Capacity"]
 
@@ -345,12 +346,8 @@ def _run_chunks(model, state, m, steps, save_every, history, progress, on_chunk,
     compile_s = run_s = 0.0
     regrowths = 0
     compiled = {}
-    bar = None
     done = int(state.step)
-    if progress:
-        from tqdm.auto import tqdm  # a widget in notebooks, text in a terminal
-
-        bar = tqdm(total=steps, initial=done, unit="step", desc=m.name, leave=True)
+    bar = progress_bar(progress, steps, initial=done, unit="step", desc=m.name)
     while done < steps:
         n = min(save_every, steps - done)
         start = state

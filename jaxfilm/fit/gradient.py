@@ -14,6 +14,7 @@ import optax
 
 from ..cache import compile_cache
 from ..params import Params
+from ..progress import bar as progress_bar
 from . import distributed, measures
 from .hard import hard_check
 from .identify import identifiability
@@ -73,11 +74,7 @@ def fit(scene, targets, names=None, *,
     t0, t1 = temperatures
     history = []
     start = time.perf_counter()
-    bar = None
-    if progress and distributed.is_main():
-        from tqdm.auto import tqdm  # a widget in notebooks, text in a terminal
-
-        bar = tqdm(total=iterations, desc="fit", unit="it")
+    bar = progress_bar(progress and distributed.is_main(), iterations, desc="fit", unit="it")
     best = (np.inf, u)
     trace = []
     final_loss = jax.jit(prob.loss) if trace_every else None
