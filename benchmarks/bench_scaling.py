@@ -83,7 +83,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     import jaxfilm
     from jaxfilm import core, fracture
     from jaxfilm import mesh as meshmod
-    from jaxfilm.rollout import _LOCALIZE_MIN_SLOTS, _chunk_scan  # simulate's chunks
+    from jaxfilm.core.scan import LOCALIZE_MIN_SLOTS, chunk_scan  # simulate's chunks
 
     memory = {}
 
@@ -115,7 +115,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
 
     def window(model, state):
         t1 = time.perf_counter()
-        exe = _chunk_scan(model, state).lower(model, state, marker).compile()
+        exe = chunk_scan(model, state).lower(model, state, marker).compile()
         compile_s = time.perf_counter() - t1
         out, _ = exe(model, state, marker)                       # warm-up
         jax.block_until_ready(out.x)
@@ -154,7 +154,7 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     if profile:
         # in the slot order simulate's chunks step in (core.slots.slot_order, large meshes)
         inner = late_state
-        if late_state.n_slots >= _LOCALIZE_MIN_SLOTS:
+        if late_state.n_slots >= LOCALIZE_MIN_SLOTS:
             inner = jax.jit(lambda s: core.slots.permute_slots(s, core.slots.slot_order(s)))(inner)
         parts = _profile_parts(model_pbd, inner, repeats=max(repeats, 10))
         mark("profile")
@@ -300,14 +300,14 @@ def _reading(ok, exps, args):
             f"{_f(arr['exponent_10k_100k'], '.2f')}); peak RSS is dominated by the runtime and "
             f"XLA compilation and hardly moves.")
     if a.get("parts_ms") and b.get("parts_ms"):
-        from jaxfilm.rollout import _LOCALIZE_MIN_SLOTS
+        from jaxfilm.core.scan import LOCALIZE_MIN_SLOTS
 
         pb = fit_exponent([r["faces"] for r in hi], [r["parts_ms"]["_bend (PBD)"] for r in hi])
         line += (f" `_bend (PBD)`, the largest part, has p = {_f(pb, '.2f')}: the step is "
                  f"chains of gathers and scatters over (S,) and (3F,) arrays, dearer per element "
                  f"as they outgrow the CPU caches. Meshes are renumbered for locality "
                  f"(`jaxfilm.mesh.reorder`), and on meshes of at least "
-                 f"{_LOCALIZE_MIN_SLOTS:,} vertex slots simulate steps each chunk with the "
+                 f"{LOCALIZE_MIN_SLOTS:,} vertex slots simulate steps each chunk with the "
                  f"copies that splits append put next to their vertex (`core.slots.slot_order`); "
                  f"the parts are timed in that order.")
     out.append(line)

@@ -91,14 +91,14 @@ def cost_share(n_faces, late, repeats):
     import jaxfilm
     from jaxfilm import core, stress, tearing
     from jaxfilm import mesh as meshmod
-    from jaxfilm.rollout import _LOCALIZE_MIN_SLOTS
+    from jaxfilm.core.scan import LOCALIZE_MIN_SLOTS
 
     m = meshmod.scene("plate", n_faces=n_faces)
     t0 = time.perf_counter()
     r = jaxfilm.simulate(m, steps=late, seed=0, with_pbd=True)
     sim_s = time.perf_counter() - t0
     model, state = r.model, r.state
-    if state.n_slots >= _LOCALIZE_MIN_SLOTS:   # the slot order simulate steps in
+    if state.n_slots >= LOCALIZE_MIN_SLOTS:   # the slot order simulate steps in
         state = jax.jit(lambda s: core.slots.permute_slots(s, core.slots.slot_order(s)))(state)
     n = model.stress_sweeps + model.cascade_iterations * model.round_sweeps
     bare = dataclasses.replace(model, stress_sweeps=0, round_sweeps=0)

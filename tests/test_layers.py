@@ -85,16 +85,25 @@ def test_io_imports_no_physics_and_no_analysis():
     assert not any(bad.values()), bad
 
 
-def test_host_side_modules_use_no_private_name_of_another_module():
+def test_no_module_uses_a_private_name_of_another():
+    """Anywhere in the package, the tests, the benchmarks and the scripts, a name with a leading
+    underscore is read only in its own module (outside libraries' aside); importing a public
+    module under a private alias is fine."""
     private = re.compile(r"\b(?!self\b|cls\b)([a-z][a-z_0-9]*)\._[a-zA-Z]\w*")
+    outside = ("os", "sys", "np", "jax", "jnp", "h5py", "pxr", "mi", "dr", "bpy", "tomllib",
+               "argparse")
     found = []
-    for p in sorted(PACKAGE.rglob("*.py")):
-        rel = p.relative_to(ROOT).as_posix()
-        if not rel.startswith(HOST):
-            continue
-        text = p.read_text()
-        found += [f"{rel}: {m.group(0)}" for m in private.finditer(text)
-                  if m.group(1) not in ("os", "sys", "np", "jax", "jnp", "h5py")]
-        found += [f"{rel}: {line.strip()}" for line in text.splitlines()
-                  if re.match(r"\s*from \S+ import .*\b_[a-zA-Z]", line)]
+    for top in ("jaxfilm", "tests", "benchmarks", "fitting", "examples"):
+        for p in sorted((ROOT / top).rglob("*.py")):
+            rel = p.relative_to(ROOT).as_posix()
+            text = p.read_text()
+            found += [f"{rel}: {m.group(0)}" for m in private.finditer(text)
+                      if m.group(1) not in outside and not _in_comment(text, m.start())]
+            found += [f"{rel}: {line.strip()}" for line in text.splitlines()
+                      if re.match(r"\s*from (?!jax\b|jax\.)\S+ import (.*, )?_[a-zA-Z]", line)]
     assert not found, found
+
+
+def _in_comment(text, at):
+    line = text[text.rfind("\n", 0, at) + 1:at]
+    return "#" in line
