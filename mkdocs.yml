@@ -80,7 +80,11 @@ nav:
   - API reference:
       - jaxfilm: api/jaxfilm.md
       - jaxfilm.mesh: api/mesh.md
+      - jaxfilm.quality: api/quality.md
       - jaxfilm.scenes: api/scenes.md
+      - jaxfilm.scenes.sampling: api/scenes-sampling.md
+      - jaxfilm.scenes.plates: api/scenes-plates.md
+      - jaxfilm.scenes.closed: api/scenes-closed.md
       - jaxfilm.topology: api/topology.md
       - jaxfilm.params: api/params.md
       - jaxfilm.rollout: api/rollout.md

@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 from jaxfilm import mesh as meshmod
+from jaxfilm import quality
 from jaxfilm.errors import MeshError, SceneError
 from meshes import delaunay_disk, hinge, mobius, reference_counts
 
@@ -133,7 +134,7 @@ def test_formats_round_trip(tmp_path, ext):
 
 def test_remeshed_bunny_is_manifold_with_holes(bunny_10k):
     assert 9_500 <= bunny_10k.n_faces <= 10_500
-    report = meshmod.check(bunny_10k)
+    report = quality.check(bunny_10k)
     ref = reference_counts(bunny_10k.faces)
     assert report.n_boundary_loops == ref["n_loops"] == 5  # the bunny's holes are kept
     assert report.n_components == 1 and report.genus == 0
@@ -145,7 +146,7 @@ def test_remesh_changes_face_count_and_keeps_area():
     m = meshmod.scene("sphere", n_faces=2000, seed=0)
     r = meshmod.remesh(m, 500)
     assert 400 <= r.n_faces <= 600
-    assert meshmod.check(r).genus == 0 and meshmod.check(r).n_boundary_loops == 0
+    assert quality.check(r).genus == 0 and quality.check(r).n_boundary_loops == 0
     assert abs(r.to_trimesh().area / m.to_trimesh().area - 1) < 0.05
     with pytest.raises(MeshError, match="n_faces"):
         meshmod.remesh(m, 0)
@@ -153,7 +154,7 @@ def test_remesh_changes_face_count_and_keeps_area():
 
 def test_check_report_counts_and_flags_a_grid():
     grid = trimesh.creation.box().subdivide().subdivide().subdivide()
-    rep = meshmod.check(meshmod.prepare(grid.vertices, grid.faces, name="box"))
+    rep = quality.check(meshmod.prepare(grid.vertices, grid.faces, name="box"))
     assert rep.n_boundary_loops == 0 and rep.genus == 0 and rep.euler_characteristic == 2
     assert rep.n_faces == len(grid.faces)
     assert any("homogeneous" in p or "sliver" in p or "grid" in p for p in rep.problems)
@@ -161,12 +162,12 @@ def test_check_report_counts_and_flags_a_grid():
     assert "boundary loops" in text and "genus" in text
 
     torus = trimesh.creation.torus(major_radius=1.0, minor_radius=0.3)
-    rep = meshmod.check(meshmod.prepare(torus.vertices, torus.faces, name="torus"))
+    rep = quality.check(meshmod.prepare(torus.vertices, torus.faces, name="torus"))
     assert rep.genus == 1 and rep.euler_characteristic == 0
 
     v, f = delaunay_disk(60, 1)
     two = meshmod.prepare(np.vstack([v, v + [2, 0, 0]]), np.vstack([f, f + len(v)]))
-    rep = meshmod.check(two)
+    rep = quality.check(two)
     assert rep.n_components == 2 and rep.n_boundary_loops == 2
     assert any("2 separate components" in p for p in rep.problems)
 
@@ -215,7 +216,7 @@ def test_bunny_scene_is_package_data_and_remeshes_on_request():
     assert abs(b.vertices[:, 2].min()) < 1e-9 and b.vertices[:, 2].max() > 0.1  # z up, on z = 0
     assert "bunny" in meshmod.SCENE_NAMES
     small = meshmod.scene("bunny", n_faces=2_000, seed=3)
-    assert 1_800 <= small.n_faces <= 2_200 and meshmod.check(small).n_boundary_loops == 5
+    assert 1_800 <= small.n_faces <= 2_200 and quality.check(small).n_boundary_loops == 5
     with pytest.raises(SceneError, match="unknown setting"):
         meshmod.scene("bunny", radius=2.0)
     with pytest.raises(SceneError, match="n_faces"):

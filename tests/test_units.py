@@ -5,6 +5,7 @@ import pytest
 
 import jaxfilm
 from jaxfilm import mesh as meshmod
+from jaxfilm import quality
 from jaxfilm import scenes, units
 from jaxfilm.cli import main
 from jaxfilm.io import TrajectoryError, open_trajectory
@@ -32,7 +33,7 @@ def test_scenes_and_files_declare_their_unit(tmp_path):
     assert meshmod.load(tmp_path / "a.obj").unit == units.DEFAULT_UNIT == "m"
     m = meshmod.load(tmp_path / "a.obj", unit="mm")
     assert m.unit == "mm" and meshmod.remesh(m, 60).unit == "mm"
-    assert "mm^2" in meshmod.check(m).format()
+    assert "mm^2" in quality.check(m).format()
     with pytest.raises(jaxfilm.JaxfilmError, match="unknown length unit 'furlong'"):
         meshmod.load(tmp_path / "a.obj", unit="furlong")
     assert units.meters_per_unit("cm") == 0.01 and units.meters_per_unit("in") == 0.0254

@@ -19,7 +19,7 @@ __all__ = ["mesh_command", "run_command", "analyze_command", "export_command", "
 
 
 def mesh_command(args: argparse.Namespace) -> int:
-    from .. import mesh as meshmod
+    from .. import mesh as meshmod, quality
 
     t0 = time.perf_counter()
     check_faces(args.faces, "--faces")
@@ -38,11 +38,11 @@ def mesh_command(args: argparse.Namespace) -> int:
         m = announced_scene(args.scene or "plate", **settings)
         if args.unit:
             m = dataclasses.replace(m, unit=check_unit(args.unit))
-    print(meshmod.check(m).format())
+    print(quality.check(m).format())
     if args.remesh is not None:
         print(f"\nremeshing to about {args.remesh} faces ...")
         m = meshmod.remesh(m, args.remesh)
-        print(meshmod.check(m).format())
+        print(quality.check(m).format())
     out = args.output
     if out is None:
         stem = pathlib.Path(args.file).stem if args.file else (args.scene or "plate")
