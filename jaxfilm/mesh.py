@@ -146,6 +146,8 @@ def reorder(mesh: Mesh) -> Mesh:
                                faces=new_index[faces])
 
 
+# long (~90 lines): the repairs run in one order, each on the last one's arrays (scaled copy,
+# merges, degenerate and duplicate faces, orientation), and each reports what it changed
 def prepare(vertices, faces, name: str = "mesh", repair: bool = True,
             unit: str = DEFAULT_UNIT) -> Mesh:
     """Validate a triangle mesh and apply the repairs that are safe.

@@ -96,6 +96,7 @@ class MeshReport:
         return "\n".join(out)
 
 
+# long (~75 lines): one report's quantities in the order they print, each a few lines
 def check(mesh: Mesh) -> MeshReport:
     """Count a mesh's elements, boundary loops, components and genus; judge its homogeneity."""
     try:

@@ -305,22 +305,9 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
         state = start_state
         writer = trajmod.TrajectoryWriter.reopen(resume, steps=steps, lock=lock)
     elif trajectory is not None:
-        he = np.asarray(topo.edge_he)
-        twin = np.asarray(topo.twin)[he]
-        run = {"steps": steps, "save_every": save_every, "with_pbd": bool(with_pbd),
-               "split_budget": topo.n_vert_slots - topo.n_verts,
-               "dtype": np.dtype(dtype).name, "solver_settings": dataclasses.asdict(settings),
-               "stains": None if stains is None else
-               {"dtype": np.asarray(stains.gravity).dtype.name,
-                **{f.name: np.asarray(getattr(stains, f.name)).tolist()
-                   for f in dataclasses.fields(stains)}}}
-        writer = trajmod.TrajectoryWriter.create(
-            trajectory, mesh=m, params=params, seed=seed, run=run, state=state,
-            observables=recording.initial_observables(model, state),
-            fragments=obsmod.fragment_count(model, state),
-            slotted=recording.slotted_fields(state),
-            edges=topo.edges, edge_faces=np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)],
-                                                  1), overwrite=overwrite, lock=lock)
+        run = _run_record(topo, steps, save_every, with_pbd, dtype, settings, stains)
+        writer = _create_writer(trajectory, m, params, seed, run, topo, model, state,
+                                overwrite, lock)
     setup_s = time.perf_counter() - t0
     try:
         state, timings = _run_chunks(model, state, m, steps, save_every, history, progress.bar,
@@ -331,13 +318,41 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
     timings["setup_s"] = setup_s
     if writer is not None:
         timings["write_s"], timings["write_cpu_s"] = writer.write_s, writer.write_cpu_s
+    return Result(mesh=m, params=params, seed=seed, model=model, state=state,
+                  observables=_collect(history, steps), timings=timings,
+                  trajectory=None if writer is None else str(writer.path))
+
+
+def _run_record(topo, steps, save_every, with_pbd, dtype, settings, stains) -> dict:
+    """What a trajectory records of how its run was made (the ``run`` attribute a resume reads)."""
+    return {"steps": steps, "save_every": save_every, "with_pbd": bool(with_pbd),
+            "split_budget": topo.n_vert_slots - topo.n_verts,
+            "dtype": np.dtype(dtype).name, "solver_settings": dataclasses.asdict(settings),
+            "stains": None if stains is None else
+            {"dtype": np.asarray(stains.gravity).dtype.name,
+             **{f.name: np.asarray(getattr(stains, f.name)).tolist()
+                for f in dataclasses.fields(stains)}}}
+
+
+def _create_writer(path, m, params, seed, run, topo, model, state, overwrite, lock):
+    """A new trajectory at ``path`` with the mesh, the run and frame 0 (``state``)."""
+    he = np.asarray(topo.edge_he)
+    twin = np.asarray(topo.twin)[he]
+    return trajmod.TrajectoryWriter.create(
+        path, mesh=m, params=params, seed=seed, run=run, state=state,
+        observables=recording.initial_observables(model, state),
+        fragments=obsmod.fragment_count(model, state), slotted=recording.slotted_fields(state),
+        edges=topo.edges, edge_faces=np.stack([he // 3, np.where(twin >= 0, twin // 3, -1)], 1),
+        overwrite=overwrite, lock=lock)
+
+
+def _collect(history, steps) -> dict:
+    """``Result.observables`` from the per-chunk lists: per-step arrays and ``step``."""
     observables = {k: np.concatenate(v) if v else np.zeros(0) for k, v in history.items()}
     if not history["fragments"]:
         observables["fragments"] = np.zeros(0, int)
     observables["step"] = np.arange(1, steps + 1)
-    return Result(mesh=m, params=params, seed=seed, model=model, state=state,
-                  observables=observables, timings=timings,
-                  trajectory=None if writer is None else str(writer.path))
+    return observables
 
 
 def _run_chunks(model, state, m, steps, save_every, history, progress, on_chunk, writer):

@@ -240,6 +240,8 @@ def euler_characteristic(n_verts: int, n_edges: int, n_faces: int) -> int:
     return int(n_verts) - int(n_edges) + int(n_faces)
 
 
+# long (~85 lines): the padded arrays are built in dependency order (half-edges, twins, edges,
+# boundary, corner fans, slots), one commented block each
 def build_topology(
     vertices: np.ndarray, faces: np.ndarray, split_budget: int | None = None
 ) -> Topology:

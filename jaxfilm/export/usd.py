@@ -193,6 +193,8 @@ def _save(pxr, stage, out: pathlib.Path) -> None:
         raise JaxfilmError(f"{out}: cannot write it ({' '.join(why.split())})") from None
 
 
+# long (~80 lines): one USD stage written prim by prim (stage metadata, film mesh with its
+# primvars and time samples, substrate, materials and bindings), in the order USD needs
 def _build_stage(pxr, t: Trajectory, indices, timed: bool):
     """The stage of frames ``indices`` of ``t`` (read one at a time), and the frame indices
     and steps written."""

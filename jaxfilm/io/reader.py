@@ -140,6 +140,8 @@ class Trajectory:
                             "float64")
         return str(v)
 
+    # long (~70 lines): a table of every dataset's expected shape against the commit record,
+    # the mirror of the writer's layout
     def _check_shapes(self):
         """Every dataset's shape against the rest mesh and the commit record, and the rest
         mesh's indices against its counts, so that a hand-edited or forged file is refused when

@@ -108,6 +108,8 @@ class TrajectoryWriter:
                                       "written") from None
             raise
 
+    # long (~75 lines): the file's whole layout written in one place, group by group, so the
+    # reader's shape checks (Trajectory's) can be read beside it
     @classmethod
     def _create(cls, f, path, mesh, params, seed, run, state, obs, fragments, per_slot, edges,
                 edge_faces, lock, reserve):
