@@ -70,8 +70,11 @@ def _resume(args, n_threads):
                            f"{args.resume}; drop {', '.join(given)}")
     if args.steps is not None and args.steps < 0:
         raise JaxfilmError(f"--steps must not be negative, got {args.steps}")
-    from ..io import open_trajectory
+    from ..io import WriteLock, open_trajectory
 
+    if pathlib.Path(args.resume).is_file():
+        # a live run's file is refused as one (it may be mid-write) before it is read
+        WriteLock(args.resume).release()
     with open_trajectory(args.resume):  # refuses a bad file before anything runs
         pass
     args.writing_trajectory = args.resume  # what a Ctrl-C from here on names
