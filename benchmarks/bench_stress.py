@@ -7,7 +7,7 @@
    apart): the whole step ``core.step.step``; the same step with no sweeps at all
    (``stress_sweeps = round_sweeps = 0``; the difference is the sweeps' cost inside the step);
    the stress relaxation alone, ``stress.relax`` with the step's
-   ``stress_sweeps + cascade_iterations x round_sweeps`` sweeps and the state's cracks and
+   ``stress_sweeps + tear_rounds x round_sweeps`` sweeps and the state's cracks and
    flakes; and the tearing load ``tearing.load`` (run once per tearing round).
 2. Profile error. On the straight pre-cut crack of ``tests/meshes.py::cut_plate`` (two
    0.5 x 0.5 squares, 1,500 faces each, shear-lag length 0.045, as
@@ -100,7 +100,7 @@ def cost_share(n_faces, late, repeats):
     model, state = r.model, r.state
     if state.n_slots >= LOCALIZE_MIN_SLOTS:   # the slot order simulate steps in
         state = jax.jit(lambda s: core.slots.permute_slots(s, core.slots.slot_order(s)))(state)
-    n = model.stress_sweeps + model.cascade_iterations * model.round_sweeps
+    n = model.stress_sweeps + model.tear_rounds * model.round_sweeps
     bare = dataclasses.replace(model, stress_sweeps=0, round_sweeps=0)
 
     def relax(model, state):
@@ -120,11 +120,11 @@ def cost_share(n_faces, late, repeats):
     t = _timed(fns, (model, state), repeats)
     obs = {k: float(v) for k, v in core.observables.observables(model, state).items()}
     step = t["step"]["ms"]
-    rounds = model.cascade_iterations
+    rounds = model.tear_rounds
     return {"faces": m.n_faces, "slots": int(state.n_slots), "late_step": late,
             "simulate_wall_s": sim_s, "simulate_timings": r.timings, "observables": obs,
             "sweeps_per_step": n, "stress_sweeps": model.stress_sweeps,
-            "round_sweeps": model.round_sweeps, "cascade_iterations": rounds,
+            "round_sweeps": model.round_sweeps, "tear_rounds": rounds,
             "timings": t,
             "relax_share": 100 * t["relax"]["ms"] / step,
             "relax_share_min": 100 * t["relax"]["ms_min"] / t["step"]["ms_min"],
@@ -279,7 +279,7 @@ def main(argv=None):
     for s in shares:
         t = s["timings"]
         rows.append([s["faces"], s["slots"], f"{s['sweeps_per_step']} ({s['stress_sweeps']} + "
-                     f"{s['cascade_iterations']} x {s['round_sweeps']})",
+                     f"{s['tear_rounds']} x {s['round_sweeps']})",
                      f"{t['step']['ms']:.2f}", f"{t['step_no_sweeps']['ms']:.2f}",
                      f"{t['relax']['ms']:.3f}", _pct(s["relax_share"]),
                      _pct(s["relax_share_min"]),
@@ -345,7 +345,7 @@ def main(argv=None):
     big = max(shares, key=lambda s: s["faces"])
     notes = (
         f"Default parameters (`stress_sweeps` {big['stress_sweeps']}, `stress_round_sweeps` "
-        f"{big['round_sweeps']}, `cascade_iterations` {big['cascade_iterations']}), seed 0, "
+        f"{big['round_sweeps']}, tearing rounds {big['tear_rounds']}), seed 0, "
         f"float32, jaxfilm on {threads} XLA thread(s). Cost share: the default plate with PBD "
         f"(Jacobi 10 iterations) in its state after `jaxfilm.simulate(..., steps={args.late})`; "
         f"each column jitted alone, median of {args.repeats} interleaved calls after a warm-up, "
