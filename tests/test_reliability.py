@@ -272,6 +272,23 @@ def test_disk_full_keeps_the_committed_frames_resumable_and_blocks_no_rerun(work
         _umount(tiny)
 
 
+def test_a_resume_of_a_file_mid_write_is_refused_as_live_before_it_is_read(tmp_path, capsys):
+    """A writer holds its file's lock while the file may be half written: ``--resume`` must say
+    so from the lock, not read the file (which here is as a writer leaves it mid-write: not yet
+    valid HDF5) and report it damaged."""
+    live = tmp_path / "jaxfilm_run.h5"
+    live.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 64)      # a writer's first bytes
+    lock = trajmod.WriteLock(live)
+    try:
+        assert cli.main(["run", "--resume", str(live), "--quiet"]) == 2
+    finally:
+        lock.release()
+    err = capsys.readouterr().err
+    assert err.startswith("jaxfilm: error:") and "another run is writing it" in err, err
+    assert cli.main(["run", "--resume", str(live), "--quiet"]) == 2    # no writer: damaged
+    assert "another run" not in capsys.readouterr().err
+
+
 def test_a_second_writer_and_a_resume_of_a_live_run_are_refused_and_ctrl_c_says_how_to_resume(
         work, base, capsys):
     live = work.root / "live" / "jaxfilm_run.h5"
