@@ -33,14 +33,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import noise, stress as stressmod, tearing as tearlaw
+from .core.relieve import settle_stress
 from .core.separate import separation_margin
 from .core.slots import corner_sum
 from .core.tear import edge_load
 from .core.types import FilmModel, FilmState, Forces, pytree
 from .observables import film_measures
 
-__all__ = ["RelaxedState", "Setup", "setup", "adhesion", "run", "observables"]
+__all__ = ["RelaxedState", "Setup", "setup", "adhesion", "start_stress", "settle_sweeps", "run",
+           "observables"]
 
+# differentiable sweeps of start_stress per mean edge of relief length
+SETTLE_SWEEPS = 12.0
 
 @pytree
 class RelaxedState:
@@ -87,6 +91,36 @@ def adhesion(points, live, *, adhesion, noise_amplitude, noise_size, persistence
     n = noise.fractal(points / noise_size, octaves=octaves, persistence=persistence,
                       lacunarity=lacunarity, offset=offset)
     return jnp.where(live, adhesion * (1.0 + noise_amplitude * n), jnp.inf)
+
+
+def start_stress(su: Setup, forces: Forces, sweeps: int):
+    """(F, 3) the intact film's settled stress field at ``forces.relief_length`` (None under
+    the paper law), which the hard model starts from (:func:`jaxfilm.core.relieve.settle_stress`).
+
+    The field is settled with its gradient stopped, then swept ``sweeps`` (static) more times
+    from that fixed point by differentiable Chebyshev sweeps: the value stays the fixed point,
+    and the tangent those sweeps carry converges to the fixed point's implicit derivative
+    ``(I - J)^-1 dG/dl`` (the relief zone along the boundary widens with ``relief_length``).
+    :func:`settle_sweeps` gives a count for a range of relief lengths."""
+    m = su.model
+    if m.stress is None:
+        return None
+    model = dataclasses.replace(m, forces=forces)
+    held = dataclasses.replace(m, forces=jax.tree.map(jax.lax.stop_gradient, forces))
+    fixed = jax.lax.stop_gradient(settle_stress(held, su.stress))
+    dt = fixed.dtype
+    free = tearlaw.free_half_edges(model, jnp.zeros(m.edge_he.shape[0], dt),
+                                   jnp.zeros(fixed.shape[0], dt))
+    return stressmod.relax(m.stress, fixed, free, tearlaw.relief_edges(model), sweeps)
+
+
+def settle_sweeps(extent_edges: float, relief_length: float) -> int:
+    """Differentiable sweeps :func:`start_stress` needs for relief lengths up to
+    ``relief_length`` (host side): ``SETTLE_SWEEPS`` per mean edge of relief length, as the
+    Chebyshev relaxation's convergence, at least 8.
+
+    extent_edges: the mesh's largest extent in mean edge lengths."""
+    return max(8, int(np.ceil(SETTLE_SWEEPS * relief_length * float(extent_edges))))
 
 
 def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,

@@ -46,6 +46,25 @@ def test_zero_temperature_reproduces_the_hard_model():
         assert float(obs[k][0]) == pytest.approx(float(v), rel=1e-9), k
 
 
+def test_a_fitted_relief_length_starts_from_its_own_settled_field():
+    # the intact film's stress field depends on relief_length (its boundary relief zone), so a
+    # fit that moves relief_length must start the relaxed model from the field settled at the
+    # new value, as the hard model does: at T -> 0 the two predictions agree
+    film = meshmod.scene("plate", n_faces=600, seed=1)
+    base = FAST.replace(relief_length=0.05)
+    steps = 120
+    targets = [fit.Target(steps, crack_density_per_edge=0.3, separated_fraction=0.6,
+                          flaked_fraction=0.05)]
+    prob = fit.Problem(film, base, ("relief_length",), targets, steps, range(2),
+                       dtype=jnp.float64)
+    u = prob.to_u(base.replace(relief_length=0.15))
+    soft = jax.jit(prob.predict)(u, 1e-9, prob.batch)
+    hard = jax.jit(prob.hard_predict)(u, prob.batch)
+    assert float(hard["crack_density_per_edge"][0]) > 0.05
+    for k in ("crack_density_per_edge", "separated_fraction", "flaked_fraction"):
+        assert float(soft[k][0]) == pytest.approx(float(hard[k][0]), rel=1e-9, abs=1e-12), k
+
+
 def test_gradients_match_finite_differences_for_every_fittable_parameter():
     film = meshmod.scene("plate", n_faces=300, seed=1)
     steps = 20

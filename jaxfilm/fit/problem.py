@@ -110,10 +110,16 @@ class Problem:
         """Expected observables at the target steps: dict of (n_steps,) arrays (the weighted
         seed mean over ``batch``, :attr:`batch`)."""
         get, forces = self._values(u)
+        start = self.su
+        if "relief_length" in self.names and self.su.stress is not None:
+            # the intact film's field depends on relief_length (its boundary relief zone)
+            sweeps = relaxed.settle_sweeps(float(self.model.stress.extent_edges),
+                                           BOUNDS["relief_length"][1])
+            start = dataclasses.replace(start, stress=relaxed.start_stress(start, forces, sweeps))
 
         def one(defect, bond_scale, offset):
             model = dataclasses.replace(self.model, defect=defect, bond_scale=bond_scale)
-            su = dataclasses.replace(self.su, model=model)
+            su = dataclasses.replace(start, model=model)
             _, obs = relaxed.run(su, forces, self._adhesion(get, offset), self.steps,
                                  temperature, self.record, int(self.model.tear_rounds),
                                  self.coupled_gradient)
