@@ -16,21 +16,32 @@ __all__ = ["fragments", "flake"]
 
 def fragments(model: FilmModel, state: FilmState):
     """(F,) int32 label of each face's fragment (faces joined through untorn interior edges):
-    the lowest face number in it, the int32 maximum on removed faces."""
+    the lowest face number in it, the int32 maximum on removed faces.
+
+    Hooking with pointer jumping (Shiloach & Vishkin 1982): each round, across every intact
+    edge the larger of its two faces' labels is pointed at the smaller, then every label
+    follows its own label twice. A label is always a face of the same fragment and never
+    grows, so the rounds settle on the fragment's lowest face in about log(fragment size)
+    rounds (a 3,000-face plate: 6), where spreading the minimum one face per round took as
+    many rounds as the widest fragment is across (169)."""
     twin = twin_now(model, state)
     F = state.faces.shape[0]
-    nb = jnp.where(twin >= 0, twin // 3, jnp.arange(3 * F) // 3).reshape(F, 3)
-    big = jnp.iinfo(jnp.int32).max
-    label0 = jnp.where(state.removed, big, jnp.arange(F, dtype=jnp.int32))
+    here = jnp.arange(3 * F) // 3
+    there = jnp.where(twin >= 0, twin // 3, here)
+    intact = ~state.removed[here] & ~state.removed[there]
 
     def body(c):
         label, _ = c
-        new = jnp.minimum(label, jnp.where(state.removed, big, label[nb].min(axis=1)))
-        new = jnp.where(state.removed, big, new)
+        a, b = label[here], label[there]
+        root = jnp.where(intact, jnp.maximum(a, b), F)          # F: no hook (dropped)
+        new = label.at[root].min(jnp.minimum(a, b), mode="drop")
+        new = new[new]
+        new = new[new]
         return new, jnp.any(new != label)
 
-    label, _ = jax.lax.while_loop(lambda c: c[1], body, (label0, jnp.asarray(True)))
-    return label
+    label, _ = jax.lax.while_loop(lambda c: c[1], body,
+                                  (jnp.arange(F, dtype=jnp.int32), jnp.asarray(True)))
+    return jnp.where(state.removed, jnp.iinfo(jnp.int32).max, label)
 
 
 def flake(model: FilmModel, state: FilmState) -> FilmState:
