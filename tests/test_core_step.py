@@ -30,15 +30,19 @@ def test_step_is_its_stages_in_order():
                                      stains=stains.make_params())
     assert model.stress is not None and model.with_pbd and model.stains is not None
 
+    def same(model, s):
+        return s
+
     def by_stages(model, s):
         t = s.step.astype(s.x.dtype) * model.forces.dt
-        before = s.torn
+        torn, separated = s.torn, s.separated
         s = core.separate.separate(model, s, t)
         s = core.relieve.relieve(model, s, model.stress_sweeps)
         s = core.tear.tear(model, s, t)
-        s = core.flake.flake(model, s)
-        s = jax.lax.cond(jnp.any(s.torn != before), core.split.split, lambda m, s: s,
-                         model, s)
+        tore = jnp.any(s.torn != torn)
+        s = jax.lax.cond(tore | jnp.any(s.separated != separated) | (s.step == 0),
+                         core.flake.flake, same, model, s)
+        s = jax.lax.cond(tore, core.split.split, same, model, s)
         s = core.bend.bend(model, s)
         s = core.stain.stain(model, s)
         return dataclasses.replace(s, step=s.step + 1)

@@ -3,7 +3,8 @@
 1. :func:`~jaxfilm.core.separate.separate`: vertices lifted off the substrate;
 2. :func:`~jaxfilm.core.relieve.relieve`: the stress field relaxes (shear-lag law);
 3. :func:`~jaxfilm.core.tear.tear`: edges whose load beats their bond tear, in rounds;
-4. :func:`~jaxfilm.core.flake.flake`: faces (or fragments) cut loose fall off;
+4. :func:`~jaxfilm.core.flake.flake`: faces (or fragments) cut loose fall off (only on a
+   step that tore or separated something);
 5. :func:`~jaxfilm.core.split.split`: vertices whose corners a crack separated get new slots
    (only on a step that tore something);
 6. :func:`~jaxfilm.core.bend.bend`: the separated film curls (``with_pbd``);
@@ -31,17 +32,24 @@ from .types import FilmModel, FilmState
 __all__ = ["step"]
 
 
+def _same(model: FilmModel, state: FilmState) -> FilmState:
+    return state
+
+
 def step(model: FilmModel, state: FilmState) -> FilmState:
     """One step: separation, stress relief, tearing, flaking, vertex splits, bending, stains
     (pure; jit it, or scan it as :mod:`jaxfilm.core.scan` does)."""
     t = state.step.astype(state.x.dtype) * model.forces.dt
-    torn_before = state.torn
+    torn_before, separated_before = state.torn, state.separated
     state = separate(model, state, t)
     state = relieve(model, state, model.stress_sweeps)
     state = tear(model, state, t)
-    state = flake(model, state)
-    state = jax.lax.cond(jnp.any(state.torn != torn_before), split, lambda m, s: s,
-                         model, state)
+    tore = jnp.any(state.torn != torn_before)
+    # what falls off depends only on the torn, separated and removed states, and flaking
+    # twice is flaking once: a step that tore and separated nothing flakes nothing new
+    changed = tore | jnp.any(state.separated != separated_before) | (state.step == 0)
+    state = jax.lax.cond(changed, flake, _same, model, state)
+    state = jax.lax.cond(tore, split, _same, model, state)
     if model.with_pbd:
         state = bend(model, state)
     if model.stains is not None:
