@@ -188,3 +188,16 @@ def test_hard_check_reports_every_target():
     grades = [analysis.flaking_grade(float(r.observables["flaked_fraction"][-1]))
               for _, r in shots]
     assert check[(40, "flaking_grade")]["mean"] == pytest.approx(np.mean(grades))
+
+
+def test_seeds_needed_put_the_noise_of_the_mean_within_the_tolerance():
+    check = {(600, "flaked_fraction"): {"target": 0.1, "mean": 0.1, "std": 0.03},
+             (600, "crack_density_per_edge"): {"target": 0.4, "mean": 0.4, "std": 0.01},
+             (300, "separated_fraction"): {"target": 0.5, "mean": 0.5, "std": 0.0}}
+    need = fit.seeds_needed(check)
+    # one seed scatters 30 %: 9 seeds bring the mean's noise to 10 %, 8 leave it above
+    assert need[(600, "flaked_fraction")] == 9
+    assert 0.03 / math.sqrt(9) <= 0.1 * 0.1 < 0.03 / math.sqrt(8)
+    assert need[(600, "crack_density_per_edge")] == 1
+    assert need[(300, "separated_fraction")] == 1
+    assert fit.seeds_needed(check, tolerance=0.05)[(600, "flaked_fraction")] == 36

@@ -153,6 +153,16 @@ def _report(result, req, film, kind, say):
         say(f"  step {step:5d} {q:24s} target {row['target']:.4g}{u}  achieved "
             f"{row['mean']:.4g}{u} +- {row['std']:.2g}{u}  ({100 * row['relative_error']:.1f} "
             "% off)")
+    from ..fit import seeds_needed
+
+    for (step, q), n in seeds_needed(result.check).items():
+        if n <= req["seeds"]:
+            continue
+        spread = result.check[(step, q)]["std"] / max(abs(result.check[(step, q)]["target"]),
+                                                      1e-12)
+        say(f"  step {step:5d} {q}: one seed scatters +-{100 * spread:.0f} %, so the mean of "
+            f"{req['seeds']} fit seeds is known to +-{100 * spread / req['seeds'] ** 0.5:.0f} "
+            f"% only (above 10 %): fit with seeds >= {n}")
 
 
 def _print_identifiability(ident) -> None:

@@ -13,7 +13,7 @@ from ..params import Params
 from . import distributed, measures
 from .targets import spacing
 
-__all__ = ["hard_values", "hard_check"]
+__all__ = ["hard_values", "hard_check", "seeds_needed"]
 
 
 def hard_values(film, params: Params, targets, steps, seeds) -> np.ndarray:
@@ -71,3 +71,15 @@ def hard_check(film, params: Params, targets, steps, seeds) -> dict:
                                    "std": float(got.std()),
                                    "relative_error": float(abs(got.mean() - v) / max(v, 1e-9))}
     return report
+
+
+def seeds_needed(check: dict, tolerance: float = 0.1) -> dict:
+    """Per target of a :func:`hard_check`: the seeds a fit needs so that the noise of its seed
+    mean, ``std / sqrt(n)`` with ``std`` one seed's spread on the check seeds, is at most
+    ``tolerance`` of the target: ``ceil((std / (tolerance x target))^2)``, at least 1. A fit
+    with fewer seeds chases its own seeds' noise in that target."""
+    out = {}
+    for key, row in check.items():
+        scale = tolerance * max(abs(float(row["target"])), 1e-12)
+        out[key] = max(1, math.ceil((float(row["std"]) / scale) ** 2 - 1e-9))
+    return out
