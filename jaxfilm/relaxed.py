@@ -35,7 +35,7 @@ import numpy as np
 from . import noise, stress as stressmod, tearing as tearlaw
 from .core.relieve import settle_stress
 from .core.separate import separation_margin
-from .core.slots import corner_sum
+from .core.slots import corner_sum, per_face
 from .core.tear import edge_load
 from .core.types import FilmModel, FilmState, Forces, pytree
 from .observables import film_measures
@@ -163,7 +163,7 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
         if m.stress is not None:
             stress = _relieve(model, stress, torn, removed, m.round_sweeps)
     cut = jnp.where(m.twin0 < 0, jnp.inf, tear[m.he_edge]).reshape(-1, 3)
-    flake = jnp.maximum(rs.flake, cut.min(axis=1))
+    flake = jnp.maximum(rs.flake, per_face(jnp.minimum, cut))
     if m.region_flaking:
         flake = jnp.maximum(flake, _loose(su, separate, tear, flake))
     return RelaxedState(separate=separate, tear=tear, flake=flake, stress=stress)
@@ -187,14 +187,16 @@ def _loose(su: Setup, separate, tear, flake):
     gone = jnp.inf
     passable = jnp.where(m.twin0 < 0, -gone, jnp.minimum(-tear[m.he_edge],
                                                          jnp.minimum(-flake[face], -flake[nb])))
-    hold = (-separate[su.faces]).max(axis=1)
-    cracked = jnp.where(m.interior[m.he_edge], tear[m.he_edge], -gone).reshape(F, 3).max(axis=1)
+    hold = per_face(jnp.maximum, -separate[su.faces])
+    cracked = per_face(jnp.maximum, jnp.where(m.interior[m.he_edge], tear[m.he_edge],
+                                              -gone).reshape(F, 3))
 
     def spread(c):
         hold, cracked, _ = c
-        new_hold = jnp.maximum(hold, jnp.minimum(passable, hold[nb]).reshape(F, 3).max(axis=1))
-        new_cracked = jnp.maximum(cracked, jnp.minimum(passable, cracked[nb]).reshape(F, 3)
-                                  .max(axis=1))
+        new_hold = jnp.maximum(hold, per_face(jnp.maximum,
+                                              jnp.minimum(passable, hold[nb]).reshape(F, 3)))
+        new_cracked = jnp.maximum(cracked, per_face(
+            jnp.maximum, jnp.minimum(passable, cracked[nb]).reshape(F, 3)))
         changed = jnp.any(new_hold != hold) | jnp.any(new_cracked != cracked)
         return new_hold, new_cracked, changed
 
@@ -214,7 +216,7 @@ def observables(su: Setup, rs: RelaxedState, temperature) -> dict:
     m = su.model
     sep, torn, removed = rs.degrees(temperature)
     return film_measures(m.face_area_world, m.edge_length_world, m.interior, torn,
-                         sep[su.faces].prod(axis=1), removed)
+                         per_face(jnp.multiply, sep[su.faces]), removed)
 
 
 def run(su: Setup, forces: Forces, adhesion0, steps: int, temperature, record=None,

@@ -122,10 +122,16 @@ def _sweep(sm: StressModel, pq, free, relief):
     ra, rb, rc = -e1, -c * p - s * e2, -s * p + c * e2
     w = (relief * relief) * sm.coupling
     wi, wf = w * (1.0 - free), w * free
-    den = sm.area + w.sum(0)
-    return jnp.stack([(sm.area + (wi * ia + wf * ra).sum(0)) / den,
-                      (wi * ib + wf * rb).sum(0) / den,
-                      (wi * ic + wf * rc).sum(0) / den])
+    den = sm.area + _edges(w)
+    return jnp.stack([(sm.area + _edges(wi * ia + wf * ra)) / den,
+                      _edges(wi * ib + wf * rb) / den,
+                      _edges(wi * ic + wf * rc) / den])
+
+
+def _edges(a):
+    """(F,) sum over a face's three edges of a (3, F) array, written out: XLA on CPU compiles a
+    float reduction over a short leading axis to a loop several times slower than two adds."""
+    return a[0] + a[1] + a[2]
 
 
 def sweep(sm: StressModel, stress, free, relief):
@@ -144,7 +150,7 @@ def spectral_radius(sm: StressModel, relief):
     ``T_k(x / rho) / T_k(1 / rho)`` stays below 1 on all of (-1, 1) for any ``rho`` in (0, 1): an
     estimate only sets which modes are damped fastest, it cannot make a sweep diverge. The mean
     face keeps a sliver (whose own factor is near 1) from slowing every other mode."""
-    w = (relief * relief) * sm.coupling.sum(0).mean()
+    w = (relief * relief) * _edges(sm.coupling).mean()
     return w / (sm.area.mean() + w)
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import JaxfilmError
 from .types import NEVER, FilmState
 
-__all__ = ["PER_SLOT", "corner_sum", "grow", "overflowed", "next_capacity", "split_chunk",
+__all__ = ["PER_SLOT", "corner_sum", "per_face", "grow", "overflowed", "next_capacity", "split_chunk",
            "copy_slots", "slot_order", "permute_slots", "inverse_order"]
 
 PER_SLOT = {"x": 0, "v": 0, "rest_x": 0, "rest_normal": 0, "adhesion0": 0, "vertex": -1,
@@ -33,6 +33,13 @@ def corner_sum(faces, values, n_slots: int):
     belongs to slot ``faces.reshape(-1)[h]``): one scatter-add, which XLA's CPU backend runs
     in a single pass, unlike gathers through a padded (S, K) corner table."""
     return jnp.zeros(n_slots, values.dtype).at[faces.reshape(-1)].add(values)
+
+
+def per_face(op, a):
+    """(F,) ``op`` (e.g. ``jnp.add``, ``jnp.maximum``) folded over the three corners of an
+    (F, 3) array, written out: XLA on CPU compiles a float reduction over a short minor axis to
+    a loop several times slower than two elementwise ops."""
+    return op(op(a[:, 0], a[:, 1]), a[:, 2])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from .. import tearing as tearlaw
 from ..topology import next_half_edge, prev_half_edge
 from .relieve import relieve
-from .slots import corner_sum
+from .slots import corner_sum, per_face
 from .types import FilmModel, FilmState
 
 __all__ = ["twin_now", "edge_load", "tear"]
@@ -36,7 +36,7 @@ def edge_load(model: FilmModel, torn, removed, faces, n_slots: int, t):
     H = model.twin0.shape[0]
     h = jnp.arange(H)
     torn_he = torn[model.he_edge] * model.interior[model.he_edge]
-    k_f = torn_he.reshape(-1, 3).sum(axis=1)
+    k_f = per_face(jnp.add, torn_he.reshape(-1, 3))
     relief = 1.0 - F.rho * k_f / 3.0
     tension = (F.tension + F.tension_growth * t) * model.face_area * relief * (1.0 - removed)
     on_crack = jnp.minimum(1.0, corner_sum(faces, torn_he + torn_he[prev_half_edge(h)],
