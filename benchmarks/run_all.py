@@ -40,6 +40,7 @@ BENCHMARKS = {
     "scaling": ("bench_scaling.py", "scaling.md", [], ["--quick"]),
     "io": ("bench_io.py", "io.md", [], ["--steps", "200", "--repeats", "2"]),
     "fit": ("bench_fit.py", "fit.md", [], ["--samples", "64"]),
+    "recovery": ("bench_recovery.py", "recovery.md", [], ["--quick"]),
     "topology": ("bench_topology.py", "topology.md", [], []),
 }
 

@@ -67,3 +67,11 @@ def test_the_repository_reads_nothing_outside_itself():
                     if bad.search(line):
                         hits.append(f"{path.relative_to(root)}:{n}: {line.strip()}")
     assert not hits, "\n".join(hits)
+
+
+def test_the_run_command_defaults_are_the_solver_settings_defaults():
+    from jaxfilm import pbd
+    from jaxfilm.cli.options import RUN_DEFAULTS
+
+    d = pbd.SolverSettings()
+    assert (RUN_DEFAULTS["solver"], RUN_DEFAULTS["iterations"]) == (d.solver, d.iterations)

@@ -12,7 +12,18 @@ from jaxfilm import pbd
 from jaxfilm.pbd import cpu, jacobi
 from jaxfilm.pbd.activity import Activity, activity
 from jaxfilm.topology import build_topology, next_half_edge, prev_half_edge
+
 from meshes import hinge, strip
+
+# the Jacobi solver's own settings, where a test is about Jacobi (compaction, Chebyshev): the
+# run's defaults are Gauss-Seidel with the substrate on
+JACOBI = {"solver": "jacobi", "substrate": False}
+
+
+def _free_space(**settings):
+    """Solver settings without the substrate: these tests check the solvers in free space
+    (test_substrate_keeps_separated_film_above_the_metal checks the substrate)."""
+    return pbd.SolverSettings(**{"substrate": False, **settings})
 
 PI = np.pi
 
@@ -22,7 +33,7 @@ def _hinge_model(phi0, solver, dtype=jnp.float64, iterations=20):
     topo = build_topology(v, f, split_budget=0)
     free = np.array([0, 0, 0, 1], bool)
     return pbd.make_bend(topo, v, phi0=phi0, free=free, dtype=dtype,
-                         settings=pbd.SolverSettings(iterations=iterations, solver=solver))
+                         settings=_free_space(iterations=iterations, solver=solver))
 
 
 def _dihedral_and_side(x):
@@ -57,7 +68,7 @@ def _strip_model(phi_rung, solver, iterations, dtype=jnp.float64, n_quads=8, w=0
     free = np.ones(len(v), bool)
     free[[0, n_quads + 1]] = False  # the first rung is fixed
     return pbd.make_bend(topo, v, phi0=phi0, free=free, dtype=dtype,
-                         settings=pbd.SolverSettings(iterations=iterations, solver=solver))
+                         settings=_free_space(iterations=iterations, solver=solver))
 
 
 @pytest.mark.parametrize("phi_rung", [0.75 * PI, 1.2 * PI])
@@ -115,7 +126,7 @@ def test_gradients_match_finite_differences():
     free = np.ones(len(v), bool)
     free[[0, 4]] = False
     model, state = pbd.make_bend(topo, v, phi0=PI, free=free, dtype=jnp.float64,
-                                 settings=pbd.SolverSettings(iterations=2, solver="jacobi"))
+                                 settings=_free_space(iterations=2, solver="jacobi"))
     rung = jnp.asarray(rung)
     weights = jnp.asarray(np.random.default_rng(0).normal(size=state.x.shape))
 
@@ -256,7 +267,7 @@ def test_hard_cases_stay_finite_and_bounded(dtype, solver):
     x0[3] = [0.5, 0.8, 1e-12]  # the tip folded onto the other face: n1 + n2 = 0
     for phi0 in (1e-4, 2 * PI - 1e-4, 0.5 * PI):
         model, state = pbd.make_bend(topo, v, phi0=phi0, dtype=dtype,
-                                     settings=pbd.SolverSettings(iterations=5, solver=solver))
+                                     settings=_free_space(iterations=5, solver=solver))
         free = np.ones(topo.n_vert_slots, bool)
         free[[0, 1]] = False
         free[topo.n_verts:] = False
@@ -319,7 +330,7 @@ def test_one_iteration_matches_a_textbook_reference(solver):
     relax = 1.3
     model, state = pbd.make_bend(
         topo, m.vertices, phi0=phi0, free=free, dtype=jnp.float64, stiffness_length=0.8,
-        stiffness_bend=0.6, settings=pbd.SolverSettings(iterations=1, solver=solver,
+        stiffness_bend=0.6, settings=_free_space(iterations=1, solver=solver,
                                                         relaxation=relax))
     noise = rng.normal(size=m.vertices.shape) * 0.1 * topo.mean_edge_length
     x0 = m.vertices + noise * free[:, None]
@@ -432,7 +443,8 @@ def test_compacted_sweep_gives_the_full_sweep_and_its_gradient(monkeypatch):
     def run(compact):
         model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free,
                                      dtype=jnp.float64,
-                                     settings=pbd.SolverSettings(iterations=2, compact=compact))
+                                     settings=_free_space(iterations=2, compact=compact,
+                                                                 **JACOBI))
         assert (pbd.settle_compaction(model, state).settings.compact == compact)  # few: kept
 
         return _positions_and_phi0_gradient(model, state, weights)
@@ -474,7 +486,7 @@ def test_blocked_sweep_gives_the_one_block_sweep_and_its_gradient(monkeypatch):
     free = m.vertices[:, 0] > np.quantile(m.vertices[:, 0], 0.1)
     weights = jnp.asarray(np.random.default_rng(2).normal(size=m.vertices.shape))
     model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free, dtype=jnp.float64,
-                                 settings=pbd.SolverSettings(iterations=3, compact=0.0))
+                                 settings=_free_space(iterations=3, compact=0.0, **JACOBI))
 
     def run(block):
         monkeypatch.setattr(cpu, "BLOCK", block)
@@ -514,7 +526,7 @@ def _settled_plate_scenario(n_faces=300, seed=0):
         """(the state after one quasi-static step, residual, RMS distance of the free
         vertices to the rest shape in mean edge lengths, (the model, the start state))."""
         model, state = pbd.make_bend(topo, m.vertices, phi0=phi0, free=free, dtype=jnp.float64,
-                                     settings=pbd.SolverSettings(**settings))
+                                     settings=_free_space(**{**JACOBI, **settings}))
         state = dataclasses.replace(state, x=jnp.asarray(start))
         out = jax.jit(pbd.step)(model, state)
         r = pbd.residuals(model, out)
@@ -531,7 +543,7 @@ def test_chebyshev_settings_are_validated():
                 {"chebyshev_rho": 0.9, "solver": "gauss_seidel"}):
         with pytest.raises(ValueError):
             pbd.SolverSettings(**bad)
-    s = pbd.SolverSettings(iterations=6, chebyshev_rho=0.8, chebyshev_delay=2)
+    s = pbd.SolverSettings(iterations=6, chebyshev_rho=0.8, chebyshev_delay=2, **JACOBI)
     w = pbd.chebyshev_weights(s)
     rho2 = 0.64
     np.testing.assert_allclose(w[:2], 1.0)
@@ -540,7 +552,8 @@ def test_chebyshev_settings_are_validated():
         np.testing.assert_allclose(w[k], 4 / (4 - rho2 * w[k - 1]))
     limit = 2 / (1 + np.sqrt(1 - rho2))                          # the optimal SOR weight
     assert (np.diff(w[2:]) < 0).all() and limit < w[-1] < limit + 1e-2   # falling toward it
-    np.testing.assert_array_equal(pbd.chebyshev_weights(pbd.SolverSettings(iterations=4)), 1.0)
+    np.testing.assert_array_equal(
+        pbd.chebyshev_weights(pbd.SolverSettings(iterations=4, **JACOBI)), 1.0)
 
 
 def test_chebyshev_off_is_plain_jacobi_bit_for_bit():
@@ -585,7 +598,8 @@ def test_chebyshev_gradient_matches_finite_differences():
     free[[0, 4]] = False
     model, state = pbd.make_bend(
         topo, v, phi0=PI, free=free, dtype=jnp.float64,
-        settings=pbd.SolverSettings(iterations=4, chebyshev_rho=0.9, chebyshev_delay=1))
+        settings=_free_space(iterations=4, chebyshev_rho=0.9, chebyshev_delay=1,
+                                    **JACOBI))
     rung = jnp.asarray(rung)
     weights = jnp.asarray(np.random.default_rng(3).normal(size=state.x.shape))
 
@@ -612,7 +626,7 @@ def test_chebyshev_compacted_sweep_gives_the_full_sweep(monkeypatch):
 
     def run(compact):
         settings = pbd.SolverSettings(iterations=4, compact=compact, chebyshev_rho=0.9,
-                                      chebyshev_delay=1)
+                                      chebyshev_delay=1, **JACOBI)
         model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free,
                                      dtype=jnp.float64, settings=settings)
         return _positions_and_phi0_gradient(model, state, weights)

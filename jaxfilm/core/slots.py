@@ -20,8 +20,8 @@ import numpy as np
 from ..errors import JaxfilmError
 from .types import NEVER, FilmState
 
-__all__ = ["PER_SLOT", "corner_sum", "per_face", "grow", "overflowed", "next_capacity", "split_chunk",
-           "copy_slots", "slot_order", "permute_slots", "inverse_order"]
+__all__ = ["PER_SLOT", "corner_sum", "per_face", "grow", "overflowed", "next_capacity",
+           "split_chunk", "copy_slots", "slot_order", "permute_slots", "inverse_order"]
 
 PER_SLOT = {"x": 0, "v": 0, "rest_x": 0, "rest_normal": 0, "adhesion0": 0, "vertex": -1,
             "live": False, "separated": False, "t_separated": NEVER, "rust": 0, "dust": 0}

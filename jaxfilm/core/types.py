@@ -69,6 +69,12 @@ FORCE_NAMES = tuple(f.name for f in dataclasses.fields(Forces))
 class SolverSettings:
     """Static bend-solver settings (hashable: changing one recompiles).
 
+    The defaults (Gauss-Seidel, 2 iterations, substrate on) are the fastest setting measured
+    whose curl is within 10 % of the converged one: on the default plate's 1,000-step run the
+    mean peel height at step 600 is 8 % below Gauss-Seidel 10's, where Jacobi 10 (the old
+    default) was 34 % below and 1.6x slower (docs/benchmarks.md, Table 1). Without the
+    substrate a quarter of the bunny's separated film sank into the metal.
+
     iterations: constraint-projection sweeps per substep.
     substeps: predict/project cycles per step (each with ``dt / substeps``).
     solver: ``"jacobi"`` (averaged, relaxed) or ``"gauss_seidel"`` (graph-coloured).
@@ -88,12 +94,12 @@ class SolverSettings:
         for PBD; the first sweeps of a nonlinear problem are far from its linear regime).
     """
 
-    iterations: int = 10
+    iterations: int = 2
     substeps: int = 1
-    solver: str = "jacobi"
+    solver: str = "gauss_seidel"
     relaxation: float = 1.0
     inertia: bool = False
-    substrate: bool = False
+    substrate: bool = True
     compact: float = 0.25
     chebyshev_rho: float = 0.0
     chebyshev_delay: int = 2
