@@ -34,7 +34,11 @@ from jaxfilm import core, pbd  # noqa: E402
 from jaxfilm import mesh as meshmod  # noqa: E402
 
 PAPER = {"plate": (3005, 15.4), "curved_plate": (3012, 16.7), "bunny": (10000, 65.8)}
-CONFIGS = [("jacobi", 10), ("jacobi", 2), ("gauss_seidel", 2), ("gauss_seidel", 1)]
+# the default first; the last is the converged reference the curl error is taken against
+# (Gauss-Seidel 4 gives the same peel height at step 600), run once
+CONFIGS = [("gauss_seidel", 2), ("gauss_seidel", 1), ("jacobi", 10), ("jacobi", 2),
+           ("gauss_seidel", 10)]
+PEEL_STEP = 600
 
 
 def films(quick: bool):
@@ -54,9 +58,9 @@ def pbd_error(m, s):
 def timed(film, steps, repeats, **kw):
     """The last run, the median run time and the median host time over ``repeats`` runs; the
     PBD error level (median over saved frames with film to bend) of the last run."""
-    runs, saved = [], []
+    runs, saved = [], {}
     for i in range(repeats):
-        hook = (lambda step, s: saved.append(s)) if i == repeats - 1 else None
+        hook = (lambda step, s: saved.__setitem__(step, s)) if i == repeats - 1 else None
         t0 = time.perf_counter()
         r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=0,
                              save=jaxfilm.SaveAt(every=100),
@@ -68,11 +72,24 @@ def timed(film, steps, repeats, **kw):
     run_s = float(np.median([q.timings["run_s"] for q, _ in runs]))
     host_s = float(np.median([w - q.timings["run_s"] - q.timings["compile_s"]
                               - q.timings["setup_s"] for q, w in runs]))
-    errors = [pbd_error(r.model, q) for q in saved] if kw.get("with_pbd", True) else []
+    errors = [pbd_error(r.model, q) for q in saved.values()] if kw.get("with_pbd", True) else []
     active = [e for e in errors if e[0] > 0]
     err = (float(np.median([e[0] for e in active])), float(np.median([e[1] for e in active]))) \
         if active else (float("nan"), float("nan"))
-    return r, run_s, host_s, err
+    return r, run_s, host_s, err, peel_mean(film, saved.get(PEEL_STEP))
+
+
+def peel_mean(film, state):
+    """Mean peel height of the separated film (world units) in a state, nan without one."""
+    if state is None:
+        return float("nan")
+    from jaxfilm import analysis
+    from jaxfilm.io import Frame
+    from jaxfilm.recording import film_geometry
+
+    fr = Frame.from_state(film_geometry(film.vertices, film.faces), state)
+    h = analysis.peel_height(fr)[fr.separated]
+    return float(h.mean()) if h.size else float("nan")
 
 
 def pbd_step_ms(model, state, repeats=20):
@@ -101,7 +118,8 @@ def activity(name, film):
     rows = []
     for compact in (pbd.SolverSettings().compact, 0.0):
         m = dataclasses.replace(r.model, bend=dataclasses.replace(
-            r.model.bend, settings=pbd.SolverSettings(compact=compact)))
+            r.model.bend, settings=pbd.SolverSettings(solver="jacobi", iterations=10,
+                                                      compact=compact)))
         a, b = pbd_step_ms(m, part), pbd_step_ms(m, full)
         rows.append([name, film.n_faces, compact, f"{a:.2f}", f"{b:.2f}", f"{a / b:.2f}"])
     return rows
@@ -121,18 +139,26 @@ def main(argv=None):
     rows, data, act = [], [], []
     for name, film in films(args.quick):
         paper_faces, paper_s = PAPER[name]
-        frac, frac_s, frac_host, _ = timed(film, args.steps, args.repeats, with_pbd=False)
-        results = [("off", 0, frac, frac_s, frac_host, (float("nan"),) * 2)]
-        for solver, its in CONFIGS:
+        frac, frac_s, frac_host, _, _ = timed(film, args.steps, args.repeats, with_pbd=False)
+        results = [("off", 0, frac, frac_s, frac_host, (float("nan"),) * 2, float("nan"))]
+        for k, (solver, its) in enumerate(CONFIGS):
             settings = pbd.SolverSettings(solver=solver, iterations=its)
-            results.append((solver, its, *timed(film, args.steps, args.repeats,
-                                                settings=settings)))
-        for solver, its, r, run_s, host_s, (lrms, brms) in results:
+            reference = k == len(CONFIGS) - 1
+            results.append((solver, its, *timed(film, args.steps, 1 if reference else
+                                                args.repeats, settings=settings)))
+        ref_peel = results[-1][-1]
+        for solver, its, r, run_s, host_s, (lrms, brms), peel in results:
             scale = 1000 / args.steps
-            row = [name, film.n_faces, args.steps, "fracture only" if its == 0
-                   else f"{solver} {its}", f"{r.timings['compile_s']:.1f}", f"{run_s:.2f}",
+            label = "fracture only" if its == 0 else f"{solver} {its}"
+            if (solver, its) == CONFIGS[0]:
+                label += " (default)"
+            elif (solver, its) == CONFIGS[-1]:
+                label += " (reference, 1 run)"
+            row = [name, film.n_faces, args.steps, label,
+                   f"{r.timings['compile_s']:.1f}", f"{run_s:.2f}",
                    f"{run_s - frac_s:.2f}" if its else "-", f"{host_s:.2f}",
                    f"{lrms:.1e}" if its else "-", f"{brms:.1e}" if its else "-",
+                   f"{100 * (peel / ref_peel - 1):+.0f} %" if its and np.isfinite(peel) else "-",
                    paper_faces, paper_s, f"{paper_s / (run_s * scale):.1f}x"]
             rows.append(row)
             data.append(dict(zip(HEADER, row)))
@@ -142,7 +168,11 @@ def main(argv=None):
              "run time excludes compilation; 'PBD s' is the run time minus the fracture-only "
              "run's; 'host s' is per-chunk bookkeeping (fragment counting, transfers); the PBD "
              "error is the RMS relative residual of the active constraints, median over the "
-             "frames saved every 100 steps; compile 0.0 where the shapes equal an earlier row's (JAX "
+             "frames saved every 100 steps; 'curl error' is the mean peel height of the "
+             f"separated film at step {PEEL_STEP} against the reference row's (Gauss-Seidel "
+             "10, converged: Gauss-Seidel 4 gives the same on the plate), the error the bend "
+             "simulation's look depends on (the residuals stay small while the curl lags); "
+             "compile 0.0 where the shapes equal an earlier row's (JAX "
              "reuses the executable). The paper's times: Unity on a Core i9-10980.")
     extra = ("## The bend simulation's cost follows what is active\n\n"
              "One PBD step (Jacobi, 10 iterations, float32, median of 20) on the film after its "
@@ -159,7 +189,7 @@ def main(argv=None):
 
 
 HEADER = ["mesh", "faces", "steps", "bend solver", "compile s", "run s", "PBD s", "host s",
-          "PBD length rms", "PBD bend rms", "paper faces", "paper s", "speed-up vs paper"]
+          "PBD length rms", "PBD bend rms", "curl error", "paper faces", "paper s", "speed-up vs paper"]
 
 if __name__ == "__main__":
     main()
