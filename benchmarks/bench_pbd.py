@@ -62,7 +62,9 @@ def make(topo, m, free, phi0, start, solver, iterations, dtype, rho=0.0):
         solver, extra = "jacobi", {"chebyshev_rho": rho, "chebyshev_delay": CHEBYSHEV_DELAY}
     model, state = pbd.make_bend(
         topo, m.vertices, phi0=phi0, free=free, dtype=dtype,
-        settings=pbd.SolverSettings(iterations=iterations, solver=solver, **extra))
+        # in free space, as the peers solve it (the run's default projects onto the substrate)
+        settings=pbd.SolverSettings(iterations=iterations, solver=solver, substrate=False,
+                                    **extra))
     return model, dataclasses.replace(state, x=jnp.asarray(start, dtype))
 
 

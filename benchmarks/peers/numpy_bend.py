@@ -166,7 +166,8 @@ def check(rest_x, faces, free, start, phi0=np.pi, iterations=3, relaxation=1.0, 
     from jaxfilm.topology import build_topology
 
     topo = build_topology(rest_x, faces, split_budget=0)
-    settings = pbd.SolverSettings(iterations=iterations, solver="jacobi", relaxation=relaxation)
+    settings = pbd.SolverSettings(iterations=iterations, solver="jacobi", relaxation=relaxation,
+                                  substrate=False)
     model, state = pbd.make_bend(topo, rest_x, phi0=phi0, free=free, settings=settings,
                                  dtype=jnp.dtype(dtype))
     state = dataclasses.replace(state, x=jnp.asarray(start, jnp.dtype(dtype)))
