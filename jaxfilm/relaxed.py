@@ -46,6 +46,7 @@ __all__ = ["RelaxedState", "Setup", "setup", "adhesion", "start_stress", "settle
 # differentiable sweeps of start_stress per mean edge of relief length
 SETTLE_SWEEPS = 12.0
 
+
 @pytree
 class RelaxedState:
     """Drives (running-max margins): separate (S,), tear (E,), flake (F,); and the stress

@@ -331,7 +331,7 @@ def test_one_iteration_matches_a_textbook_reference(solver):
     model, state = pbd.make_bend(
         topo, m.vertices, phi0=phi0, free=free, dtype=jnp.float64, stiffness_length=0.8,
         stiffness_bend=0.6, settings=_free_space(iterations=1, solver=solver,
-                                                        relaxation=relax))
+                                                 relaxation=relax))
     noise = rng.normal(size=m.vertices.shape) * 0.1 * topo.mean_edge_length
     x0 = m.vertices + noise * free[:, None]
     state = dataclasses.replace(state, x=jnp.asarray(x0))
@@ -444,7 +444,7 @@ def test_compacted_sweep_gives_the_full_sweep_and_its_gradient(monkeypatch):
         model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free,
                                      dtype=jnp.float64,
                                      settings=_free_space(iterations=2, compact=compact,
-                                                                 **JACOBI))
+                                                          **JACOBI))
         assert (pbd.settle_compaction(model, state).settings.compact == compact)  # few: kept
 
         return _positions_and_phi0_gradient(model, state, weights)
@@ -526,7 +526,7 @@ def _settled_plate_scenario(n_faces=300, seed=0):
         """(the state after one quasi-static step, residual, RMS distance of the free
         vertices to the rest shape in mean edge lengths, (the model, the start state))."""
         model, state = pbd.make_bend(topo, m.vertices, phi0=phi0, free=free, dtype=jnp.float64,
-                                     settings=_free_space(**{**JACOBI, **settings}))
+                                     settings=_free_space(**JACOBI, **settings))
         state = dataclasses.replace(state, x=jnp.asarray(start))
         out = jax.jit(pbd.step)(model, state)
         r = pbd.residuals(model, out)
@@ -598,8 +598,7 @@ def test_chebyshev_gradient_matches_finite_differences():
     free[[0, 4]] = False
     model, state = pbd.make_bend(
         topo, v, phi0=PI, free=free, dtype=jnp.float64,
-        settings=_free_space(iterations=4, chebyshev_rho=0.9, chebyshev_delay=1,
-                                    **JACOBI))
+        settings=_free_space(iterations=4, chebyshev_rho=0.9, chebyshev_delay=1, **JACOBI))
     rung = jnp.asarray(rung)
     weights = jnp.asarray(np.random.default_rng(3).normal(size=state.x.shape))
 

@@ -158,8 +158,8 @@ def _report(result, req, film, kind, say):
     for (step, q), n in seeds_needed(result.check).items():
         if n <= req["seeds"]:
             continue
-        spread = result.check[(step, q)]["std"] / max(abs(result.check[(step, q)]["target"]),
-                                                      1e-12)
+        row = result.check[(step, q)]
+        spread = row["std"] / max(abs(row["target"]), 1e-12)
         say(f"  step {step:5d} {q}: one seed scatters +-{100 * spread:.0f} %, so the mean of "
             f"{req['seeds']} fit seeds is known to +-{100 * spread / req['seeds'] ** 0.5:.0f} "
             f"% only (above 10 %): fit with seeds >= {n}")
