@@ -107,7 +107,7 @@ def split_state(solver="jacobi", steps=60, **kw):
     from jaxfilm import stains as stainmod
 
     m = meshmod.scene("plate", n_faces=600, seed=2)
-    settings = pbd.SolverSettings(solver=solver, inertia=True, substrate=True)
+    settings = pbd.SolverSettings(solver=solver, iterations=2, inertia=True, substrate=True)
     _, model, state = fracture.build(m.vertices, m.faces, SHATTER, 3,
                                      split_budget=3 * len(m.faces), settings=settings,
                                      stains=stainmod.make_params(), **kw)

@@ -73,5 +73,18 @@ def test_the_run_command_defaults_are_the_solver_settings_defaults():
     from jaxfilm import pbd
     from jaxfilm.cli.options import RUN_DEFAULTS
 
-    d = pbd.SolverSettings()
-    assert (RUN_DEFAULTS["solver"], RUN_DEFAULTS["iterations"]) == (d.solver, d.iterations)
+    assert RUN_DEFAULTS["solver"] == pbd.SolverSettings().solver
+    assert "iterations" not in RUN_DEFAULTS  # the solver's own default
+
+
+def test_the_iteration_default_follows_the_solver():
+    """Jacobi 2 leaves the curl 57 % short: a run naming Jacobi alone gets Jacobi's default."""
+    from jaxfilm import pbd
+
+    assert pbd.SolverSettings().iterations == pbd.DEFAULT_ITERATIONS["gauss_seidel"] == 2
+    assert pbd.SolverSettings(solver="jacobi").iterations == pbd.DEFAULT_ITERATIONS["jacobi"]
+    assert pbd.SolverSettings(solver="jacobi").iterations == 10
+    assert pbd.SolverSettings(solver="jacobi", iterations=3).iterations == 3
+    # the same compiled variant as naming the iterations
+    assert pbd.SolverSettings(solver="jacobi") == pbd.SolverSettings(iterations=10,
+                                                                     solver="jacobi")

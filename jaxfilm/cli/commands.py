@@ -142,7 +142,7 @@ def _new_run(args, n_threads):
 
         stains = make_params()
     seed = args.seed
-    pbd = "off" if args.no_pbd else f"{args.solver} x {args.iterations}"
+    pbd = "off" if args.no_pbd else f"{settings.solver} x {settings.iterations}"
     print(f"jaxfilm run: {film.name}, {film.n_faces} faces (lengths in {film.unit}), "
           f"{args.steps} steps, seed {seed}, PBD {pbd}, {n_threads} CPU "
           f"thread{'s' if n_threads > 1 else ''}")

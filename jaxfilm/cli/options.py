@@ -32,10 +32,9 @@ def apply_threads(spec: str) -> int:
         raise JaxfilmError(str(exc)) from None
 
 
-# the solver's defaults are SolverSettings' (which this module does not import: it loads JAX);
-# tests/test_cli.py holds them equal
-RUN_DEFAULTS = {"steps": 1000, "seed": 0, "save_every": 50, "solver": "gauss_seidel",
-                "iterations": 2}
+# the solver's default is SolverSettings' (which this module does not import: it loads JAX;
+# tests/test_cli.py holds them equal); --iterations left out takes the solver's own default
+RUN_DEFAULTS = {"steps": 1000, "seed": 0, "save_every": 50, "solver": "gauss_seidel"}
 
 
 # the largest film the command line generates or remeshes: the plate takes about a minute per

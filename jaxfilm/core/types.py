@@ -25,6 +25,11 @@ NEVER = -1
 SOLVER_NAMES = ("jacobi", "gauss_seidel")
 """The bend solvers (the keys of :data:`jaxfilm.pbd.solve.SOLVERS`)."""
 
+DEFAULT_ITERATIONS = {"gauss_seidel": 2, "jacobi": 10}
+"""Iterations per substep each solver gets when :class:`SolverSettings` names none: the
+fewest that bring the default plate's curl within about a third of the converged one (Gauss-Seidel
+2: 8 % short; Jacobi 10: 34 % short, where Jacobi 2 is 57 % short; docs/benchmarks.md)."""
+
 
 def static(default: Any = dataclasses.MISSING) -> Any:
     """A static field of a :func:`pytree` dataclass: part of the tree's structure, not a leaf
@@ -75,7 +80,9 @@ class SolverSettings:
     default) was 34 % below and 1.6x slower (docs/benchmarks.md, Table 1). Without the
     substrate a quarter of the bunny's separated film sank into the metal.
 
-    iterations: constraint-projection sweeps per substep.
+    iterations: constraint-projection sweeps per substep; None (the default) takes the
+        solver's own default, :data:`DEFAULT_ITERATIONS` (2 for Gauss-Seidel, 10 for Jacobi:
+        Jacobi 2 leaves the curl 57 % short).
     substeps: predict/project cycles per step (each with ``dt / substeps``).
     solver: ``"jacobi"`` (averaged, relaxed) or ``"gauss_seidel"`` (graph-coloured).
     relaxation: Jacobi over-relaxation factor applied to the averaged correction.
@@ -94,7 +101,7 @@ class SolverSettings:
         for PBD; the first sweeps of a nonlinear problem are far from its linear regime).
     """
 
-    iterations: int = 2
+    iterations: int | None = None
     substeps: int = 1
     solver: str = "gauss_seidel"
     relaxation: float = 1.0
@@ -107,6 +114,8 @@ class SolverSettings:
     def __post_init__(self):
         if self.solver not in SOLVER_NAMES:
             raise ValueError(f"unknown solver {self.solver!r}; choose one of {SOLVER_NAMES}")
+        if self.iterations is None:
+            object.__setattr__(self, "iterations", DEFAULT_ITERATIONS[self.solver])
         if not (isinstance(self.iterations, int) and 0 <= self.iterations <= 100_000):
             raise ValueError(f"iterations must be an int in [0, 100000], got {self.iterations!r}")
         if not (isinstance(self.substeps, int) and 1 <= self.substeps <= 10_000):

@@ -46,12 +46,13 @@ The package, one concern per module (lower layers first):
 """
 
 from .jacobi import chebyshev_weights, settle_compaction
-from ..core.types import BendModel, BendState, SolverSettings
+from ..core.types import DEFAULT_ITERATIONS, BendModel, BendState, SolverSettings
 from .model import colour_constraints, make_bend
 from .solve import estimate_spectral_radius, residuals, rollout, step
 
 __all__ = [
     "SolverSettings",
+    "DEFAULT_ITERATIONS",
     "BendModel",
     "BendState",
     "make_bend",
