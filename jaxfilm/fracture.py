@@ -67,10 +67,11 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         forces=forces, bend=bend, stains=stains,
         stress=stress,
         edge_v=jnp.asarray(edge_v, jnp.int32), bond_scale=f(bond_scale),
+        mesh_x=f(np.asarray(vertices)[:V]) if shear_lag else None,
         tear_rounds=tearlaw.rounds_per_step(params, extent_edges),
         region_flaking=bool(params.region_flaking), with_pbd=with_pbd,
         tearing=params.tearing, stress_sweeps=sweeps, round_sweeps=round_sweeps,
-        n_mesh_vertices=int(V))
+        n_mesh_vertices=int(V), tip_walk=tearlaw.tip_walk(params, extent_edges))
     a0 = np.zeros(S)
     a0[:V] = adhesion_field(vertices, params, seed)
     vertex = np.full(S, -1, np.int32)

@@ -67,7 +67,7 @@ class Params:
                                 "of the mesh extent", lo_open=True)
     defect_density: float = _p(10.0, 0.0, 1e6, "shear lag: material defects per unit area "
                                "(area in units of the mesh extent squared)")
-    join_bond: float = _p(0.5, 0.0, 1.0, "shear lag: bond factor of the last ligament between "
+    join_bond: float = _p(0.25, 0.0, 1.0, "shear lag: bond factor of the last ligament between "
                           "a crack tip and another crack")
     stress_sweeps: float = _p(1.6, 0.0, 1000.0, "shear lag: stress relaxation sweeps per "
                               "step, per mean edge of relief length (a step runs "
@@ -79,10 +79,10 @@ class Params:
                             "defects")
     defect_bond: float = _p(0.05, 0.0, 1e6, "bond strength of a defect edge")
     kappa: float = _p(2.0, 0.0, 100.0, "stress concentration at crack tips")
-    tip_length: float = _p(0.028, 0.0, 10.0, "shear lag: length ahead of a crack tip over "
-                           "which its stress acts, a fraction of the mesh's largest extent (a "
-                           "tip loads its edge 1 + kappa sqrt(relief_length / tip_length) times)",
-                           lo_open=True)
+    tip_length: float = _p(0.028, 0.0, 10.0, "shear lag: length of crack behind a tip over "
+                           "which its running direction is taken, a fraction of the mesh's "
+                           "largest extent (the tip loads the edges ahead by the mode-I hoop "
+                           "stress about that direction)", lo_open=True)
     rho: float = _p(1.0, 0.0, 3.0, "paper: tension relief per torn half-edge of a face "
                     "(x 1/3)")
     crack_speed: float = _p(0.028, 0.0, 1.0, "shear lag: how far a crack tip runs per unit "

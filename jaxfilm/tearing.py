@@ -7,13 +7,17 @@ the relaxed model of :mod:`jaxfilm.relaxed` soft values), so both models share t
 * far field ``sigma_inf(t)``: rises from ``tension`` at rate ``tension_growth`` and saturates at
   ``tension_max``; bond ``B(t)``: falls from ``bond`` at rate ``bond_decay`` and saturates at
   ``bond_floor`` (both exponential approaches with those initial slopes);
-* load of an interior edge: ``sigma_inf(t) n.sigma.n (1 + kappa sqrt(l / r_tip) tip_e)``, with
-  ``n.sigma.n`` the mean normal stress of its two faces (:mod:`jaxfilm.stress`) and ``tip_e``
-  set where an endpoint is a crack tip (a vertex with exactly one free edge: torn, boundary or
-  beside a flaked face). ``r_tip = tip_length`` is a physical length: a tip's singular stress
-  ``K / sqrt(2 pi r)`` with ``K ~ sigma sqrt(l)`` is taken at that distance, not at the edge
-  length (which made tips stronger on finer meshes and the crack spacing shrink with the
-  resolution);
+* load of an interior edge: ``sigma_inf(t) n.sigma.n``, with ``n.sigma.n`` the mean normal
+  stress of its two faces (:mod:`jaxfilm.stress`); where an endpoint is a crack tip (a vertex
+  with exactly one free edge: torn, boundary or beside a flaked face), instead
+  ``sigma_inf(t) m.sigma.m (1 + kappa sqrt(l / L_e) cos^3(theta / 2))``: ``m`` the normal of
+  the crack's running direction (taken over ``tip_length`` of crack behind the tip), theta the
+  edge's angle to it (the mode-I hoop stress), ``L_e`` the edge's length. Read at the tip's own
+  faces, about an edge from it, the screened field is relieved by the tip as ``sqrt(L_e / l)``
+  and the near-tip field ``K / sqrt(2 pi r)`` with ``K ~ sigma sqrt(l)`` is ``sqrt(l / L_e)``
+  times the far field there, so the product does not depend on the resolution; and every edge
+  at a tip reads the same opening stress, so the tip's own relief (which falls on the stress
+  normal to its line) does not turn it aside, and cracks run straight until they meet another;
 * bond: ``B(t) scatter_e``, or ``defect_bond`` on a defect, times ``join_bond`` on the last
   ligament between a tip and another crack (the edge from the tip to a vertex on a free edge,
   unless it closes a triangle onto the tip's own crack).
@@ -27,8 +31,9 @@ import numpy as np
 from . import noise, stress as stressmod
 from .topology import next_half_edge, prev_half_edge
 
-__all__ = ["far_field", "bond_strength", "free_half_edges", "load", "lead", "relief_edges",
-           "rounds_per_step", "sweeps_per_step", "seed_fields"]
+__all__ = ["far_field", "bond_strength", "free_half_edges", "running_direction", "hoop_factor",
+           "opening_stress", "load", "lead", "relief_edges", "rounds_per_step", "sweeps_per_step",
+           "tip_walk", "seed_fields"]
 
 MAX_ROUNDS = 1000
 
@@ -67,6 +72,56 @@ def free_half_edges(model, torn, removed):
     return jnp.where(model.twin0 < 0, 1.0, 1.0 - intact)
 
 
+def running_direction(model, cut):
+    """(V, 3) the running direction of the crack at each tip (a mesh vertex with exactly one free
+    edge): from the vertex ``model.tip_walk`` edges back along its crack to the tip, in the rest
+    mesh (fewer where the crack meets a junction first); zero at other vertices.
+
+    cut: (E,) free degree of each edge (torn, boundary or beside a flaked face); an edge counts
+    as free above 0.5, so the direction is a piecewise-constant function of the degrees."""
+    a, b = model.edge_v[0], model.edge_v[1]
+    V = model.n_mesh_vertices
+    hard = (cut > 0.5).astype(jnp.int32)
+    count = jnp.zeros(V, jnp.int32).at[a].add(hard).at[b].add(hard)
+    # the sum of a vertex's free neighbours: at a vertex on a crack (two free edges) the one it
+    # was not entered from is this minus the other
+    around = jnp.zeros(V, jnp.int32).at[a].add(hard * b).at[b].add(hard * a)
+    ids = jnp.arange(V, dtype=jnp.int32)
+    tip = count == 1
+    prev, cur = ids, jnp.where(tip, around, ids)
+    for _ in range(model.tip_walk - 1):
+        go = tip & (count[cur] == 2)
+        prev, cur = jnp.where(go, cur, prev), jnp.where(go, around[cur] - prev, cur)
+    return jnp.where(tip[:, None], model.mesh_x - model.mesh_x[cur], 0.0)
+
+
+def hoop_factor(direction, toward):
+    """(n,) ``cos^3(theta / 2)``, the mode-I near-tip hoop stress on a plane at angle theta to
+    the crack's running direction (Erdogan & Sih's maximum tangential stress), for edges leaving
+    a tip along ``toward`` (n, 3); 1 where the direction is zero."""
+    n2 = jnp.sum(direction * direction, -1) * jnp.sum(toward * toward, -1)
+    ok = n2 > 0
+    cos = jnp.where(ok, jnp.sum(direction * toward, -1) / jnp.sqrt(jnp.where(ok, n2, 1.0)), 1.0)
+    half = jnp.clip(0.5 * (1.0 + cos), 0.0, 1.0)
+    return half * jnp.sqrt(half)
+
+
+def opening_stress(model, stress, faces, direction):
+    """(n,) mean over each edge's two faces (``faces``: (2, n)) of ``m.sigma.m``, with ``m`` the
+    in-plane normal of ``direction`` (n, 3) in the face: the stress that opens a crack running
+    that way."""
+    def one(f):
+        e1, e2 = model.stress.frame[f, 0], model.stress.frame[f, 1]
+        dx, dy = jnp.sum(direction * e1, -1), jnp.sum(direction * e2, -1)
+        n2 = dx * dx + dy * dy
+        ok = n2 > 0
+        inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+        mx, my = -dy * inv, dx * inv
+        sf = stress[f]
+        return sf[:, 0] * mx * mx + sf[:, 1] * my * my + 2.0 * sf[:, 2] * mx * my
+    return 0.5 * (one(faces[0]) + one(faces[1]))
+
+
 def load(model, stress, torn, removed, faces, t):
     """Per edge: tearing load and bond at time t, and the corner slots ``(o, tt)`` of its
     canonical half-edge (whose separation the tear needs).
@@ -97,9 +152,18 @@ def load(model, stress, torn, removed, faces, t):
     reach_a = jnp.maximum(on[a], jnp.clip(around[a] - on[b], 0.0, 1.0))
     reach_b = jnp.maximum(on[b], jnp.clip(around[b] - on[a], 0.0, 1.0))
     join = jnp.maximum(tip[a] * reach_b * (1.0 - own_a), tip[b] * reach_a * (1.0 - own_b))
+    # at a tip: the stress opening the crack along its running direction, raised by the
+    # near-tip field on the edge's plane (hoop factor); the tip end with the larger of the two
+    d = running_direction(model, cut)
+    ab = model.mesh_x[b] - model.mesh_x[a]
+    hoop_a, hoop_b = hoop_factor(d[a], ab), hoop_factor(d[b], -ab)
+    from_a = tip[a] * hoop_a >= tip[b] * hoop_b
+    hoop = jnp.where(from_a, hoop_a, hoop_b)
     at_tip = jnp.maximum(tip[a], tip[b])
-    concentration = 1.0 + F.kappa * jnp.sqrt(F.relief_length / F.tip_length) * at_tip
-    s = far_field(F, t) * sigma_nn * concentration
+    opening = opening_stress(model, stress, (f1, f2), jnp.where(from_a[:, None], d[a], d[b]))
+    singular = F.kappa * jnp.sqrt(relief_edges(model) / jnp.maximum(model.edge_length, 0.1))
+    s = far_field(F, t) * ((1.0 - at_tip) * sigma_nn
+                           + at_tip * opening * (1.0 + singular * hoop))
     base = jnp.where(model.defect, F.defect_bond, bond_strength(F, t) * model.bond_scale)
     bond = base * (1.0 - (1.0 - F.join_bond) * join)
     flat = faces.reshape(-1)
@@ -161,6 +225,17 @@ def sweeps_per_step(params, extent_edges: float) -> tuple[int, int]:
         return 0 if setting <= 0 else int(min(MAX_ROUNDS, max(1, round(setting * l_edges))))
 
     return count(params.stress_sweeps), count(params.stress_round_sweeps)
+
+
+def tip_walk(params, extent_edges: float) -> int:
+    """Edges behind a tip over which its running direction is taken (host side):
+    ``tip_length`` in mean edges, rounded, at least 1 and at most 1000, so the direction is
+    that of the same length of crack on any mesh. Paper law: 1 (unused).
+
+    extent_edges: the mesh's largest extent in mean edge lengths."""
+    if params.tearing == "paper":
+        return 1
+    return int(min(MAX_ROUNDS, max(1, round(params.tip_length * float(extent_edges)))))
 
 
 def seed_fields(vertices, faces, he_edge, edge_he, interior, params, seed: int):

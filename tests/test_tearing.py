@@ -261,3 +261,69 @@ def test_a_new_crack_settles_as_fast_in_steps_on_any_mesh():
         coarse = own
     assert err[2000, "own"] < 1.5 * err[500, "own"], err
     assert err[2000, "coarse"] > 2.0 * err[500, "own"], err
+
+
+def test_the_hoop_factor_is_the_mode_one_hoop_stress():
+    """``cos^3(theta / 2)`` of the angle between an edge and the running direction: 1 straight
+    ahead, 0 straight back, and 1 where there is no direction (not a tip)."""
+    d = jnp.asarray([[1.0, 0.0, 0.0]] * 5 + [[0.0, 0.0, 0.0]])
+    theta = np.radians([0.0, 60.0, 90.0, 120.0, 180.0, 45.0])
+    toward = jnp.asarray(np.stack([np.cos(theta), np.sin(theta), 0 * theta], 1) * 0.3)
+    want = np.cos(theta / 2) ** 3
+    want[-1] = 1.0
+    np.testing.assert_allclose(np.asarray(tearing.hoop_factor(d, toward)), want, atol=1e-7)
+
+
+def _tip_on_a_cut_line(n_faces, relief_length=0.06, tip_length=0.03, sweeps=300):
+    """A straight crack along x = 0.5 from the edge y = 0 of a 1 x 0.5 plate to y = 0.25, with
+    its stress field settled (300 sweeps change no load in 8 digits against 3,000): (model, per-edge tip load over the far field, the tip's intact
+    edges, the one of them straight ahead, running direction at the tip)."""
+    from meshes import cut_plate
+
+    m, line = cut_plate(columns=2, size=0.5, n_faces=n_faces)
+    p = jaxfilm.Params(relief_length=relief_length, tip_length=tip_length)
+    _, model, state = fracture.build(m.vertices, m.faces, p, seed=0, split_budget=0,
+                                     with_pbd=False, dtype=jnp.float64)
+    v, ends = np.asarray(m.vertices), np.asarray(model.edge_v)
+    on_line = line[np.asarray(model.edge_he)]
+    torn = on_line & (0.5 * (v[ends[0], 1] + v[ends[1], 1]) < 0.25)
+    count = np.bincount(ends[:, torn].ravel(), minlength=len(v))
+    (tip,) = [i for i in np.flatnonzero(count == 1) if v[i, 1] > 0.0]
+    torn_j, removed = jnp.asarray(torn, jnp.float64), jnp.zeros(m.n_faces, jnp.float64)
+    free = tearing.free_half_edges(model, torn_j, removed)
+    s = jax.jit(stress.relax, static_argnums=4)(model.stress, stress.identity(m.n_faces,
+                                                                               jnp.float64),
+                                                 free, tearing.relief_edges(model), sweeps)
+    t = jnp.asarray(1e9)
+    load, _, _ = tearing.load(model, s, torn_j, removed, state.faces, t)
+    load = np.asarray(load) / float(tearing.far_field(model.forces, t))
+    mine = np.flatnonzero(((ends[0] == tip) | (ends[1] == tip)) & ~torn)
+    (ahead,) = mine[on_line[mine]]
+    cut = jnp.asarray(torn | ~np.asarray(model.interior), jnp.float64)
+    return model, load, mine, ahead, np.asarray(tearing.running_direction(model, cut))[tip]
+
+
+def test_a_tip_runs_straight_ahead_and_loads_alike_on_any_mesh():
+    """Every edge at a tip reads the stress that opens the crack along its running direction,
+    raised by the hoop factor: the edge straight ahead carries the tip's largest load (reading
+    each edge's own normal stress, the law before, the tip's own relief made an edge that turns
+    off the line the most loaded one, and cracks meandered). The load does not depend on the
+    mesh: the tip's faces, about an edge from it, see the screened field relieved as
+    sqrt(L / l), and the near-tip field is sqrt(l / L) times the far field there."""
+    load = {}
+    for n in (500, 2000):
+        model, tip_load, mine, ahead, d = _tip_on_a_cut_line(n)
+        assert model.tip_walk == (1 if n == 500 else 2)          # tip_length 0.03 in edges
+        assert d[1] / np.linalg.norm(d) > 0.999                   # along the crack, forward
+        assert tip_load[ahead] == tip_load[mine].max(), (tip_load[mine], ahead)
+        assert tip_load[ahead] > 1.2 * np.sort(tip_load[mine])[-2], tip_load[mine]
+        load[n] = tip_load[ahead]
+    assert load[2000] / load[500] == pytest.approx(1.0, abs=0.10), load
+
+
+def test_tip_walk_follows_tip_length():
+    p = jaxfilm.Params()
+    assert tearing.tip_walk(p, 35.7) == 1                           # the default plate
+    assert tearing.tip_walk(p, 71.4) == 2                           # 4x the faces
+    assert tearing.tip_walk(p.replace(tip_length=1e-6), 35.7) == 1  # at least one edge
+    assert tearing.tip_walk(jaxfilm.Params.paper_literal(), 71.4) == 1

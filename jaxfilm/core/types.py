@@ -63,7 +63,6 @@ class Forces:
     tension_max: Array | float = 0.0
     bond_floor: Array | float = 0.0
     join_bond: Array | float = 1.0
-    tip_length: Array | float = 1.0
 
 
 FORCE_NAMES = tuple(f.name for f in dataclasses.fields(Forces))
@@ -264,10 +263,13 @@ class FilmModel:
     stains: :class:`StainParams`, or None when the run has no stains.
     stress: :class:`StressModel` (shear-lag law), else None.
     edge_v: (2, E) int32 mesh vertices at the ends of each edge.
+    mesh_x: (V, 3) rest positions of the mesh vertices (shear-lag law: tip directions), else
+      None.
     bond_scale: (E,) bond scatter of each edge (1 under the paper law).
     tear_rounds (tearing rounds per step, :func:`jaxfilm.tearing.rounds_per_step`),
     stress_sweeps, round_sweeps (stress sweeps per step and per round,
-    :func:`jaxfilm.tearing.sweeps_per_step`), region_flaking, with_pbd, tearing,
+    :func:`jaxfilm.tearing.sweeps_per_step`), tip_walk (edges behind a tip its direction is
+    taken over, :func:`jaxfilm.tearing.tip_walk`), region_flaking, with_pbd, tearing,
     n_mesh_vertices: static settings.
     """
 
@@ -286,6 +288,7 @@ class FilmModel:
     stress: StressModel | None = None
     edge_v: Array | None = None
     bond_scale: Array | None = None
+    mesh_x: Array | None = None
     tear_rounds: int = static(1)
     region_flaking: bool = static(False)
     with_pbd: bool = static(True)
@@ -293,6 +296,7 @@ class FilmModel:
     stress_sweeps: int = static(2)
     round_sweeps: int = static(1)
     n_mesh_vertices: int = static(0)
+    tip_walk: int = static(1)
 
 
 @pytree
