@@ -150,10 +150,12 @@ def test_cmaes_fits_a_hard_only_target():
     plate: a few CMA-ES generations lower the loss from the start's."""
     film = meshmod.scene("plate", n_faces=300, seed=0)
     steps = 60
-    hidden = jaxfilm.Params(relief_length=0.05, tension_growth=0.006)
-    made = fit.hard_check(film, hidden, [fit.Target(steps, cell_area=1.0)], steps, range(2))
+    # the far field starts near the bond, so that cells close by step 60 (at the default
+    # tension only the defects' cracks run by then, and the one cell is the whole film)
+    hidden = jaxfilm.Params(relief_length=0.05, tension_growth=0.006, tension=0.9)
+    made = fit.hard_check(film, hidden, [fit.Target(steps, cell_area=0.5)], steps, range(2))
     target = [fit.Target(steps, cell_area=made[(steps, "cell_area")]["mean"])]
-    base = jaxfilm.Params(relief_length=0.15, tension_growth=0.002)
+    base = jaxfilm.Params(relief_length=0.15, tension_growth=0.002, tension=0.9)
 
     def loss(params):
         row = fit.hard_check(film, params, target, steps, range(2))[(steps, "cell_area")]
