@@ -26,6 +26,8 @@ def _free_space(**settings):
     return pbd.SolverSettings(**{"substrate": False, **settings})
 
 PI = np.pi
+# one jitted rollout for every test: runs of the same shapes and settings compile once
+_rollout = jax.jit(pbd.rollout, static_argnums=(2, 3))
 
 
 def _hinge_model(phi0, solver, dtype=jnp.float64, iterations=20):
@@ -51,7 +53,7 @@ def _dihedral_and_side(x):
 @pytest.mark.parametrize("phi0", [0.5 * PI, 0.9 * PI, 1.1 * PI, 1.5 * PI])
 def test_hinge_converges_with_the_right_fold(phi0, solver):
     model, state = _hinge_model(phi0, solver)
-    state, _ = jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 50, 0)
+    state, _ = _rollout(model, state, 50, 0)
     x = np.asarray(state.x)
     angle, tip_z = _dihedral_and_side(x)
     assert angle == pytest.approx(phi0, abs=1e-9)
@@ -75,7 +77,7 @@ def _strip_model(phi_rung, solver, iterations, dtype=jnp.float64, n_quads=8, w=0
 def test_rolled_strip_forms_its_regular_polygon(phi_rung):
     w = 0.5
     model, state = _strip_model(phi_rung, "gauss_seidel", 20, w=w)
-    state, _ = jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 600, 0)
+    state, _ = _rollout(model, state, 600, 0)
     x = np.asarray(state.x)
     xz = x[:, [0, 2]]
     # least-squares circle through the side view
@@ -99,10 +101,9 @@ def test_rolled_strip_forms_its_regular_polygon(phi_rung):
 def _residual_history(solver, chunks=16, steps=50):
     """Residual of the rolling strip after every ``steps`` quasi-static steps of 10 iterations."""
     model, state = _strip_model(0.75 * PI, solver, 10)
-    run = jax.jit(pbd.rollout, static_argnums=(2, 3))
     out = []
     for _ in range(chunks):
-        state, _ = run(model, state, steps, 0)
+        state, _ = _rollout(model, state, steps, 0)
         r = pbd.residuals(model, state)
         out.append(float(np.hypot(r["length_rms"], r["bend_rms"])))
     return np.array(out)
@@ -120,13 +121,20 @@ def test_residual_falls_with_iterations_and_gauss_seidel_needs_fewer():
     assert res["gauss_seidel"][-1] < 1e-6
 
 
-def test_gradients_match_finite_differences():
+@pytest.mark.parametrize("solver, mode", [("gauss_seidel", "reverse"), ("jacobi", "forward")])
+def test_gradients_match_finite_differences(solver, mode):
+    """The derivative of a rollout by phi0 and the bending stiffness equals central finite
+    differences. Reverse mode on Gauss-Seidel with the substrate: the run's defaults, which
+    fit.fit_phi0 differentiates; forward mode on Jacobi, at a fraction of the compile time of
+    reverse mode (JAX transposes the same linearisation for reverse mode: no custom rules in
+    pbd)."""
     v, f, rung = strip(n_quads=3, w=0.5)
     topo = build_topology(v, f, split_budget=0)
     free = np.ones(len(v), bool)
     free[[0, 4]] = False
     model, state = pbd.make_bend(topo, v, phi0=PI, free=free, dtype=jnp.float64,
-                                 settings=_free_space(iterations=2, solver="jacobi"))
+                                 settings=pbd.SolverSettings(iterations=2, solver=solver,
+                                                             substrate=solver == "gauss_seidel"))
     rung = jnp.asarray(rung)
     weights = jnp.asarray(np.random.default_rng(0).normal(size=state.x.shape))
 
@@ -136,11 +144,13 @@ def test_gradients_match_finite_differences():
         final, _ = pbd.rollout(m, state, 20, 0)
         return jnp.sum(final.x * weights)
 
-    p, k = 0.8 * PI, 0.6
-    g = jax.jit(jax.grad(loss, argnums=(0, 1)))(p, k)
+    p, k = jnp.asarray(0.8 * PI), jnp.asarray(0.6)
+    derivative = jax.grad if mode == "reverse" else jax.jacfwd
+    g = jax.jit(derivative(loss, argnums=(0, 1)))(p, k)
+    f = jax.jit(loss)
     h = 1e-6
-    fd_p = (loss(p + h, k) - loss(p - h, k)) / (2 * h)
-    fd_k = (loss(p, k + h) - loss(p, k - h)) / (2 * h)
+    fd_p = (f(p + h, k) - f(p - h, k)) / (2 * h)
+    fd_k = (f(p, k + h) - f(p, k - h)) / (2 * h)
     assert abs(float(g[0])) > 1e-3 and abs(float(g[1])) > 1e-3
     np.testing.assert_allclose(float(g[0]), float(fd_p), rtol=1e-4)
     np.testing.assert_allclose(float(g[1]), float(fd_k), rtol=1e-4)
@@ -165,14 +175,18 @@ def test_jit_equals_eager_and_vmap_equals_loop(solver):
 
 
 def test_rollout_frames_and_dtype():
+    """Frames every save_every steps, the last the final state, in the model's dtype; a rollout
+    continued chunk by chunk ends where the one rollout does."""
     for dtype in (jnp.float32, jnp.float64):
         model, state = _strip_model(0.8 * PI, "jacobi", 3, dtype=dtype)
-        final, frames = pbd.rollout(model, state, 12, 4)
+        final, frames = _rollout(model, state, 12, 4)
         assert frames.shape == (3,) + state.x.shape
         assert frames.dtype == dtype and final.x.dtype == dtype
         np.testing.assert_allclose(np.asarray(frames[-1]), np.asarray(final.x))
-        again, _ = pbd.rollout(model, pbd.rollout(model, state, 4, 0)[0], 8, 0)
-        np.testing.assert_allclose(np.asarray(again.x), np.asarray(final.x), atol=1e-5)
+        again = state
+        for frame in frames:
+            again, _ = _rollout(model, again, 4, 0)
+            np.testing.assert_allclose(np.asarray(again.x), np.asarray(frame), atol=1e-5)
 
 
 @pytest.mark.parametrize("solver", ["gauss_seidel", "jacobi"])
@@ -180,21 +194,20 @@ def test_float32_agrees_with_float64(solver):
     out = {}
     for dtype in (jnp.float32, jnp.float64):
         model, state = _strip_model(0.75 * PI, solver, 10, dtype=dtype)
-        out[dtype] = np.asarray(jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 200,
-                                                                           0)[0].x)
+        out[dtype] = np.asarray(_rollout(model, state, 200, 0)[0].x)
     np.testing.assert_allclose(out[jnp.float32], out[jnp.float64], atol=2e-5)
 
 
 def test_activity_masks_and_attached_vertices():
     model, state = _strip_model(0.7 * PI, "jacobi", 10)
     off = dataclasses.replace(model, bend_mask=jnp.zeros_like(model.bend_mask))
-    s, _ = pbd.rollout(off, state, 20, 0)
+    s, _ = _rollout(off, state, 20, 0)
     np.testing.assert_allclose(np.asarray(s.x), np.asarray(state.x), atol=1e-12)  # flat stays
-    s, _ = pbd.rollout(model, state, 20, 0)
+    s, _ = _rollout(model, state, 20, 0)
     assert np.abs(np.asarray(s.x)[:, 2]).max() > 0.1
     np.testing.assert_array_equal(np.asarray(s.x)[[0, 9]], np.asarray(state.x)[[0, 9]])
     attached = dataclasses.replace(state, free=jnp.zeros_like(state.free))
-    s, _ = pbd.rollout(model, attached, 20, 0)
+    s, _ = _rollout(model, attached, 20, 0)
     np.testing.assert_array_equal(np.asarray(s.x), np.asarray(state.x))
 
 
@@ -203,7 +216,7 @@ def test_substrate_keeps_separated_film_above_the_metal():
         model, state = _strip_model(1.3 * PI, "gauss_seidel", 10)  # a mountain: dives below
         model = dataclasses.replace(model, settings=dataclasses.replace(model.settings,
                                                                          substrate=substrate))
-        s, _ = pbd.rollout(model, state, 100, 0)
+        s, _ = _rollout(model, state, 100, 0)
         zmin = float(np.asarray(s.x)[:, 2].min())
         if substrate:
             assert zmin >= -1e-9
@@ -219,7 +232,7 @@ def test_inertia_free_fall_is_symplectic_euler():
         model, gravity=jnp.array([0.0, 0.0, g]), dt=jnp.asarray(dt),
         length_mask=jnp.zeros_like(model.length_mask), bend_mask=jnp.zeros_like(model.bend_mask),
         settings=dataclasses.replace(model.settings, inertia=True))
-    s, _ = pbd.rollout(model, state, n, 0)
+    s, _ = _rollout(model, state, n, 0)
     z = float(s.x[3, 2])
     assert z == pytest.approx(g * dt * dt * n * (n + 1) / 2, rel=1e-12)
     assert float(s.x[0, 2]) == 0.0  # attached vertices do not fall
@@ -273,7 +286,7 @@ def test_hard_cases_stay_finite_and_bounded(dtype, solver):
         free[topo.n_verts:] = False
         state = dataclasses.replace(state, x=jnp.asarray(np.r_[x0, np.zeros((2, 3))], dtype),
                                     free=jnp.asarray(free))
-        out, frames = jax.jit(pbd.rollout, static_argnums=(2, 3))(model, state, 10_000, 1000)
+        out, frames = _rollout(model, state, 10_000, 1000)
         xs = np.asarray(frames)
         assert np.isfinite(xs).all()
         assert np.abs(xs).max() < 50.0
@@ -472,7 +485,7 @@ def test_a_bending_pair_aims_at_its_active_halfs_target():
         on = np.asarray(activity(model, state)[1]) > 0
         phi0[twin[on]] = 1.4 * PI
         m = dataclasses.replace(model, phi0=jnp.asarray(phi0))
-        s, _ = jax.jit(pbd.rollout, static_argnums=(2, 3))(m, state, 200, 0)
+        s, _ = _rollout(m, state, 200, 0)
         r = pbd.residuals(m, s)
         phi = 2 * float(np.asarray(r["phi"])[on][0])
         assert phi == pytest.approx(0.6 * PI, abs=1e-8), solver
@@ -591,7 +604,10 @@ def test_chebyshev_reaches_a_lower_residual_and_the_same_solution():
 
 
 def test_chebyshev_gradient_matches_finite_differences():
-    """Reverse mode through accelerated iterations (the previous iterate in the loop carry)."""
+    """The derivative through accelerated iterations (the previous iterate in the loop carry)
+    equals central finite differences; by forward mode, at a fraction of reverse mode's compile
+    time (the fits differentiate the run's Gauss-Seidel default in reverse mode:
+    test_gradients_match_finite_differences)."""
     v, f, rung = strip(n_quads=3, w=0.5)
     topo = build_topology(v, f, split_budget=0)
     free = np.ones(len(v), bool)
@@ -607,9 +623,10 @@ def test_chebyshev_gradient_matches_finite_differences():
         final, _ = pbd.rollout(m, state, 5, 0)
         return jnp.sum(final.x * weights)
 
-    p, h = 0.8 * PI, 1e-6
-    g = float(jax.jit(jax.grad(loss))(p))
-    fd = float((loss(p + h) - loss(p - h)) / (2 * h))
+    p, h = jnp.asarray(0.8 * PI), 1e-6
+    g = float(jax.jit(lambda p: jax.jvp(loss, (p,), (jnp.ones_like(p),))[1])(p))
+    f = jax.jit(loss)
+    fd = float((f(p + h) - f(p - h)) / (2 * h))
     assert abs(g) > 1e-3 and np.isfinite(g)
     np.testing.assert_allclose(g, fd, rtol=1e-4)
 
