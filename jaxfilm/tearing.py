@@ -25,6 +25,7 @@ the relaxed model of :mod:`jaxfilm.relaxed` soft values), so both models share t
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -88,10 +89,13 @@ def running_direction(model, cut):
     around = jnp.zeros(V, jnp.int32).at[a].add(hard * b).at[b].add(hard * a)
     ids = jnp.arange(V, dtype=jnp.int32)
     tip = count == 1
-    prev, cur = ids, jnp.where(tip, around, ids)
-    for _ in range(model.tip_walk - 1):
+
+    def back(_, c):
+        prev, cur = c
         go = tip & (count[cur] == 2)
-        prev, cur = jnp.where(go, cur, prev), jnp.where(go, around[cur] - prev, cur)
+        return jnp.where(go, cur, prev), jnp.where(go, around[cur] - prev, cur)
+
+    _, cur = jax.lax.fori_loop(0, model.tip_walk - 1, back, (ids, jnp.where(tip, around, ids)))
     return jnp.where(tip[:, None], model.mesh_x - model.mesh_x[cur], 0.0)
 
 
@@ -102,14 +106,13 @@ def hoop_factor(direction, toward):
     n2 = jnp.sum(direction * direction, -1) * jnp.sum(toward * toward, -1)
     ok = n2 > 0
     cos = jnp.where(ok, jnp.sum(direction * toward, -1) / jnp.sqrt(jnp.where(ok, n2, 1.0)), 1.0)
-    half = jnp.clip(0.5 * (1.0 + cos), 0.0, 1.0)
-    return half * jnp.sqrt(half)
+    return jnp.clip(0.5 * (1.0 + cos), 0.0, 1.0) ** 1.5
 
 
 def opening_stress(model, stress, faces, direction):
     """(n,) mean over each edge's two faces (``faces``: (2, n)) of ``m.sigma.m``, with ``m`` the
     in-plane normal of ``direction`` (n, 3) in the face: the stress that opens a crack running
-    that way."""
+    that way (0 where the direction is zero)."""
     def one(f):
         e1, e2 = model.stress.frame[f, 0], model.stress.frame[f, 1]
         dx, dy = jnp.sum(direction * e1, -1), jnp.sum(direction * e2, -1)
@@ -160,7 +163,11 @@ def load(model, stress, torn, removed, faces, t):
     from_a = tip[a] * hoop_a >= tip[b] * hoop_b
     hoop = jnp.where(from_a, hoop_a, hoop_b)
     at_tip = jnp.maximum(tip[a], tip[b])
-    opening = opening_stress(model, stress, (f1, f2), jnp.where(from_a[:, None], d[a], d[b]))
+    run = jnp.where(from_a[:, None], d[a], d[b])
+    # no direction (a soft tip of the relaxed model that is not a tip at degree 0.5, or a
+    # zero-length crack edge): the edge's own normal stress, with a hoop factor of 1
+    opening = jnp.where(jnp.sum(run * run, -1) > 0, opening_stress(model, stress, (f1, f2), run),
+                        sigma_nn)
     singular = F.kappa * jnp.sqrt(relief_edges(model) / jnp.maximum(model.edge_length, 0.1))
     s = far_field(F, t) * ((1.0 - at_tip) * sigma_nn
                            + at_tip * opening * (1.0 + singular * hoop))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jaxfilm
-from jaxfilm import fit
+from jaxfilm import fit, fracture
 from jaxfilm import mesh as meshmod
 
 NAMES = ("relief_length", "tension_growth")
@@ -54,13 +54,13 @@ def test_cmaes_lowers_the_hard_models_loss(problem):
     # known bug: the batched model keeps the base's stress sweeps per step, which simulate
     # takes from each candidate's relief_length (a static count), so where they differ the two
     # losses differ too
-    from jaxfilm import tearing
+    def sweeps(params):
+        _, model, _ = fracture.build(film.vertices, film.faces, params, split_budget=0,
+                                     with_pbd=False)
+        return model.stress_sweeps, model.round_sweeps
 
-    extent = float(np.ptp(film.vertices, axis=0).max()) / float(np.mean(
-        np.linalg.norm(film.vertices[film.faces] - film.vertices[np.roll(film.faces, 1, 1)],
-                       axis=2)))
     again = _loss(fit.hard_check(film, res.params, targets, STEPS, range(2)))
-    if tearing.sweeps_per_step(res.params, extent) != tearing.sweeps_per_step(base, extent):
+    if sweeps(res.params) != sweeps(base):
         pytest.xfail(f"known bug: sweeps per step differ, loss {res.history[-1]} vs {again}")
     assert res.history[-1] == pytest.approx(again, rel=1e-4, abs=1e-7)
 
