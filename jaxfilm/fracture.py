@@ -6,6 +6,8 @@ adhesion, defects and bond scatter, bend model, settled stress field), which the
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -16,7 +18,7 @@ from .core.types import (FORCE_NAMES, NEVER, FilmModel, FilmState, Forces, Solve
 from .params import Params
 from .topology import Topology, build_topology
 
-__all__ = ["adhesion_field", "init", "build"]
+__all__ = ["adhesion_field", "init", "build", "follow_relief", "flake_steps"]
 
 
 def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarray:
@@ -30,6 +32,12 @@ def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarra
                       octaves=int(params.noise_octaves), persistence=params.noise_persistence,
                       lacunarity=params.noise_lacunarity, offset=tuple(offset))
     return params.adhesion * (1.0 + params.noise_amplitude * np.asarray(n, np.float64))
+
+
+def flake_steps(params: Params) -> int:
+    """Steps a loose piece holds on before it falls: ``flake_delay / dt``, rounded (host
+    side)."""
+    return int(round(params.flake_delay / params.dt))
 
 
 def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: int = 0, *,
@@ -69,7 +77,8 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         edge_v=jnp.asarray(edge_v, jnp.int32), bond_scale=f(bond_scale),
         mesh_x=f(np.asarray(vertices)[:V]) if shear_lag else None,
         tear_rounds=tearlaw.rounds_per_step(params, extent_edges),
-        region_flaking=bool(params.region_flaking), with_pbd=with_pbd,
+        region_flaking=bool(params.region_flaking), flake_delay=flake_steps(params),
+        with_pbd=with_pbd,
         tearing=params.tearing, stress_sweeps=sweeps, round_sweeps=round_sweeps,
         n_mesh_vertices=int(V), tip_walk=tearlaw.tip_walk(params, extent_edges))
     a0 = np.zeros(S)
@@ -86,7 +95,8 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         t_removed=jnp.full(F, NEVER, jnp.int32), overflow=jnp.asarray(False),
         rust=None if stains is None else jnp.zeros(S, dtype),
         dust=None if stains is None else jnp.zeros(S, dtype),
-        stress=settle_stress(model, stressmod.identity(F, dtype)) if shear_lag else None)
+        stress=settle_stress(model, stressmod.identity(F, dtype)) if shear_lag else None,
+        t_loose=jnp.full(F, NEVER, jnp.int32) if params.region_flaking else None)
     return model, state
 
 
@@ -95,3 +105,18 @@ def build(mesh_vertices, mesh_faces, params: Params = Params(), seed: int = 0,
     """Topology with a split budget, model and initial state for a mesh."""
     topo = build_topology(mesh_vertices, mesh_faces, split_budget=split_budget)
     return topo, *init(topo, mesh_vertices, params, seed, **kw)
+
+
+def follow_relief(model: FilmModel, params: Params, most_relief: float) -> FilmModel:
+    """``model`` with stress sweep counts that follow its traced ``forces.relief_length`` (a
+    fit that moves the relief length): each step applies the count ``simulate`` would give at
+    that length, out of the static sweeps the longest one, ``most_relief``, needs. The model
+    itself under the paper law (no field)."""
+    if model.stress is None:
+        return model
+    extent_edges = float(model.stress.extent_edges)
+    longest = params.replace(relief_length=max(float(most_relief), params.relief_length))
+    sweeps, round_sweeps = tearlaw.sweeps_per_step(longest, extent_edges)
+    return dataclasses.replace(model, stress_sweeps=sweeps, round_sweeps=round_sweeps,
+                               sweep_settings=(float(params.stress_sweeps),
+                                               float(params.stress_round_sweeps)))

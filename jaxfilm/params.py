@@ -92,6 +92,9 @@ class Params:
     cascade_iterations: int = _p(1, 1, 1000, "paper: tearing rounds per step", kind=int)
     region_flaking: bool = dataclasses.field(default=True, metadata={
         "doc": "remove whole separated fragments cut loose by cracks", "kind": bool})
+    flake_delay: float = _p(200.0, 0.0, 1e6, "time a piece cut loose by cracks (region "
+                            "flaking) holds on, curling, before it falls (steps: flake_delay / "
+                            "dt, rounded)")
     # bend simulation
     phi0: float = _p(0.8 * math.pi, 0.0, 2 * math.pi, "target dihedral angle (rad); < pi "
                      "curls away from the metal", lo_open=True, hi_open=True)

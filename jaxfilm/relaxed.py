@@ -49,13 +49,16 @@ SETTLE_SWEEPS = 12.0
 
 @pytree
 class RelaxedState:
-    """Drives (running-max margins): separate (S,), tear (E,), flake (F,); and the stress
-    field (F, 3) under the shear-lag law (None under the paper law)."""
+    """Drives (running-max margins): separate (S,), tear (E,), flake (F,); the stress
+    field (F, 3) under the shear-lag law (None under the paper law); and ``loose`` (D, F), the
+    loose-piece drives of the last D = ``flake_delay`` steps, a ring buffer read D steps
+    later (None without a delay)."""
 
     separate: jax.Array
     tear: jax.Array
     flake: jax.Array
     stress: jax.Array | None = None
+    loose: jax.Array | None = None
 
     def degrees(self, temperature):
         """Soft separated (S,), torn (E,), removed (F,) degrees in [0, 1]."""
@@ -143,7 +146,7 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
     model = dataclasses.replace(m, forces=forces)
     tear, stress = rs.tear, rs.stress
     if m.stress is not None:
-        stress = _relieve(model, stress, torn, removed, m.stress_sweeps)
+        stress = _relieve(model, stress, torn, removed)
     for _ in range(cascade):
         if m.stress is None:
             load, bond, (o, tt) = edge_load(model, torn, removed, su.faces, S, t)
@@ -162,12 +165,20 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
         if not coupled_gradient:
             torn = jax.lax.stop_gradient(torn)
         if m.stress is not None:
-            stress = _relieve(model, stress, torn, removed, m.round_sweeps)
+            stress = _relieve(model, stress, torn, removed, per_round=True)
     cut = jnp.where(m.twin0 < 0, jnp.inf, tear[m.he_edge]).reshape(-1, 3)
     flake = jnp.maximum(rs.flake, per_face(jnp.minimum, cut))
+    loose = rs.loose
     if m.region_flaking:
-        flake = jnp.maximum(flake, _loose(su, separate, tear, flake))
-    return RelaxedState(separate=separate, tear=tear, flake=flake, stress=stress)
+        now = _loose(su, separate, tear, flake)
+        if loose is None:
+            flake = jnp.maximum(flake, now)
+        else:
+            # a piece falls flake_delay steps after it came loose: the drive stored then
+            k = jnp.round(t / forces.dt).astype(jnp.int32) % loose.shape[0]
+            flake = jnp.maximum(flake, loose[k])
+            loose = loose.at[k].set(now)
+    return RelaxedState(separate=separate, tear=tear, flake=flake, stress=stress, loose=loose)
 
 
 def _loose(su: Setup, separate, tear, flake):
@@ -206,9 +217,11 @@ def _loose(su: Setup, separate, tear, flake):
     return jnp.minimum(-hold, cracked)
 
 
-def _relieve(model, stress, torn, removed, sweeps):
+def _relieve(model, stress, torn, removed, per_round=False):
+    sweeps, count = tearlaw.sweep_count(model, per_round)
     free = tearlaw.free_half_edges(model, torn, removed)
-    return stressmod.relax(model.stress, stress, free, tearlaw.relief_edges(model), sweeps)
+    return stressmod.relax(model.stress, stress, free, tearlaw.relief_edges(model), sweeps,
+                           count=count)
 
 
 def observables(su: Setup, rs: RelaxedState, temperature) -> dict:
@@ -228,7 +241,9 @@ def run(su: Setup, forces: Forces, adhesion0, steps: int, temperature, record=No
     S, E, F = su.live.shape[0], su.model.edge_he.shape[0], su.faces.shape[0]
     dtype = adhesion0.dtype
     never = lambda n: jnp.full(n, -jnp.inf, dtype)  # noqa: E731
-    rs = RelaxedState(never(S), never(E), never(F), su.stress)
+    delay = su.model.flake_delay if su.model.region_flaking else 0
+    rs = RelaxedState(never(S), never(E), never(F), su.stress,
+                      jnp.full((delay, F), -jnp.inf, dtype) if delay > 0 else None)
 
     def body(rs, i):
         t = i.astype(dtype) * forces.dt

@@ -22,6 +22,7 @@ import numpy as np
 
 from . import fracture, pbd
 from .core import observables as obsmod, scan as scanmod, slots
+from .core.types import NEVER
 from .observables import NAMES, PER_STEP
 from . import io as trajmod
 from . import recording
@@ -303,6 +304,11 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
     writer = None
     if resume is not None:
         state = start_state
+        if state.t_loose is None and model.region_flaking:
+            # a trajectory from before loose pieces were timed: none was loose for longer
+            # than the step it fell in
+            state = dataclasses.replace(state, t_loose=jnp.full(state.removed.shape[0], NEVER,
+                                                                jnp.int32))
         writer = trajmod.TrajectoryWriter.reopen(resume, steps=steps, lock=lock)
     elif trajectory is not None:
         run = _run_record(topo, steps, save_every, with_pbd, dtype, settings, stains)

@@ -154,18 +154,30 @@ def spectral_radius(sm: StressModel, relief):
     return w / (sm.area.mean() + w)
 
 
-def relax(sm: StressModel, stress, free, relief, sweeps: int, chebyshev: bool = True):
+def relax(sm: StressModel, stress, free, relief, sweeps: int, chebyshev: bool = True,
+          count=None):
     """``sweeps`` Jacobi sweeps (a ``lax.fori_loop``; sweeps is static), by default with
     Chebyshev semi-iterative acceleration (Golub & Varga 1961; as in Wang 2015 for PBD): the
     sweep matrix is symmetric in the faces' weights, so its eigenvalues are real and within
     (-1, 1), and ``x_k+1 = w_k+1 (J x_k - x_k-1) + x_k-1`` with the classical weights for
-    :func:`spectral_radius` damps the modes within it much faster than plain sweeps."""
+    :func:`spectral_radius` damps the modes within it much faster than plain sweeps.
+
+    count: () int, traced, in [1, sweeps]: run only the first ``count`` sweeps (a fit whose
+    relief length moves the count); the later ones are ``lax.cond`` branches that keep the
+    field, skipped where ``count`` is not batched. Default: all ``sweeps``."""
     if sweeps <= 0:
         return stress
     fr = _free(sm, free)
     x0 = _to_pq(stress)
+
+    def upto(body):
+        if count is None:
+            return body
+        return lambda k, c: jax.lax.cond(k < count, body, lambda _, c: c, k, c)
+
     if not chebyshev:
-        return _from_pq(jax.lax.fori_loop(0, sweeps, lambda _, x: _sweep(sm, x, fr, relief), x0))
+        return _from_pq(jax.lax.fori_loop(0, sweeps, upto(lambda _, x: _sweep(sm, x, fr, relief)),
+                                          x0))
     rho2 = spectral_radius(sm, relief) ** 2
 
     def body(k, c):
@@ -174,7 +186,7 @@ def relax(sm: StressModel, stress, free, relief, sweeps: int, chebyshev: bool = 
         return x, prev + omega * (_sweep(sm, x, fr, relief) - prev), omega
 
     x1 = _sweep(sm, x0, fr, relief)
-    _, x, _ = jax.lax.fori_loop(1, sweeps, body, (x0, x1, jnp.ones((), x0.dtype)))
+    _, x, _ = jax.lax.fori_loop(1, sweeps, upto(body), (x0, x1, jnp.ones((), x0.dtype)))
     return _from_pq(x)
 
 

@@ -34,7 +34,7 @@ from .topology import next_half_edge, prev_half_edge
 
 __all__ = ["far_field", "bond_strength", "free_half_edges", "running_direction", "hoop_factor",
            "opening_stress", "load", "lead", "relief_edges", "rounds_per_step", "sweeps_per_step",
-           "tip_walk", "seed_fields"]
+           "sweep_count", "tip_walk", "seed_fields"]
 
 MAX_ROUNDS = 1000
 
@@ -232,6 +232,21 @@ def sweeps_per_step(params, extent_edges: float) -> tuple[int, int]:
         return 0 if setting <= 0 else int(min(MAX_ROUNDS, max(1, round(setting * l_edges))))
 
     return count(params.stress_sweeps), count(params.stress_round_sweeps)
+
+
+def sweep_count(model, per_round: bool = False):
+    """``(sweeps, count)``: the static sweeps a step (``per_round``: a tearing round) runs and
+    the traced count of them to apply, or None for all. A model whose counts follow its traced
+    relief length (``model.sweep_settings``, set by :func:`jaxfilm.fracture.follow_relief` for
+    a fit that moves ``relief_length``) applies :func:`sweeps_per_step`'s count at that length,
+    ``round(setting x l_edges)`` in [1, sweeps]; its static sweeps are then the most a fit can
+    ask for."""
+    sweeps = model.round_sweeps if per_round else model.stress_sweeps
+    if model.sweep_settings is None or sweeps <= 0:
+        return sweeps, None
+    setting = model.sweep_settings[1 if per_round else 0]
+    count = jnp.clip(jnp.round(setting * relief_edges(model)), 1, sweeps)
+    return sweeps, count.astype(jnp.int32)
 
 
 def tip_walk(params, extent_edges: float) -> int:

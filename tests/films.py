@@ -12,7 +12,8 @@ from jaxfilm.pbd.activity import activity
 from jaxfilm.topology import next_half_edge
 
 # fast-cracking parameters so short runs on small meshes reach every stage
-FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012,
+              flake_delay=0.0)
 # the paper-literal law on the same clock: it shatters a 600-face plate into many chips, so the
 # split bookkeeping (copies, chunks, slot order) gets exercised hard; the shear-lag law's cells
 # are a physical length and tear such a small plate only a few times

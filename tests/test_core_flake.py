@@ -28,3 +28,32 @@ def test_region_flaking_removes_loose_fragments():
     label, removed = np.asarray(core.flake.fragments(m, s)), np.asarray(s.removed)
     assert np.unique(label[~removed]).size == core.observables.fragment_count(m, s) > 1
     assert (label[removed] == np.iinfo(np.int32).max).all()
+
+
+def test_a_loose_piece_falls_flake_delay_steps_after_it_came_loose():
+    delay = 30
+    r = jaxfilm.simulate("plate", FAST.replace(flake_delay=delay * FAST.dt), steps=200,
+                         seed=2, with_pbd=False, save=jaxfilm.SaveAt(every=100))
+    m, s = r.model, r.state
+    assert m.flake_delay == delay
+    t_loose, t_removed = np.asarray(s.t_loose), np.asarray(s.t_removed)
+    removed = np.asarray(s.removed)
+    torn_he = np.asarray(s.torn)[np.asarray(m.he_edge)] | (np.asarray(m.twin0) < 0)
+    single = torn_he.reshape(-1, 3).all(axis=1)          # a face cut out on its own falls at once
+    fell = removed & ~single
+    assert fell.sum() > 20
+    # every piece fell exactly flake_delay steps after it came loose ...
+    np.testing.assert_array_equal(t_removed[fell] - t_loose[fell], delay)
+    # ... and what is loose and still there came loose less than flake_delay steps ago
+    waiting = ~removed & (t_loose >= 0)
+    assert (199 - t_loose[waiting] < delay).all()
+    # pieces also fall on steps that tore and separated nothing (the timers alone)
+    events = set(np.asarray(s.t_torn)[np.asarray(s.torn)]) | \
+        set(np.asarray(s.t_separated)[np.asarray(s.separated)])
+    assert set(t_removed[fell]) - events
+    # without a delay every loose piece falls the step it came loose
+    now = jaxfilm.simulate("plate", FAST, steps=200, seed=2, with_pbd=False,
+                           save=jaxfilm.SaveAt(every=100)).state
+    loose = np.asarray(now.t_loose) >= 0
+    assert loose.any()
+    np.testing.assert_array_equal(np.asarray(now.t_removed)[loose], np.asarray(now.t_loose)[loose])

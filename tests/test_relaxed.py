@@ -14,16 +14,19 @@ import jaxfilm
 from jaxfilm import core, fit, fracture, relaxed
 from jaxfilm import mesh as meshmod
 
-FAST = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+FAST = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012,
+                      flake_delay=0.0)
 # the same fast film under the paper-literal law: its relaxed model is cheap (no stress field,
 # per-face flaking), so the fitting machinery's slow end-to-end tests run on it
 FAST_V1 = jaxfilm.Params.paper_literal(adhesion_decay=0.01, tension_growth=0.006,
                                        bond_decay=0.0012)
 
 
-def test_zero_temperature_reproduces_the_hard_model():
+@pytest.mark.parametrize("delay", [0, 20])
+def test_zero_temperature_reproduces_the_hard_model(delay):
     m = meshmod.scene("plate", n_faces=600, seed=1)
-    topo, model, state = fracture.build(m.vertices, m.faces, FAST, seed=3,
+    params = FAST.replace(flake_delay=float(delay))
+    topo, model, state = fracture.build(m.vertices, m.faces, params, seed=3,
                                         split_budget=3 * m.n_faces, with_pbd=False,
                                         dtype=jnp.float64)
     su = relaxed.setup(model, state)
@@ -39,6 +42,10 @@ def test_zero_temperature_reproduces_the_hard_model():
     rs, obs = jax.jit(relaxed.run, static_argnums=(3,))(su, model.forces, a0, n, 1e-9)
     sep, torn, removed = (np.asarray(d) > 0.5 for d in rs.degrees(1e-9))
     assert hard.torn.any() and hard.removed.any()
+    if delay:   # pieces came loose and fell flake_delay steps later (single faces at once)
+        fell = np.asarray(hard.removed) & (np.asarray(hard.t_loose) >= 0)
+        waited = np.asarray(hard.t_removed - hard.t_loose)[fell]
+        assert (waited == delay).any() and (waited <= delay).all()
     np.testing.assert_array_equal(sep[:V], np.asarray(hard.separated)[:V])
     np.testing.assert_array_equal(torn, np.asarray(hard.torn))
     np.testing.assert_array_equal(removed, np.asarray(hard.removed))
@@ -63,6 +70,20 @@ def test_a_fitted_relief_length_starts_from_its_own_settled_field():
     assert float(hard["crack_density_per_edge"][0]) > 0.05
     for k in ("crack_density_per_edge", "separated_fraction", "flaked_fraction"):
         assert float(soft[k][0]) == pytest.approx(float(hard[k][0]), rel=1e-9, abs=1e-12), k
+    # and both are the film simulate runs at that relief length, whose stress sweeps per step
+    # (a static count, round(stress_sweeps x l / mean edge)) are not the base's
+    params = prob.params_of(u)
+
+    def sweeps(p):
+        return fracture.build(film.vertices, film.faces, p, split_budget=0,
+                              with_pbd=False)[1].stress_sweeps
+
+    assert sweeps(params) > sweeps(base)
+    runs = [jaxfilm.simulate(film, params, steps=steps, seed=s, with_pbd=False,
+                             dtype=jnp.float64).observables for s in range(2)]
+    for k in ("crack_density_per_edge", "separated_fraction", "flaked_fraction"):
+        mean = np.mean([r[k][steps - 1] for r in runs])
+        assert float(hard[k][0]) == pytest.approx(mean, rel=1e-9, abs=1e-12), k
 
 
 def test_gradients_match_finite_differences_for_every_fittable_parameter():

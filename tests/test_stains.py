@@ -11,7 +11,8 @@ from jaxfilm import core, fracture, stains
 from jaxfilm import mesh as meshmod
 from jaxfilm.params import Params
 
-FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012,
+              flake_delay=0.0)
 
 
 def _tilted_plate(n=400, seed=0):

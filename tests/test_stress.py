@@ -131,3 +131,32 @@ def test_gradient_through_the_sweeps_matches_finite_differences():
     h = 1e-5
     fd = (float(mean_normal(1.5 + h)) - float(mean_normal(1.5 - h))) / (2 * h)
     assert abs(fd) > 1e-6 and g == pytest.approx(fd, rel=1e-5)
+
+
+def test_a_traced_count_runs_that_many_sweeps():
+    """relax(..., sweeps, count=n) is n sweeps (the field and its gradient), whether n is one
+    value or batched under vmap, with either schedule: a fit's candidates each relax as far as
+    simulate would at their own relief length."""
+    m, cut = cut_plate(columns=2, size=0.5, n_faces=300)
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    sm = stress.make(m.vertices, m.faces, topo.twin, jnp.float64)
+    free = jnp.asarray(cut, jnp.float64) * 0.7
+    start = stress.identity(m.n_faces, jnp.float64)
+
+    def mean_normal(relief, sweeps, count=None, chebyshev=True):
+        s = stress.relax(sm, start, free, relief, sweeps, chebyshev, count=count)
+        return stress.normal_stress(sm, s).mean()
+
+    exact = jax.jit(mean_normal, static_argnums=(1, 3))
+    for chebyshev in (True, False):
+        counted = jax.jit(lambda r, n: mean_normal(r, 8, n, chebyshev))
+        for n in (1, 5, 8):
+            assert float(counted(1.5, n)) == pytest.approx(float(exact(1.5, n, None, chebyshev)),
+                                                           rel=1e-12)
+        batched = jax.vmap(counted)(jnp.full(3, 1.5), jnp.asarray([1, 5, 8]))
+        np.testing.assert_allclose(batched, [float(exact(1.5, n, None, chebyshev))
+                                             for n in (1, 5, 8)], rtol=1e-12)
+    g = jax.jit(jax.grad(lambda r, n: mean_normal(r, 8, n)))(1.5, 5)
+    assert float(g) == pytest.approx(float(jax.grad(exact)(1.5, 5)), rel=1e-12)
+    # a count that does not bind leaves the field where fewer sweeps would
+    assert float(exact(1.5, 8)) != pytest.approx(float(exact(1.5, 5)), rel=1e-6)

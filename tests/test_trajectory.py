@@ -28,7 +28,7 @@ from jaxfilm.export import export_frame, frame_trimesh
 from jaxfilm.io import TrajectoryError, open_trajectory
 from jaxfilm.viz.look import frame_appearance
 
-FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012)
+FAST = Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012, flake_delay=0.0)
 STEPS, EVERY, SEED, BUDGET = 60, 10, 1, 30      # the budget runs out: capacity grows mid-run
 RUN = dict(seed=SEED, with_pbd=False, capacity=jaxfilm.Capacity(split_budget=BUDGET))
 
@@ -433,3 +433,19 @@ def test_xdmf_opens_in_vtk_as_paraview_would(run):
             assert set(fr.stains) == {"rust", "dust"}
             got = vtk_to_numpy(grid.GetCellData().GetArray("removed")).astype(bool)
             np.testing.assert_array_equal(got, fr.removed)
+
+
+def test_a_resume_keeps_the_loose_pieces_timers(tmp_path, film):
+    # on this film a piece comes loose at step 57: a run stopped at step 60 holds it, waiting,
+    # and the resumed run drops it at step 65 as the uninterrupted run does
+    params = FAST.replace(flake_delay=8.0)
+    whole = jaxfilm.simulate(film, params, steps=70, save=save(), **RUN)
+    path = tmp_path / "cut.h5"
+    cut = jaxfilm.simulate(film, params, steps=60, save=save(path), **RUN)
+    waiting = np.asarray(cut.state.t_loose) >= 0
+    assert waiting.any() and not np.asarray(cut.state.removed)[waiting].any()
+    resumed = jaxfilm.simulate(resume=path, steps=70)
+    a, b = trajmod.state_arrays(whole.state), trajmod.state_arrays(resumed.state)
+    assert np.asarray(whole.state.removed)[waiting].all()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

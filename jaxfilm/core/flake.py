@@ -1,5 +1,6 @@
 """Stage 4, flaking: a face whose three edges are torn or boundary falls off; with
-``region_flaking`` also every face of a separated fragment cut loose by cracks."""
+``region_flaking`` also every face of a separated fragment cut loose by cracks, ``flake_delay``
+steps after it came loose (a loose piece curls and holds on a while before it drops)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ import jax
 import jax.numpy as jnp
 
 from .tear import twin_now
-from .types import FilmModel, FilmState
+from .types import NEVER, FilmModel, FilmState
 
-__all__ = ["fragments", "flake"]
+__all__ = ["fragments", "flake", "fall"]
 
 
 def fragments(model: FilmModel, state: FilmState):
@@ -45,7 +46,9 @@ def fragments(model: FilmModel, state: FilmState):
 
 
 def flake(model: FilmModel, state: FilmState) -> FilmState:
-    """Remove the faces that fall off this step, recording the step in ``t_removed``."""
+    """Mark the pieces cut loose this step (``t_loose``) and remove the faces that fall off
+    this step, recording the step in ``t_removed``. Depends only on the torn, separated and
+    removed states and the timers: a step that changed none of them needs only :func:`fall`."""
     torn_he = state.torn[model.he_edge] | (model.twin0 < 0)
     flaking = ~state.removed & torn_he.reshape(-1, 3).all(axis=1)
     if model.region_flaking:
@@ -55,6 +58,24 @@ def flake(model: FilmModel, state: FilmState) -> FilmState:
         all_sep = jax.ops.segment_min(face_sep.astype(jnp.int32), label, F) > 0
         cracked = (state.torn[model.he_edge].reshape(-1, 3).any(axis=1)) & ~state.removed
         loose = jax.ops.segment_max(cracked.astype(jnp.int32), label, F) > 0
-        flaking = flaking | (~state.removed & all_sep[label] & loose[label])
+        cut = ~state.removed & all_sep[label] & loose[label] & (state.t_loose == NEVER)
+        state = dataclasses.replace(state, t_loose=jnp.where(cut, state.step, state.t_loose))
+        flaking = flaking | _due(model, state)
+    return _remove(state, flaking)
+
+
+def fall(model: FilmModel, state: FilmState) -> FilmState:
+    """Remove the loose pieces whose ``flake_delay`` ran out this step (what :func:`flake`
+    does on a step that changed nothing else)."""
+    return _remove(state, _due(model, state))
+
+
+def _due(model: FilmModel, state: FilmState):
+    """(F,) bool faces of loose pieces that fall this step."""
+    return ~state.removed & (state.t_loose != NEVER) & \
+        (state.step - state.t_loose >= model.flake_delay)
+
+
+def _remove(state: FilmState, flaking) -> FilmState:
     return dataclasses.replace(state, removed=state.removed | flaking,
                                t_removed=jnp.where(flaking, state.step, state.t_removed))

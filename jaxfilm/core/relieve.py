@@ -16,15 +16,17 @@ from .types import FilmModel, FilmState
 __all__ = ["relieve", "settle_stress"]
 
 
-def relieve(model: FilmModel, state: FilmState, sweeps: int) -> FilmState:
-    """``sweeps`` (static) Jacobi sweeps of the stress field with the current cracks and
-    flakes; the state itself under the paper law (no field) or with no sweeps."""
+def relieve(model: FilmModel, state: FilmState, per_round: bool = False) -> FilmState:
+    """The step's (``per_round``: a tearing round's) Jacobi sweeps of the stress field with the
+    current cracks and flakes (:func:`jaxfilm.tearing.sweep_count`); the state itself under
+    the paper law (no field) or with no sweeps."""
+    sweeps, count = tearlaw.sweep_count(model, per_round)
     if model.stress is None or sweeps <= 0:
         return state
     dt = state.x.dtype
     free = tearlaw.free_half_edges(model, state.torn.astype(dt), state.removed.astype(dt))
     return dataclasses.replace(state, stress=stressmod.relax(
-        model.stress, state.stress, free, tearlaw.relief_edges(model), sweeps))
+        model.stress, state.stress, free, tearlaw.relief_edges(model), sweeps, count=count))
 
 
 @jax.jit

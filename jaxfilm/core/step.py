@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from .bend import bend
-from .flake import flake
+from .flake import fall, flake
 from .relieve import relieve
 from .separate import separate
 from .split import split
@@ -42,13 +42,15 @@ def step(model: FilmModel, state: FilmState) -> FilmState:
     t = state.step.astype(state.x.dtype) * model.forces.dt
     torn_before, separated_before = state.torn, state.separated
     state = separate(model, state, t)
-    state = relieve(model, state, model.stress_sweeps)
+    state = relieve(model, state)
     state = tear(model, state, t)
     tore = jnp.any(state.torn != torn_before)
-    # what falls off depends only on the torn, separated and removed states, and flaking
-    # twice is flaking once: a step that tore and separated nothing flakes nothing new
+    # what falls off depends only on the torn, separated and removed states and the loose
+    # pieces' timers, and flaking twice is flaking once: a step that tore and separated
+    # nothing cuts nothing new loose, and only the timers can drop a piece
     changed = tore | jnp.any(state.separated != separated_before) | (state.step == 0)
-    state = jax.lax.cond(changed, flake, _same, model, state)
+    state = jax.lax.cond(changed, flake, fall if model.flake_delay > 0 and model.region_flaking else _same, model,
+                         state)
     state = jax.lax.cond(tore, split, _same, model, state)
     if model.with_pbd:
         state = bend(model, state)

@@ -72,6 +72,6 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
             new = new & (tearlaw.lead(model, jnp.where(new, load - bond, -jnp.inf)) > 0)
         state = dataclasses.replace(state, torn=state.torn | new,
                                     t_torn=jnp.where(new, state.step, state.t_torn))
-        return relieve(model, state, model.round_sweeps)
+        return relieve(model, state, per_round=True)
 
     return jax.lax.fori_loop(0, model.tear_rounds, round_, state)

@@ -268,8 +268,12 @@ class FilmModel:
     bond_scale: (E,) bond scatter of each edge (1 under the paper law).
     tear_rounds (tearing rounds per step, :func:`jaxfilm.tearing.rounds_per_step`),
     stress_sweeps, round_sweeps (stress sweeps per step and per round,
-    :func:`jaxfilm.tearing.sweeps_per_step`), tip_walk (edges behind a tip its direction is
-    taken over, :func:`jaxfilm.tearing.tip_walk`), region_flaking, with_pbd, tearing,
+    :func:`jaxfilm.tearing.sweeps_per_step`; with ``sweep_settings``, the most a fit asks for),
+    sweep_settings (None, or ``(stress_sweeps, stress_round_sweeps)`` settings when the counts
+    follow the traced relief length: :func:`jaxfilm.fracture.follow_relief`), tip_walk (edges
+    behind a tip its direction is taken over, :func:`jaxfilm.tearing.tip_walk`),
+    region_flaking, flake_delay (steps a loose piece holds on before it falls), with_pbd,
+    tearing,
     n_mesh_vertices: static settings.
     """
 
@@ -291,10 +295,12 @@ class FilmModel:
     mesh_x: Array | None = None
     tear_rounds: int = static(1)
     region_flaking: bool = static(False)
+    flake_delay: int = static(0)
     with_pbd: bool = static(True)
     tearing: str = static("shear_lag")
     stress_sweeps: int = static(2)
     round_sweeps: int = static(1)
+    sweep_settings: tuple[float, float] | None = static(None)
     n_mesh_vertices: int = static(0)
     tip_walk: int = static(1)
 
@@ -319,6 +325,9 @@ class FilmState:
       results after it are invalid (read outside jit by
       :func:`jaxfilm.core.slots.overflowed`).
     rust, dust: (S,) stain amounts, or None when the run has no stains.
+    t_loose: (F,) int32 step a face's piece was cut loose (separated all over and cracked
+      off; it falls ``flake_delay`` later), :data:`NEVER` if not; None without region
+      flaking.
     stress: (F, 3) in-plane stress (xx, yy, xy) of each face in its tangent frame, in units of
       the far-field stress (shear-lag law; None under the paper law).
     """
@@ -343,6 +352,7 @@ class FilmState:
     rust: Array | None = None
     dust: Array | None = None
     stress: Array | None = None
+    t_loose: Array | None = None
 
     @property
     def n_slots(self) -> int:

@@ -51,6 +51,7 @@ class Problem:
         self.targets = list(targets)
         topo, model, state = fracture.build(film.vertices, film.faces, base, seed=0,
                                             split_budget=0, with_pbd=False, dtype=dtype)
+        model = self._sweeps_follow(model)
         self.model, self.su = model, relaxed.setup(model, state)
         self.film, self.topo = film, topo
         interior = np.asarray(model.interior)
@@ -65,6 +66,14 @@ class Problem:
         self.weights = weights or {}
         self.hard_start = None
         self.set_seeds(seeds)
+
+    def _sweeps_follow(self, model):
+        """``model`` whose stress sweep counts follow the fitted relief length, where it is
+        fitted (each candidate then relaxes its field as ``simulate`` would at its own
+        length)."""
+        if "relief_length" not in self.names:
+            return model
+        return fracture.follow_relief(model, self.base, BOUNDS["relief_length"][1])
 
     def set_seeds(self, seeds):
         """Draw the seeds' fields into :attr:`batch`; each process draws only its shards."""
@@ -166,7 +175,7 @@ class Problem:
                 _, model, state = fracture.build(self.film.vertices, self.film.faces, self.base,
                                                  seed=0, split_budget=3 * F - V,
                                                  with_pbd=False, dtype=self.dtype)
-            self.hard_start = (model, state)
+            self.hard_start = (self._sweeps_follow(model), state)
         model0, state0 = self.hard_start
         get, forces = self._values(u)
         model0 = dataclasses.replace(model0, forces=forces)

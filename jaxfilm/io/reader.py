@@ -332,7 +332,7 @@ class Trajectory:
                   "rest_x": (S, 3), "rest_normal": (S, 3), "adhesion0": (S,), "vertex": (S,),
                   "live": (S,), "separated": (S,), "t_separated": (S,), "rust": (S,),
                   "dust": (S,), "faces": (F, 3), "removed": (F,), "t_removed": (F,),
-                  "stress": (F, 3), "torn": (E,), "t_torn": (E,)}
+                  "t_loose": (F,), "stress": (F, 3), "torn": (E,), "t_torn": (E,)}
 
         def bad(what):
             return TrajectoryError(f"{self.path}: damaged checkpoint ({what}); it cannot be "
@@ -347,7 +347,7 @@ class Trajectory:
         floats = [k for k, v in a.items() if v.dtype.kind == "f"]
         if any(a[k].dtype != np.dtype(want) for k in floats):
             raise bad(f"its floats are not the run's {want}")
-        missing = [k for k in shapes if k not in a and k not in ("rust", "dust", "stress")]
+        missing = [k for k in shapes if k not in a and k not in ("rust", "dust", "stress", "t_loose")]
         if missing:
             raise bad(f"lacks {', '.join(missing)}")
         if int(a["step"]) != step:
@@ -365,8 +365,8 @@ class Trajectory:
             raise bad(f"slot vertices outside 0 .. {V - 1}")
         if a["faces"].min() < 0 or a["faces"].max() >= n:
             raise bad(f"face corners outside the {n} live slots")
-        for k in ("t_separated", "t_torn", "t_removed"):
-            if a[k].min(initial=-1) < -1 or a[k].max(initial=-1) >= step:
+        for k in ("t_separated", "t_torn", "t_removed", "t_loose"):
+            if k in a and a[k].min(initial=-1) < -1 or a[k].max(initial=-1) >= step:
                 raise bad(f"{k} holds steps outside -1 .. {step - 1}")
 
 
