@@ -50,7 +50,7 @@ def run():
     from jaxfilm import stains
 
     film = meshmod.scene("plate", n_faces=400, seed=3)
-    params = jaxfilm.Params(tension_growth=0.006, adhesion_decay=0.002)
+    params = jaxfilm.Params(tension_growth=0.006, adhesion_decay=0.002, flake_delay=40.0)
     r = jaxfilm.simulate(film, params, steps=160, seed=5, dtype=jnp.float64,
                          stains=stains.make_params(dtype=jnp.float64),
                          save=jaxfilm.SaveAt(every=40), capacity=jaxfilm.Capacity(split_budget=4))

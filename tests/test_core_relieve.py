@@ -26,9 +26,11 @@ def test_settled_field_is_a_fixed_point_and_relieve_is_the_sweeps():
     settled = core.relieve.settle_stress(model, stress.identity(m.n_faces, jnp.float64), torn)
     assert float(stress.residual(model.stress, settled, free, relief)) < SETTLE_TOL
     # relieve: the stress module's accelerated sweeps with the state's cracks as free edges
-    out = core.relieve.relieve(model, state, 5)
-    want = stress.relax(model.stress, state.stress, free, relief, 5)
-    np.testing.assert_array_equal(np.asarray(out.stress), np.asarray(want))
-    assert core.relieve.relieve(model, state, 0) is state
+    for per_round, sweeps in ((False, 5), (True, 3)):
+        model = dataclasses.replace(model, stress_sweeps=5, round_sweeps=3)
+        out = core.relieve.relieve(model, state, per_round)
+        want = stress.relax(model.stress, state.stress, free, relief, sweeps)
+        np.testing.assert_array_equal(np.asarray(out.stress), np.asarray(want))
+    assert core.relieve.relieve(dataclasses.replace(model, stress_sweeps=0), state) is state
     paper = dataclasses.replace(model, stress=None)
-    assert core.relieve.relieve(paper, state, 5) is state
+    assert core.relieve.relieve(paper, state) is state

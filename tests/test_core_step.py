@@ -65,7 +65,8 @@ def test_types_are_annotated_and_static_one_way():
             assert hints[f.name] is not typing.Any, f"{name}.{f.name} is annotated Any"
             hints_seen += 1
             if f.metadata.get("static"):
-                assert hints[f.name] in (int, bool, str, float, core.types.SolverSettings)
+                assert hints[f.name] in (int, bool, str, float, core.types.SolverSettings,
+                                         tuple[float, float] | None), (name, f.name)
     assert hints_seen > 60
     m = meshmod.scene("plate", n_faces=40)
     model = fracture.build(m.vertices, m.faces, split_budget=0)[1]

@@ -101,9 +101,12 @@ def test_default_stages_and_connected_cracks():
     assert reach("separated_fraction", 0.1) < reach("crack_density_per_edge", 0.1) \
         < reach("flaked_fraction", 0.01) < 1000
     o = r.observables
-    # shear-lag cells let go whole, late: a few per cent by step 300, and at step 1000 within
-    # the band for the paper's look (5-70 % of the area flaked)
-    assert 0 < o["flaked_fraction"][299] < 0.05 and 0.05 <= o["flaked_fraction"][-1] <= 0.7
+    # shear-lag cells let go whole, late: a loose piece holds on flake_delay steps, so nothing
+    # falls before then; a few per cent by step 600, and at step 1000 within the band
+    # for the paper's look (5-70 % of the area flaked)
+    delay = fracture.flake_steps(Params())
+    assert delay > 0 and o["flaked_fraction"][delay - 1] == 0
+    assert 0 < o["flaked_fraction"][599] < 0.05 and 0.05 <= o["flaked_fraction"][-1] <= 0.7
     # connected crack network on the way: at step 300 cracks form clusters of many edges
     mid = jaxfilm.simulate("plate", Params(), steps=300, seed=0, with_pbd=False,
                            save=jaxfilm.SaveAt(every=100))

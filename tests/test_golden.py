@@ -19,6 +19,8 @@ def test_golden_run_is_the_stored_one():
     got, timings = golden.run()
     assert timings["regrowths"] >= 1                   # the run covers a capacity regrowth
     assert got["state.torn"].any() and got["state.removed"].any()
+    # and a piece still holding on, its flake_delay timer running, at the end
+    assert ((got["state.t_loose"] >= 0) & ~got["state.removed"]).any()
     assert np.abs(got["state.rust"]).max() > 0 and np.abs(got["state.dust"]).max() > 0
     assert sorted(got) == sorted(stored)
 
