@@ -1,7 +1,13 @@
 """The default look on several scenes: the measures issue 16 asks of default parameters, on the
 plate it was tuned on and on scenes it was not (fracture only, default parameters).
 
-    python benchmarks/bench_look.py [--steps 1000] [--out benchmarks/results/look.md]
+    python benchmarks/bench_look.py [--steps 1000] [--seeds 2] [--scenes plate,sphere:12000]
+                                    [--out benchmarks/results/look.md]
+
+A scene is a built-in scene's name, at its own resolution, or ``name:faces``. The relief length
+in mean edges (``l (edges)``) is printed beside each: lengths are fractions of the mesh extent,
+so a scene with more surface per extent (the sphere) has fewer edges per relief length, and
+cells fewer triangles wide, at the same face count.
 
 Per scene and seed: crack spacing 2 / crack density in mean edges at step 600 (target >= 6),
 the area-weighted median piece of remaining film at the last step (faces, target >= 20), the
@@ -22,7 +28,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import _common  # noqa: E402
 from _common import RESULTS, write_table  # noqa: E402
 
-SCENES = ("plate", "curved_plate", "bunny")
+SCENES = ("plate", "curved_plate", "bunny", "sphere", "capped_pipe", "sphere:12000")
 
 
 def run(film, steps, seed, mid=600):
@@ -52,7 +58,9 @@ def run(film, steps, seed, mid=600):
             "t_share": j.T / max(j.T + j.Y, 1), "junctions": j.T + j.Y + j.X,
             "dangling_per_junction": analysis.dangling_ends(late) / max(j.T + j.Y + j.X, 1),
             "separated": float(o["separated_fraction"][-1]),
-            "flaked": float(o["flaked_fraction"][-1]), "wall_s": time.perf_counter() - t0}
+            "flaked": float(o["flaked_fraction"][-1]),
+            "relief_edges": float(r.model.stress.extent_edges) * r.params.relief_length,
+            "wall_s": time.perf_counter() - t0}
 
 
 def main(argv=None):
@@ -69,16 +77,18 @@ def main(argv=None):
     from jaxfilm import mesh as meshmod
 
     rows = []
-    for name in args.scenes.split(","):
-        film = meshmod.scene(name)
+    for spec in args.scenes.split(","):
+        name, _, faces = spec.partition(":")
+        film = meshmod.scene(name, **({"n_faces": int(faces)} if faces else {}))
         for s in range(args.seeds):
             rows.append({"scene": name, "faces": film.n_faces, "seed": s,
                          **run(film, args.steps, s)})
             print(rows[-1], flush=True)
-    header = ["scene", "faces", "seed", "spacing @600 (edges)", "median piece (faces)",
+    header = ["scene", "faces", "l (edges)", "seed", "spacing @600 (edges)", "median piece (faces)",
               "torn beside flakes @600", "T/(T+Y)", "junctions", "dangling / junction",
               "separated", "flaked", "wall_s"]
-    table = [[r["scene"], r["faces"], r["seed"], f"{r['spacing_edges_mid']:.2f}",
+    table = [[r["scene"], r["faces"], f"{r['relief_edges']:.2f}", r["seed"],
+              f"{r['spacing_edges_mid']:.2f}",
               f"{r['median_piece']:.0f}", f"{r['torn_beside_flakes_mid']:.2f}",
               f"{r['t_share']:.2f}", r["junctions"], f"{r['dangling_per_junction']:.2f}",
               f"{r['separated']:.3f}", f"{r['flaked']:.3f}", f"{r['wall_s']:.0f}"] for r in rows]
@@ -89,7 +99,8 @@ def main(argv=None):
              f"16): spacing >= 6 mean edges at step 600, median piece >= 20 faces, torn beside "
              f"flakes < 0.5, flaked 5-70 % at the last step. Runs meeting all four: "
              f"{sum(ok)} of {len(ok)} ("
-             + ", ".join(f"{r['scene']} seed {r['seed']}" for r, k in zip(rows, ok) if not k)
+             + ", ".join(f"{r['scene']} ({r['faces']} faces) seed {r['seed']}"
+                         for r, k in zip(rows, ok) if not k)
              + (" miss)" if not all(ok) else "all)") + ".")
     write_table(args.out, "The default look on several scenes", header, table, notes=notes,
                 data={"rows": rows})

@@ -15,6 +15,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import jaxfilm  # noqa: E402
+from jaxfilm import pbd  # noqa: E402
 from _common import RESULTS, write_table  # noqa: E402
 
 
@@ -52,10 +53,11 @@ def main(argv=None):
               "step: all separated", "step: crack density 0.1 / edge", "torn edges at step 300",
               "step: 1 % flaked", "flaked at step 300", f"flaked at step {args.steps}",
               f"fragments at step {args.steps}", "capacity regrowths"]
+    bend = pbd.SolverSettings()
     text = write_table(args.out, "Stages of the default run", header, rows,
-                       f"Default parameters, seed 0, {args.steps} steps, PBD Jacobi 10 "
-                       "iterations, float32; crack density in torn length per mean edge length "
-                       "per unit area.")
+                       f"Default parameters, seed 0, {args.steps} steps, PBD with the default "
+                       f"bend solver ({bend.solver}, {bend.iterations} iterations), float32; crack "
+                       "density in torn length per mean edge length per unit area.")
     print(text)
 
 

@@ -1,7 +1,7 @@
 """The shear-lag stress field's cost and accuracy: its share of a step, and speed against error.
 
 1. Cost share. The default plate at 10,000 and at 3,000 faces runs ``jaxfilm.simulate`` with
-   PBD (Jacobi 10 iterations, float32, seed 0) to the late step (default 600: separated,
+   PBD (the default bend solver, float32, seed 0) to the late step (default 600: separated,
    cracked into a network, partly flaked). In that state each of these is jitted alone and
    timed, median of ``--repeats`` calls after a warm-up (the calls interleaved, compile time
    apart): the whole step ``core.step.step``; the same step with no sweeps at all
@@ -343,11 +343,14 @@ def main(argv=None):
                        f"{r['compile_s']:.1f}"])
 
     big = max(shares, key=lambda s: s["faces"])
+    from jaxfilm import pbd
+
+    bend = pbd.SolverSettings()
     notes = (
         f"Default parameters (`stress_sweeps` {big['stress_sweeps']}, `stress_round_sweeps` "
         f"{big['round_sweeps']}, tearing rounds {big['tear_rounds']}), seed 0, "
         f"float32, jaxfilm on {threads} XLA thread(s). Cost share: the default plate with PBD "
-        f"(Jacobi 10 iterations) in its state after `jaxfilm.simulate(..., steps={args.late})`; "
+        f"(the default bend solver: {bend.solver}, {bend.iterations} iterations) in its state after `jaxfilm.simulate(..., steps={args.late})`; "
         f"each column jitted alone, median of {args.repeats} interleaved calls after a warm-up, "
         "compile time apart. 'Relaxation' is `stress.relax` with the step's sweeps and the "
         "state's cracks and flakes, 'tearing load' one `tearing.load` (a step runs it once per "

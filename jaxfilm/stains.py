@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .core.types import StainParams
+from .pbd.cpu import dot3
 from .topology import next_half_edge
 
 __all__ = ["StainParams", "rust_step", "rust_flow_links", "dust_rate", "colours"]
@@ -92,7 +93,7 @@ def dust_rate(x, faces, alive, sp: StainParams, ell):
     fn = jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]) * alive[:, None]
     flat = faces.reshape(-1)
     vn = jnp.zeros((S, 3), x.dtype).at[flat].add(jnp.repeat(fn, 3, axis=0))
-    n2 = (vn * vn).sum(1)
+    n2 = dot3(vn, vn)
     ok = n2 > 0
     vn = vn / jnp.sqrt(jnp.where(ok, n2, 1.0))[:, None]
     up = -sp.gravity
@@ -104,7 +105,7 @@ def dust_rate(x, faces, alive, sp: StainParams, ell):
     src, dst, on = _links(faces, alive)
     cnt = jax.ops.segment_sum(on.astype(x.dtype), src, S)
     mean = jax.ops.segment_sum(x[dst] * on[:, None], src, S) / jnp.maximum(cnt, 1.0)[:, None]
-    concavity = ((mean - x) * vn).sum(1) / ell
+    concavity = dot3(mean - x, vn) / ell
     crease = jnp.exp(jnp.clip(sp.dust_crease * concavity, -10.0, 10.0))
     return jnp.where(ok, sp.dust_rate * height_factor * facing * crease, 0.0)
 

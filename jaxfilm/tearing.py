@@ -30,13 +30,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import noise, stress as stressmod
+from .pbd.cpu import dot3
 from .topology import next_half_edge, prev_half_edge
 
 __all__ = ["far_field", "bond_strength", "free_half_edges", "running_direction", "hoop_factor",
            "opening_stress", "load", "lead", "relief_edges", "rounds_per_step", "sweeps_per_step",
-           "sweep_count", "tip_walk", "seed_fields"]
+           "sweep_count", "tip_walk", "seed_fields", "MIN_RELIEF_EDGES", "faces_to_resolve"]
 
 MAX_ROUNDS = 1000
+#: relief length in mean edges below which crack cells come out narrower than about 6 mean
+#: edges: the spacing at step 600 is about 2.7 relief lengths on every built-in scene
+#: (benchmarks/bench_look.py)
+MIN_RELIEF_EDGES = 2.2
 
 
 def _approach(start, rate, limit, t):
@@ -103,9 +108,9 @@ def hoop_factor(direction, toward):
     """(n,) ``cos^3(theta / 2)``, the mode-I near-tip hoop stress on a plane at angle theta to
     the crack's running direction (Erdogan & Sih's maximum tangential stress), for edges leaving
     a tip along ``toward`` (n, 3); 1 where the direction is zero."""
-    n2 = jnp.sum(direction * direction, -1) * jnp.sum(toward * toward, -1)
+    n2 = dot3(direction, direction) * dot3(toward, toward)
     ok = n2 > 0
-    cos = jnp.where(ok, jnp.sum(direction * toward, -1) / jnp.sqrt(jnp.where(ok, n2, 1.0)), 1.0)
+    cos = jnp.where(ok, dot3(direction, toward) / jnp.sqrt(jnp.where(ok, n2, 1.0)), 1.0)
     return jnp.clip(0.5 * (1.0 + cos), 0.0, 1.0) ** 1.5
 
 
@@ -115,7 +120,7 @@ def opening_stress(model, stress, faces, direction):
     that way (0 where the direction is zero)."""
     def one(f):
         e1, e2 = model.stress.frame[f, 0], model.stress.frame[f, 1]
-        dx, dy = jnp.sum(direction * e1, -1), jnp.sum(direction * e2, -1)
+        dx, dy = dot3(direction, e1), dot3(direction, e2)
         n2 = dx * dx + dy * dy
         ok = n2 > 0
         inv = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
@@ -166,7 +171,7 @@ def load(model, stress, torn, removed, faces, t):
     run = jnp.where(from_a[:, None], d[a], d[b])
     # no direction (a soft tip of the relaxed model that is not a tip at degree 0.5, or a
     # zero-length crack edge): the edge's own normal stress, with a hoop factor of 1
-    opening = jnp.where(jnp.sum(run * run, -1) > 0, opening_stress(model, stress, (f1, f2), run),
+    opening = jnp.where(dot3(run, run) > 0, opening_stress(model, stress, (f1, f2), run),
                         sigma_nn)
     singular = F.kappa * jnp.sqrt(relief_edges(model) / jnp.maximum(model.edge_length, 0.1))
     s = far_field(F, t) * ((1.0 - at_tip) * sigma_nn
@@ -200,6 +205,18 @@ def lead(model, drive):
     other_b = jnp.where(is_b, second[b], first[b])
     others = jnp.maximum(other_a, other_b)
     return jnp.where(drive == lo, lo, jnp.where(others == lo, jnp.inf, drive - others))
+
+
+def faces_to_resolve(params, extent_edges: float, n_faces: int) -> int:
+    """Faces a mesh of this shape needs for ``relief_length`` to span :data:`MIN_RELIEF_EDGES`
+    mean edges (host side; the mean edge shrinks as 1 / sqrt(faces)), or 0 where this mesh of
+    ``n_faces`` already does, and under the paper law.
+
+    extent_edges: the mesh's largest extent in mean edge lengths."""
+    l_edges = params.relief_length * float(extent_edges)
+    if params.tearing == "paper" or l_edges >= MIN_RELIEF_EDGES:
+        return 0
+    return int(np.ceil(n_faces * (MIN_RELIEF_EDGES / max(l_edges, 1e-9)) ** 2 / 100.0) * 100)
 
 
 def rounds_per_step(params, extent_edges: float) -> int:

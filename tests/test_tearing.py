@@ -327,3 +327,32 @@ def test_tip_walk_follows_tip_length():
     assert tearing.tip_walk(p, 71.4) == 2                           # 4x the faces
     assert tearing.tip_walk(p.replace(tip_length=1e-6), 35.7) == 1  # at least one edge
     assert tearing.tip_walk(jaxfilm.Params.paper_literal(), 71.4) == 1
+
+
+def test_faces_to_resolve_gives_a_mesh_whose_relief_length_spans_enough_edges(capsys):
+    """The sphere at 3,000 faces has more surface per extent than the plate, so its relief
+    length spans fewer mean edges; the faces the check asks for bring it to MIN_RELIEF_EDGES
+    (the mean edge shrinks as 1 / sqrt(faces)), and `jaxfilm run` says so in one note."""
+    from jaxfilm.cli.commands import resolution_note
+
+    p = jaxfilm.Params()
+
+    def l_edges(m):
+        model = fracture.build(m.vertices, m.faces, p, 0, split_budget=0, with_pbd=False)[1]
+        return p.relief_length * float(model.stress.extent_edges), model.stress.extent_edges
+
+    coarse = meshmod.scene("sphere", n_faces=3000)
+    l0, extent = l_edges(coarse)
+    need = tearing.faces_to_resolve(p, extent, coarse.n_faces)
+    assert l0 < tearing.MIN_RELIEF_EDGES and need > coarse.n_faces
+    l1, extent1 = l_edges(meshmod.scene("sphere", n_faces=need))
+    assert l1 == pytest.approx(tearing.MIN_RELIEF_EDGES, rel=0.05)
+    assert tearing.faces_to_resolve(p, extent1 * 1.05, need) == 0
+    plate = meshmod.scene("plate")
+    assert tearing.faces_to_resolve(p, l_edges(plate)[1], plate.n_faces) == 0
+    assert tearing.faces_to_resolve(jaxfilm.Params.paper_literal(), extent, coarse.n_faces) == 0
+    resolution_note(coarse, p, "--faces or --remesh")
+    note = capsys.readouterr().out
+    assert note.startswith("note: relief_length") and f"{need:,} faces" in note
+    resolution_note(plate, p, "--faces or --remesh")
+    assert capsys.readouterr().out == ""

@@ -146,6 +146,7 @@ def _new_run(args, n_threads):
     print(f"jaxfilm run: {film.name}, {film.n_faces} faces (lengths in {film.unit}), "
           f"{args.steps} steps, seed {seed}, PBD {pbd}, {n_threads} CPU "
           f"thread{'s' if n_threads > 1 else ''}")
+    resolution_note(film, params, "--remesh" if args.mesh else "--faces or --remesh")
     check_ctrl_c()
     result = simulate(film, params, steps=args.steps, seed=seed, settings=settings,
                       with_pbd=not args.no_pbd, stains=stains,
@@ -153,6 +154,25 @@ def _new_run(args, n_threads):
                                   overwrite=args.overwrite),
                       progress=Progress(bar=not args.quiet, on_chunk=check_ctrl_c))
     return result, film, params, seed, out
+
+
+def resolution_note(film, params, option: str) -> None:
+    """Print a note where the mesh is too coarse for ``relief_length``: crack cells would come
+    out only a few triangles across (:func:`jaxfilm.tearing.faces_to_resolve`)."""
+    import numpy as np
+
+    from .. import tearing
+    from ..quality import homogeneity
+
+    v = np.asarray(film.vertices, np.float64)
+    ell = homogeneity(v, film.faces)["mean_edge_length"]
+    extent_edges = float(np.ptp(v, axis=0).max()) / ell
+    need = tearing.faces_to_resolve(params, extent_edges, film.n_faces)
+    if need:
+        print(f"note: relief_length {params.relief_length:g} spans "
+              f"{params.relief_length * extent_edges:.1f} mean edges of this mesh (under "
+              f"{tearing.MIN_RELIEF_EDGES:g}), so crack cells will be only a few triangles "
+              f"across; about {need:,} faces ({option}) resolve them", flush=True)
 
 
 def run_command(args: argparse.Namespace) -> int:

@@ -5,7 +5,9 @@ not a multiple of the vector width scalar, and spends about 20 ns per float32 ``
 helpers here work around each: :func:`staged` and :func:`when` (a computation of its own, or
 skipped, through ``lax.cond``), :func:`padded` (axes padded to multiples of 64),
 :func:`block_size` (faces swept block by block to stay in cache) and :func:`atan2` (a float32
-polynomial). On other backends ``staged`` and ``when`` call their function directly.
+polynomial), and :func:`dot3` (a last axis of size 3 summed as written products, about 4x
+faster than XLA's reduction). On other backends ``staged`` and ``when`` call their function
+directly.
 """
 
 from __future__ import annotations
@@ -15,7 +17,13 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["staged", "when", "padded", "block_size", "BLOCK", "BLOCK_MIN_FACES", "ATAN",
-           "atan2"]
+           "atan2", "dot3"]
+
+
+def dot3(u, v):
+    """(...) dot products over the last axis (size 3) of ``u`` and ``v``, written out: XLA's CPU
+    code reduces a last axis of size 3 about 4x slower than this sum of products."""
+    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
 
 
 def staged(active, f, *args):
