@@ -25,7 +25,7 @@ NEVER = -1
 SOLVER_NAMES = ("jacobi", "gauss_seidel")
 """The bend solvers (the keys of :data:`jaxfilm.pbd.solve.SOLVERS`)."""
 
-DEFAULT_ITERATIONS = {"gauss_seidel": 2, "jacobi": 10}
+DEFAULT_ITERATIONS = {"gauss_seidel": 3, "jacobi": 10}
 """Iterations per substep each solver gets when :class:`SolverSettings` names none: the
 fewest that bring the default plate's curl within about a third of the converged one (Gauss-Seidel
 2: 8 % short; Jacobi 10: 34 % short, where Jacobi 2 is 57 % short; docs/benchmarks.md)."""
@@ -73,14 +73,15 @@ FORCE_NAMES = tuple(f.name for f in dataclasses.fields(Forces))
 class SolverSettings:
     """Static bend-solver settings (hashable: changing one recompiles).
 
-    The defaults (Gauss-Seidel, 2 iterations, substrate on) are the fastest setting measured
+    The defaults (Gauss-Seidel, 3 iterations, substrate on) are the fastest setting measured
     whose curl is within 10 % of the converged one: on the default plate's 1,000-step run the
-    mean peel height at step 600 is 8 % below Gauss-Seidel 10's, where Jacobi 10 (the old
-    default) was 34 % below and 1.6x slower (docs/benchmarks.md, Table 1). Without the
-    substrate a quarter of the bunny's separated film sank into the metal.
+    mean peel height at step 600 is 6.5 % below Gauss-Seidel 10's, Gauss-Seidel 2's 12.6 %
+    below (it was the default until loose pieces held on and curled for ``flake_delay``), and
+    Jacobi 10's 36 % below (docs/benchmarks.md, Table 1). Without the substrate a quarter of
+    the bunny's separated film sank into the metal.
 
     iterations: constraint-projection sweeps per substep; None (the default) takes the
-        solver's own default, :data:`DEFAULT_ITERATIONS` (2 for Gauss-Seidel, 10 for Jacobi:
+        solver's own default, :data:`DEFAULT_ITERATIONS` (3 for Gauss-Seidel, 10 for Jacobi:
         Jacobi 2 leaves the curl 57 % short).
     substeps: predict/project cycles per step (each with ``dt / substeps``).
     solver: ``"jacobi"`` (averaged, relaxed) or ``"gauss_seidel"`` (graph-coloured).
