@@ -31,9 +31,19 @@ import numpy as np
 from .core.types import StressModel
 
 __all__ = ["StressModel", "make", "identity", "sweep", "relax", "residual", "normal_stress",
-           "world", "spectral_radius"]
+           "world", "spectral_radius", "extent_edges"]
 
 _TINY = 1e-12
+
+
+def extent_edges(vertices, faces) -> float:
+    """The mesh's largest bounding-box side in mean edge lengths (the mean over every face's
+    three edges), the unit :func:`make` gives :class:`StressModel` ``extent_edges`` in (host
+    side)."""
+    v = np.asarray(vertices, np.float64)
+    p = v[np.asarray(faces, np.int64)]
+    ell = float(np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2).mean()) or 1.0
+    return (float(np.ptp(v, axis=0).max()) or ell) / ell
 
 
 def make(vertices, faces, twin, dtype=jnp.float32) -> StressModel:
@@ -74,7 +84,6 @@ def make(vertices, faces, twin, dtype=jnp.float32) -> StressModel:
     coupling = length / np.maximum(np.where(boundary, mirror, across), 0.05 * ell)
     coupling = np.where(boundary, coupling, 0.5 * (coupling + coupling[tw]))  # symmetric
     area = np.maximum(0.5 * area2, 1e-6 * ell * ell) / (ell * ell)
-    extent = float(np.ptp(v, axis=0).max()) or ell
     km = lambda x: np.asarray(x).reshape(F, 3).T                     # noqa: E731  (3, F)
     cast = lambda x: jnp.asarray(x, dtype)                           # noqa: E731
     return StressModel(
@@ -82,7 +91,7 @@ def make(vertices, faces, twin, dtype=jnp.float32) -> StressModel:
         turn=cast(np.stack([km(np.cos(2 * theta)), km(np.sin(2 * theta))])),
         edge=cast(np.stack([km(np.cos(2 * phi)), km(np.sin(2 * phi))])),
         coupling=cast(km(coupling)), area=cast(area), boundary=jnp.asarray(km(boundary)),
-        extent_edges=cast(extent / ell), frame=cast(np.stack([e1, e2], 1)))
+        extent_edges=cast(extent_edges(v, f)), frame=cast(np.stack([e1, e2], 1)))
 
 
 def identity(n_faces: int, dtype=jnp.float32):

@@ -449,3 +449,18 @@ def test_a_resume_keeps_the_loose_pieces_timers(tmp_path, film):
     assert np.asarray(whole.state.removed)[waiting].all()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_a_run_without_region_flaking_resumes(tmp_path, film):
+    # such a run has no loose-piece timers (FilmState.t_loose is None), so neither has its
+    # checkpoint: reading it back and resuming must not ask for them
+    params = FAST.replace(region_flaking=False)
+    whole = jaxfilm.simulate(film, params, steps=30, save=save(), **RUN)
+    path = tmp_path / "plain.h5"
+    jaxfilm.simulate(film, params, steps=20, save=save(path), **RUN)
+    assert "t_loose" not in trajmod.open_trajectory(path).checkpoint()
+    resumed = jaxfilm.simulate(resume=path, steps=30)
+    assert resumed.state.t_loose is None
+    a, b = trajmod.state_arrays(whole.state), trajmod.state_arrays(resumed.state)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

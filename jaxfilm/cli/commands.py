@@ -159,14 +159,9 @@ def _new_run(args, n_threads):
 def resolution_note(film, params, option: str) -> None:
     """Print a note where the mesh is too coarse for ``relief_length``: crack cells would come
     out only a few triangles across (:func:`jaxfilm.tearing.faces_to_resolve`)."""
-    import numpy as np
+    from .. import stress, tearing
 
-    from .. import tearing
-    from ..quality import homogeneity
-
-    v = np.asarray(film.vertices, np.float64)
-    ell = homogeneity(v, film.faces)["mean_edge_length"]
-    extent_edges = float(np.ptp(v, axis=0).max()) / ell
+    extent_edges = stress.extent_edges(film.vertices, film.faces)
     need = tearing.faces_to_resolve(params, extent_edges, film.n_faces)
     if need:
         print(f"note: relief_length {params.relief_length:g} spans "

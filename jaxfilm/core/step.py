@@ -49,8 +49,8 @@ def step(model: FilmModel, state: FilmState) -> FilmState:
     # pieces' timers, and flaking twice is flaking once: a step that tore and separated
     # nothing cuts nothing new loose, and only the timers can drop a piece
     changed = tore | jnp.any(state.separated != separated_before) | (state.step == 0)
-    state = jax.lax.cond(changed, flake, fall if model.flake_delay > 0 and model.region_flaking else _same, model,
-                         state)
+    timed = model.region_flaking and model.flake_delay > 0
+    state = jax.lax.cond(changed, flake, fall if timed else _same, model, state)
     state = jax.lax.cond(tore, split, _same, model, state)
     if model.with_pbd:
         state = bend(model, state)

@@ -347,7 +347,8 @@ class Trajectory:
         floats = [k for k, v in a.items() if v.dtype.kind == "f"]
         if any(a[k].dtype != np.dtype(want) for k in floats):
             raise bad(f"its floats are not the run's {want}")
-        missing = [k for k in shapes if k not in a and k not in ("rust", "dust", "stress", "t_loose")]
+        optional = ("rust", "dust", "stress", "t_loose")
+        missing = [k for k in shapes if k not in a and k not in optional]
         if missing:
             raise bad(f"lacks {', '.join(missing)}")
         if int(a["step"]) != step:
@@ -366,7 +367,7 @@ class Trajectory:
         if a["faces"].min() < 0 or a["faces"].max() >= n:
             raise bad(f"face corners outside the {n} live slots")
         for k in ("t_separated", "t_torn", "t_removed", "t_loose"):
-            if k in a and a[k].min(initial=-1) < -1 or a[k].max(initial=-1) >= step:
+            if k in a and (a[k].min(initial=-1) < -1 or a[k].max(initial=-1) >= step):
                 raise bad(f"{k} holds steps outside -1 .. {step - 1}")
 
 
