@@ -7,7 +7,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from jaxfilm import fit
+from jaxfilm import analysis, fit
 from jaxfilm.fit import photo
 from jaxfilm.cli import main
 
@@ -79,13 +79,57 @@ def test_the_example_photo_matches_its_run():
     spec = importlib.util.spec_from_file_location("make", ROOT / "fitting" / "make_crack_photo.py")
     make = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(make)
+    from jaxfilm.fit import measures
+    from jaxfilm.io import Frame
+    from jaxfilm.recording import film_geometry
+
     film = meshmod.scene("plate", n_faces=make.FACES, seed=make.SCENE_SEED)
+    shots = {}
     r = jaxfilm.simulate(film, jaxfilm.Params(**make.HIDDEN), steps=make.STEPS, seed=make.SEED,
-                         with_pbd=False, save=jaxfilm.SaveAt(every=make.STEPS))
+                         with_pbd=False, save=jaxfilm.SaveAt(every=make.STEPS),
+                         progress=jaxfilm.Progress(
+                             on_chunk=lambda s, st: shots.__setitem__(s, st)))
     truth = 2.0 / float(r.observables["crack_density"][-1])
-    m = photo.read(EXAMPLE, make.PIXEL)
+    m = photo.read(EXAMPLE, make.PIXEL, border=photo.EXAMPLE_BORDER)
     assert m.crack_spacing == pytest.approx(truth, rel=0.15)
     assert m.cells >= 3 and EXAMPLE.stat().st_size < 100_000
+    # the image is the whole plate, so with its border read as the film's edge its cells are
+    # the model's pieces
+    frame = Frame.from_state(film_geometry(film.vertices, film.faces), shots[make.STEPS])
+    model = measures.frame_values(frame, ["cell_area", "cell_area_cv"])
+    assert m.cells == analysis.fragments(frame).count
+    assert m.cell_area == pytest.approx(model["cell_area"], rel=0.05)
+    assert m.cell_area_cv == pytest.approx(model["cell_area_cv"], rel=0.05)
+
+
+def _columns(widths=(9, 49), row=25, shape=(600, 1200)):
+    """A large film of cells: 1-pixel cracks, columns alternately ``widths`` pixels apart (crack
+    pitch), rows ``row`` apart."""
+    img = np.ones(shape)
+    x, i = 0, 0
+    while x < shape[1]:
+        img[:, x] = 0
+        x += widths[i % 2]
+        i += 1
+    img[::row, :] = 0
+    return img
+
+
+def test_a_window_into_a_larger_film_weights_its_whole_cells():
+    # cells of 9 x 25 and 49 x 25 pixels in equal numbers: number-weighted mean area 725, CV
+    # 500 / 725. The border of a 150-pixel window cuts the big cells more often, so the whole
+    # cells alone under-count them (mean about 12 % low); weighted by the window positions that
+    # show each whole, the mean over random windows is the film's
+    big, rng = _columns(), np.random.default_rng(0)
+    got = [photo.measure(big[y:y + 150, x:x + 150], 1.0)
+           for y, x in zip(rng.integers(0, 450, 40), rng.integers(0, 1050, 40))]
+    assert np.mean([m.cell_area for m in got]) == pytest.approx(725, rel=0.03)
+    assert np.mean([m.cell_area_cv for m in got]) == pytest.approx(500 / 725, rel=0.03)
+    # read as the film's own edge every cell counts whole, cut ones too
+    win = big[:150, :150]
+    film = photo.measure(win, 1.0, border="film")
+    assert film.cells == 6 * 6 and film.border == "film"
+    assert film.cell_area == pytest.approx(150 * 150 / 36, rel=1e-9)
 
 
 def test_errors_are_named(tmp_path):
@@ -112,6 +156,8 @@ def test_errors_are_named(tmp_path):
         photo.measure(line, 1.0)
     with pytest.raises(photo.PhotoError, match="cracks must be one of"):
         photo.measure(line, 1.0, cracks="grey")
+    with pytest.raises(photo.PhotoError, match="border must be one of"):
+        photo.measure(line, 1.0, border="frame")
 
 
 def test_a_request_and_the_cli_take_a_photo(tmp_path, capsys):
@@ -128,6 +174,11 @@ def test_a_request_and_the_cli_take_a_photo(tmp_path, capsys):
                                      'method = "cmaes"\n')
     req = fit.load_request(tmp_path / "c.toml")
     assert set(req["targets"][0].values()) == {"crack_spacing", "cell_area", "cell_area_cv"}
+    (tmp_path / "f.toml").write_text('photo = "grid.png"\npixel_size = 0.01\nsteps = 30\n'
+                                     'method = "cmaes"\nphoto_border = "film"\n')
+    # the grid's 121 cells share its 2 m x 2 m, the cut ones on its border too
+    assert fit.load_request(tmp_path / "f.toml")["targets"][0].cell_area == \
+        pytest.approx(4.0 / 121, rel=1e-9)
     (tmp_path / "bad.toml").write_text('photo = "grid.png"\nsteps = 30\n')
     with pytest.raises(photo.PhotoError, match="needs its pixel size"):
         fit.load_request(tmp_path / "bad.toml")

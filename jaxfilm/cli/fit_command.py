@@ -84,7 +84,8 @@ def _request(args, fit):
     if args.photo:
         fitted, shown, m = fit.photo_targets(args.photo, args.pixel_size,
                                              args.photo_step or req["steps"] or args.steps,
-                                             req["method"], args.photo_cracks)
+                                             req["method"], args.photo_cracks,
+                                             args.photo_border)
         req["targets"] += fitted
         req["shown"] += shown
     elif args.pixel_size is not None or args.photo_step is not None:

@@ -173,6 +173,10 @@ def _add_fit(sub) -> None:
                    "(default: --steps)")
     f.add_argument("--photo-cracks", choices=["auto", "dark", "light"], default="auto",
                    help="which pixels are cracks (default auto: the smaller class)")
+    f.add_argument("--photo-border", choices=["window", "film"], default="window",
+                   help="what the photo's border is: a window's edge into a larger film "
+                   "(default: cells it cuts are left out, the whole ones weighted for it) or "
+                   "the film's own edge (every cell counts)")
     f.add_argument("--steps", type=int, default=600, help="run length")
     f.add_argument("--step", type=int, help="step of the target (default: the last)")
     f.add_argument("--scene", help="built-in scene (default: the request's, else plate)")

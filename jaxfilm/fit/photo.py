@@ -6,7 +6,13 @@ Cracks are separated from film with Otsu's threshold (dark cracks on light film,
 or ``auto``: the minority class), thinned to one-pixel centre lines (``skeletonize``); the
 centre lines' length per image area is the crack density, ``2 / density`` the crack spacing.
 The cells are the connected film regions between cracks (``label``, grown over the crack pixels
-to the centre lines), leaving out those the image border cuts; junctions are the skeleton's
+to the centre lines). How the image border is read (``border``): ``"window"`` (default) takes the
+image as a window into a larger film, so the cells the border cuts are of unknown size: they are
+left out, and each whole cell is weighted by the number of window positions that would show it
+whole, ``1 / ((H - h - 1) (W - w - 1))`` for an ``h x w`` bounding box in an ``H x W`` image
+(Miles-Lantuejoul minus sampling; without it big cells, which the border cuts more often, would be
+under-counted); ``"film"`` takes the border as the film's own edge, so every cell counts whole,
+as the model counts the pieces a mesh's boundary cuts. Junctions are the skeleton's
 branch points, a three-way one a T when two of its branches are nearly in line (largest angle
 between branches at least ``t_angle``), as :func:`jaxfilm.analysis.junctions` classifies the
 model's.
@@ -22,16 +28,20 @@ import numpy as np
 
 from ..errors import JaxfilmError
 
-__all__ = ["PhotoError", "PhotoMeasures", "read", "measure", "CRACKS", "EXAMPLE",
-           "EXAMPLE_PIXEL_SIZE"]
+__all__ = ["PhotoError", "PhotoMeasures", "read", "measure", "CRACKS", "BORDERS", "EXAMPLE",
+           "EXAMPLE_PIXEL_SIZE", "EXAMPLE_BORDER"]
 
 #: the example crack photo (made by fitting/make_crack_photo.py: the 1,500-face plate at step
 #: 600 of a hard-model run) and its pixel size in metres
 EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "data" / "plate_cracks.png"
 EXAMPLE_PIXEL_SIZE = 0.0025
+#: the example shows the whole plate: its border is the film's edge
+EXAMPLE_BORDER = "film"
 
 #: which pixels are cracks: the darker class, the lighter one, or the smaller of the two
 CRACKS = ("auto", "dark", "light")
+#: what the image border is: a window's edge into a larger film, or the film's own edge
+BORDERS = ("window", "film")
 
 
 class PhotoError(JaxfilmError, ValueError):
@@ -44,7 +54,7 @@ class PhotoMeasures:
 
     crack_density: centre-line crack length per image area (1 / unit); crack_spacing:
     ``2 / crack_density``; cell_area, cell_area_cv: mean area (unit squared) and coefficient of
-    variation of the ``cells`` cells inside the image; T, Y, X: junction counts;
+    variation of the ``cells`` cells counted (under ``border``: see the module); T, Y, X: junction counts;
     t_junction_share: ``T / (T + Y)`` (None with no three-way junction); shape: (rows, cols).
     """
 
@@ -59,6 +69,7 @@ class PhotoMeasures:
     t_junction_share: float | None
     pixel_size: float
     shape: tuple
+    border: str = "window"
 
     def values(self) -> dict:
         """The fit targets it gives (:class:`jaxfilm.fit.Target` keyword arguments)."""
@@ -81,7 +92,7 @@ def check_pixel_size(pixel_size, where: str = "") -> float:
     return float(pixel_size)
 
 
-def read(path, pixel_size, cracks: str = "auto", **kw) -> PhotoMeasures:
+def read(path, pixel_size, cracks: str = "auto", border: str = "window", **kw) -> PhotoMeasures:
     """Read the crack image at ``path`` and :func:`measure` it."""
     import skimage.io
 
@@ -95,15 +106,16 @@ def read(path, pixel_size, cracks: str = "auto", **kw) -> PhotoMeasures:
         raise PhotoError(f"{path}: cannot read it as an image ({type(exc).__name__}: "
                          f"{exc})") from None
     try:
-        return measure(image, pixel_size, cracks, **kw)
+        return measure(image, pixel_size, cracks, border, **kw)
     except PhotoError as exc:
         raise PhotoError(f"{path}: {exc}") from None
 
 
-def measure(image, pixel_size, cracks: str = "auto", *, reach: float = 8.0,
-            t_angle: float = 150.0, min_cell: int = 9, min_branch: int = 3) -> PhotoMeasures:
+def measure(image, pixel_size, cracks: str = "auto", border: str = "window", *,
+            reach: float = 8.0, t_angle: float = 150.0, min_cell: int = 9,
+            min_branch: int = 3) -> PhotoMeasures:
     """The crack measures of an image array: (H, W) grey, (H, W, 3|4) colour, or bool (True:
-    crack). ``reach``: pixels along each branch that set its direction at a junction;
+    crack). ``border``: ``"window"`` or ``"film"`` (see the module). ``reach``: pixels along each branch that set its direction at a junction;
     ``min_cell``: smaller film specks (pixels) are not cells; ``min_branch``: skeleton spurs
     shorter than this (pixels) are not branches."""
     import skimage.color
@@ -115,6 +127,8 @@ def measure(image, pixel_size, cracks: str = "auto", *, reach: float = 8.0,
     pixel_size = check_pixel_size(pixel_size)
     if cracks not in CRACKS:
         raise PhotoError(f"cracks must be one of {', '.join(CRACKS)}, got {cracks!r}")
+    if border not in BORDERS:
+        raise PhotoError(f"border must be one of {', '.join(BORDERS)}, got {border!r}")
     img = np.asarray(image)
     if img.dtype == bool:
         mask = img
@@ -143,17 +157,29 @@ def measure(image, pixel_size, cracks: str = "auto", *, reach: float = 8.0,
     small[0] = False
     cells[small[cells]] = 0
     cells = skimage.segmentation.expand_labels(cells, distance=H + W)
-    border = np.unique(np.concatenate([cells[0], cells[-1], cells[:, 0], cells[:, -1]]))
     counts = np.bincount(cells.ravel())
-    inside = np.setdiff1d(np.flatnonzero(counts), np.append(border, 0))
-    if inside.size == 0:
-        raise PhotoError("no closed cell inside the image: every film region touches the "
-                         "border (crop less tightly, or the cracks do not close)")
-    area = counts[inside] * pixel_size ** 2
+    labels = np.flatnonzero(counts)
+    labels = labels[labels > 0]
+    if border == "film":
+        kept, weight = labels, np.ones(labels.size)
+    else:
+        cut = np.unique(np.concatenate([cells[0], cells[-1], cells[:, 0], cells[:, -1]]))
+        kept = np.setdiff1d(labels, cut)
+        if kept.size == 0:
+            raise PhotoError("no closed cell inside the image: every film region touches the "
+                             "border (crop less tightly, or the cracks do not close)")
+        import scipy.ndimage as ndi
+
+        boxes = ndi.find_objects(cells)
+        h = np.array([boxes[k - 1][0].stop - boxes[k - 1][0].start for k in kept])
+        w = np.array([boxes[k - 1][1].stop - boxes[k - 1][1].start for k in kept])
+        weight = 1.0 / ((H - h - 1) * (W - w - 1))
+    area = counts[kept] * pixel_size ** 2
+    mean = float(np.average(area, weights=weight))
+    cv = float(np.sqrt(np.average((area - mean) ** 2, weights=weight)) / mean)
     T, Y, X = _junctions(skel, reach, t_angle, min_branch)
-    return PhotoMeasures(float(density), float(2.0 / density), float(area.mean()),
-                         float(area.std() / area.mean()), int(inside.size), T, Y, X,
-                         T / (T + Y) if T + Y else None, pixel_size, (H, W))
+    return PhotoMeasures(float(density), float(2.0 / density), mean, cv, int(kept.size), T, Y,
+                         X, T / (T + Y) if T + Y else None, pixel_size, (H, W), border)
 
 
 def _length(skel) -> float:

@@ -14,9 +14,9 @@ from .targets import (HARD_ONLY, QUANTITIES, FitError, Target, check_method, che
 __all__ = ["photo_targets", "REQUEST_KEYS", "load_request", "FILM_KEYS", "check_film", "request_film", "describe_film"]
 
 
-def photo_targets(path, pixel_size, step, method="gradient", cracks="auto"):
+def photo_targets(path, pixel_size, step, method="gradient", cracks="auto", border="window"):
     """Targets at ``step`` from a crack image (:func:`jaxfilm.fit.photo.read`: its crack spacing,
-    cell area and CV, T-junction share). Returns ``(fitted, shown, measures)``: the targets a
+    cell area and CV, T-junction share; ``cracks`` and ``border`` as there). Returns ``(fitted, shown, measures)``: the targets a
     fit by ``method`` follows, those it can only show in the hard check (the hard-only ones
     under the gradient method; an empty list under CMA-ES) and the
     :class:`jaxfilm.fit.photo.PhotoMeasures`."""
@@ -24,7 +24,7 @@ def photo_targets(path, pixel_size, step, method="gradient", cracks="auto"):
 
     check_method(method)
     positive_int("photo step", step)
-    m = photo.read(path, pixel_size, cracks)
+    m = photo.read(path, pixel_size, cracks, border)
     vals = m.values()
     if method == "cmaes":
         return [Target(step, **vals)], [], m
@@ -34,7 +34,7 @@ def photo_targets(path, pixel_size, step, method="gradient", cracks="auto"):
 
 
 REQUEST_KEYS = ("steps", "fit", "seeds", "iterations", "method", "population", "photo",
-                "pixel_size", "photo_step", "photo_cracks", "target", "targets")
+                "pixel_size", "photo_step", "photo_cracks", "photo_border", "target", "targets")
 
 
 def load_request(path) -> dict:
@@ -44,7 +44,8 @@ def load_request(path) -> dict:
     or ``"cmaes"``; ``population``: CMA-ES candidates per generation, ``iterations``
     generations), a list of ``target`` tables (``step`` plus quantities) and/or a crack image
     ``photo`` (relative to the request file) with its ``pixel_size`` (mesh units per pixel),
-    ``photo_step`` (default: ``steps``) and ``photo_cracks`` (auto, dark, light):
+    ``photo_step`` (default: ``steps``), ``photo_cracks`` (auto, dark, light) and
+    ``photo_border`` (window, film: what the image's border is):
     :func:`photo_targets`. Returns a dict; ``shown``: targets only the check reports."""
     import json
     import tomllib
@@ -81,7 +82,8 @@ def load_request(path) -> dict:
         if step is None:
             raise FitError(f"{path}: a photo needs photo_step (or steps): the step it shows")
         fitted, shown, _ = photo_targets(photo_path, data.get("pixel_size"), step, method,
-                                         data.get("photo_cracks", "auto"))
+                                         data.get("photo_cracks", "auto"),
+                                         data.get("photo_border", "window"))
         targets += fitted
     for t in targets:
         positive_int("target step", t.step)
