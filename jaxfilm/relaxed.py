@@ -133,7 +133,27 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
 
     ``coupled_gradient=False`` stops gradients through the loads that tears put on their
     neighbours (the forward values are unchanged): a truncated gradient that stays bounded over
-    long horizons, where the exact one grows exponentially with the crack recursion."""
+    long horizons, where the exact one grows exponentially with the crack recursion.
+
+    The step is rematerialised: a gradient through a run keeps only each step's drives and
+    field and recomputes the step on the way back. The loose drives' ring buffer stays
+    outside it (a piece falls flake_delay steps after it came loose: the drive stored then is
+    read), so it is not kept once per step."""
+    advance = jax.checkpoint(
+        lambda rs, delayed: _advance(su, forces, adhesion0, rs, t, temperature, cascade,
+                                     coupled_gradient, delayed))
+    if rs.loose is None:
+        return advance(rs, None)[0]
+    k = jnp.round(t / forces.dt).astype(jnp.int32) % rs.loose.shape[0]
+    new, now = advance(dataclasses.replace(rs, loose=None), rs.loose[k])
+    return dataclasses.replace(new, loose=rs.loose.at[k].set(now))
+
+
+def _advance(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature, cascade,
+             coupled_gradient, delayed):
+    """:func:`step` without the ring buffer: ``delayed`` (F,) is the loose drive of
+    flake_delay steps ago (None without a delay). Returns the new state (its ``loose`` None)
+    and this step's loose drive (None unless delayed)."""
     m = su.model
     H = m.twin0.shape[0]
     _, torn, removed = rs.degrees(temperature)
@@ -168,17 +188,12 @@ def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
             stress = _relieve(model, stress, torn, removed, per_round=True)
     cut = jnp.where(m.twin0 < 0, jnp.inf, tear[m.he_edge]).reshape(-1, 3)
     flake = jnp.maximum(rs.flake, per_face(jnp.minimum, cut))
-    loose = rs.loose
+    now = None
     if m.region_flaking:
         now = _loose(su, separate, tear, flake)
-        if loose is None:
-            flake = jnp.maximum(flake, now)
-        else:
-            # a piece falls flake_delay steps after it came loose: the drive stored then
-            k = jnp.round(t / forces.dt).astype(jnp.int32) % loose.shape[0]
-            flake = jnp.maximum(flake, loose[k])
-            loose = loose.at[k].set(now)
-    return RelaxedState(separate=separate, tear=tear, flake=flake, stress=stress, loose=loose)
+        flake = jnp.maximum(flake, now if delayed is None else delayed)
+    return (RelaxedState(separate=separate, tear=tear, flake=flake, stress=stress),
+            None if delayed is None else now)
 
 
 def _loose(su: Setup, separate, tear, flake):

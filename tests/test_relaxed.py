@@ -108,6 +108,28 @@ def test_gradients_match_finite_differences_for_every_fittable_parameter():
         assert g[i] == pytest.approx(fd, rel=1e-3, abs=1e-7), name
 
 
+def test_a_fits_gradient_keeps_one_state_per_step():
+    # reverse mode through a run keeps what the backward pass needs of every step; the step is
+    # rematerialised, so that is about one relaxed state (drives, stress field) per step, not
+    # every stress sweep's field nor the (flake_delay steps, F) loose ring buffer (kept per step
+    # before: 56x the states on this film, 20 GB on a 3,000-face, 600-step, 4-seed fit)
+    from jaxfilm.fit.problem import Problem
+
+    film = meshmod.scene("plate", n_faces=600, seed=1)
+    steps, seeds = 100, 2
+    base = jaxfilm.Params(flake_delay=200.0)  # a ring buffer longer than the run
+    prob = Problem(film, base, ("relief_length", "tension_growth", "adhesion_decay"),
+                   [fit.Target(steps, crack_density_per_edge=0.2, flaked_fraction=0.1)],
+                   steps, range(seeds), None, jnp.float32, False)
+    temp = jnp.asarray(1e-2, jnp.float32)
+    compiled = jax.jit(jax.value_and_grad(prob.loss)).lower(prob.to_u(base), temp,
+                                                            prob.batch).compile()
+    su = prob.su
+    state_bytes = 4 * (su.live.shape[0] + su.model.edge_he.shape[0] + 4 * film.n_faces)
+    per_step = compiled.memory_analysis().temp_size_in_bytes / (steps * seeds)
+    assert per_step < 4 * state_bytes, (per_step, state_bytes)
+
+
 def test_infeasible_targets_are_refused():
     film = meshmod.scene("plate", n_faces=200, seed=0)
     cases = [
