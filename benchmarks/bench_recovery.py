@@ -2,8 +2,12 @@
 by the hard model at hidden parameters, fitted by the relaxed model's gradient from the
 defaults, checked by the hard model on fresh seeds.
 
-    python benchmarks/bench_recovery.py [--quick] [--seeds 4] [--iterations 12] [--film NAME]
+    python benchmarks/bench_recovery.py [--quick] [--seeds 4] [--film NAME] [--solver NAME]
                                         [--out benchmarks/results/recovery.md]
+
+Each film is fitted by each solver (default both): Levenberg-Marquardt for 6 iterations
+(``--lm-iterations``; an iteration is a Jacobian and one or more residual runs) and Adam for
+12 (``--iterations``).
 
 Per film: the hidden ``relief_length``, ``tension_growth`` and ``adhesion_decay`` (not the
 defaults, not the values in fitting/plate_look.toml); targets = crack density per mean edge at
@@ -69,19 +73,22 @@ def recover(scene, faces, hidden, args):
     targets = targets_of(film, truth, args.steps, TARGET_SEEDS)
     t_targets = time.perf_counter() - t0
     t0 = time.perf_counter()
+    lm = args.solver_now == "levenberg_marquardt"
     res = fit.fit(film, targets, NAMES, base=base, seeds=range(args.seeds),
-                  iterations=args.iterations, check_seeds=CHECK_SEEDS)
+                  iterations=args.lm_iterations if lm else args.iterations,
+                  solver=args.solver_now, check_seeds=CHECK_SEEDS)
     wall = time.perf_counter() - t0
     rows = []
     for (step, q), r in res.check.items():
         tol = max(0.1 * r["target"], 2.0 * r["std"])
-        rows.append({"film": f"{scene} {film.n_faces}", "step": step, "target": q,
+        rows.append({"film": f"{scene} {film.n_faces}", "solver": args.solver_now,
+                     "step": step, "target": q,
                      "value": r["target"], "fitted": r["mean"], "seed_sd": r["std"],
                      "error": r["relative_error"],
                      "ok": abs(r["mean"] - r["target"]) <= tol})
     ident = res.identifiability or {}
     std = dict(zip(ident.get("names", ()), ident.get("relative_std", ())))
-    params = [{"film": f"{scene} {film.n_faces}", "parameter": n, "hidden": hidden[n],
+    params = [{"film": f"{scene} {film.n_faces}", "solver": args.solver_now, "parameter": n, "hidden": hidden[n],
                "start": getattr(base, n), "fitted": getattr(res.params, n),
                "error": getattr(res.params, n) / hidden[n] - 1.0,
                "log_sd": float(std.get(n, float("nan")))} for n in NAMES]
@@ -90,7 +97,9 @@ def recover(scene, faces, hidden, args):
         c = np.asarray(ident["correlation"])
         trade = [f"{NAMES[i]}/{NAMES[j]} {c[i, j]:+.2f}" for i in range(3)
                  for j in range(i + 1, 3) if abs(c[i, j]) > 0.9]
-    return rows, params, {"film": f"{scene} {film.n_faces}", "fit_s": wall,
+    return rows, params, {"film": f"{scene} {film.n_faces}", "solver": args.solver_now,
+                          "iterations": len(res.loss_history) - (1 if lm else 0),
+                          "simulations": res.simulations, "fit_s": wall,
                           "targets_s": t_targets, "trade_offs": trade}
 
 
@@ -99,7 +108,11 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="one film, 300 steps")
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--seeds", type=int, default=4, help="fit seeds")
-    ap.add_argument("--iterations", type=int, default=12)
+    ap.add_argument("--iterations", type=int, default=12, help="Adam iterations")
+    ap.add_argument("--lm-iterations", type=int, default=6,
+                    help="Levenberg-Marquardt iterations")
+    ap.add_argument("--solver", choices=["levenberg_marquardt", "adam"], action="append",
+                    help="only these solvers (repeatable; default both)")
     ap.add_argument("--film", choices=[f[0] for f in FILMS], action="append",
                     help="only these films (repeatable; default all)")
     ap.add_argument("--out", default=str(RESULTS / "recovery.md"))
@@ -110,37 +123,44 @@ def main(argv=None):
         args.steps = 300
     machine = _common.machine_line()
     targets, params, runs = [], [], []
+    solvers = args.solver or ["levenberg_marquardt", "adam"]
     for scene, faces, hidden in films:
-        t, p, r = recover(scene, faces, hidden, args)
-        targets += t
-        params += p
-        runs.append(r)
-        print(r, flush=True)
+        for args.solver_now in solvers:
+            t, p, r = recover(scene, faces, hidden, args)
+            targets += t
+            params += p
+            runs.append(r)
+            print(r, flush=True)
     lines = ["# Parameter recovery on untuned films\n", f"Machine: {machine}.\n",
-             f"{args.steps} steps, fit seeds 0-{args.seeds - 1}, {args.iterations} gradient "
-             f"iterations from the defaults; targets: means over hard-model seeds "
+             f"{args.steps} steps, fit seeds 0-{args.seeds - 1}, from the defaults: "
+             f"Levenberg-Marquardt {args.lm_iterations} iterations, Adam {args.iterations}; "
+             f"targets: means over hard-model seeds "
              f"{TARGET_SEEDS.start}-{TARGET_SEEDS.stop - 1} at the hidden parameters; check: "
              f"the fitted parameters' hard-model mean over fresh seeds "
              f"{CHECK_SEEDS.start}-{CHECK_SEEDS.stop - 1}. ok: within 10 % of the target or "
              "two seed standard deviations, whichever is larger.\n",
-             "| film | step | target | value | fitted (fresh seeds) | seed sd | error | ok |",
-             "|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['film']} | {r['step']} | {r['target']} | {r['value']:.4g} | "
+             "| film | solver | step | target | value | fitted (fresh seeds) | seed sd | error | "
+             "ok |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['film']} | {r['solver']} | {r['step']} | {r['target']} | {r['value']:.4g} | "
               f"{r['fitted']:.4g} | {r['seed_sd']:.3g} | {100 * r['error']:.1f} % | "
               f"{'yes' if r['ok'] else 'no'} |" for r in targets]
     lines += ["", "Recovered parameters (log sd: the fit's linearised standard deviation in log "
               "units, about the relative uncertainty):", "",
-              "| film | parameter | hidden | start | fitted | error | log sd |",
-              "|---|---|---|---|---|---|---|"]
-    lines += [f"| {p['film']} | {p['parameter']} | {p['hidden']:.4g} | {p['start']:.4g} | "
+              "| film | solver | parameter | hidden | start | fitted | error | log sd |",
+              "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {p['film']} | {p['solver']} | {p['parameter']} | {p['hidden']:.4g} | {p['start']:.4g} | "
               f"{p['fitted']:.4g} | {100 * p['error']:+.1f} % | {p['log_sd']:.3f} |"
               for p in params]
-    lines += ["", "| film | fit s (with its hard check) | targets s | parameters that trade "
-              "off (correlation beyond 0.9) |", "|---|---|---|---|"]
-    lines += [f"| {r['film']} | {r['fit_s']:.0f} | {r['targets_s']:.0f} | "
+    lines += ["", "| film | solver | iterations | simulations (runs x seeds) | fit s (with its "
+              "hard check) | targets s | parameters that trade off (correlation beyond 0.9) |",
+              "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['film']} | {r['solver']} | {r['iterations']} | {r['simulations']} | "
+              f"{r['fit_s']:.0f} | {r['targets_s']:.0f} | "
               f"{', '.join(r['trade_offs']) or 'none'} |" for r in runs]
-    ok = sum(r["ok"] for r in targets)
-    lines += ["", f"{ok} of {len(targets)} targets reproduced."]
+    lines += [""]
+    for s in solvers:
+        rows = [r for r in targets if r["solver"] == s]
+        lines += [f"{s}: {sum(r['ok'] for r in rows)} of {len(rows)} targets reproduced."]
     text = "\n".join(lines) + "\n"
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -75,6 +75,7 @@ def _request(args, fit):
         vals["crack_density_per_edge"] = args.crack_density
         step = args.step or args.steps
         req = {"scene": "plate", "steps": args.steps, "seeds": 2, "iterations": 8,
+               "solver": "adam",
                "names": fit.default_names(), "method": args.method or "gradient",
                "population": 8, "targets": [], "shown": []}
         if any(v is not None for v in vals.values()):
@@ -108,6 +109,8 @@ def _request(args, fit):
     req.update(fit.check_film({k: req.get(k) for k in fit.FILM_KEYS}))
     if args.fit:
         req["names"] = tuple(n.strip() for n in args.fit.split(","))
+    if args.solver is not None:
+        req["solver"] = args.solver
     for key in ("seeds", "iterations", "population"):
         if getattr(args, key) is not None:
             req[key] = getattr(args, key)
@@ -137,7 +140,7 @@ def _fit(fit, film, req, across, quiet):
     else:
         result = fit.fit(film, req["targets"], req["names"], steps=req["steps"],
                          seeds=range(req["seeds"]), iterations=req["iterations"],
-                         progress=not quiet, shown=req["shown"])
+                         solver=req["solver"], progress=not quiet, shown=req["shown"])
         kind = "relaxed simulations"
     return result, kind
 

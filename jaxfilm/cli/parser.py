@@ -189,6 +189,8 @@ def _add_fit(sub) -> None:
     f.add_argument("--fit", help="comma-separated parameter names")
     f.add_argument("--seeds", type=int, help="seeds per fitting batch (default 2)")
     f.add_argument("--iterations", type=int, help="optimiser iterations (default 8)")
+    f.add_argument("--solver", choices=["adam", "levenberg_marquardt"],
+                   help="the gradient method's optimiser (default: the request's, else adam)")
     f.add_argument("--out", help="write the fitted parameters as TOML")
     f.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     f.add_argument("--quiet", action="store_true")

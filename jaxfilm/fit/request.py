@@ -33,15 +33,17 @@ def photo_targets(path, pixel_size, step, method="gradient", cracks="auto", bord
             [Target(step, **hard)] if hard else [], m)
 
 
-REQUEST_KEYS = ("steps", "fit", "seeds", "iterations", "method", "population", "photo",
-                "pixel_size", "photo_step", "photo_cracks", "photo_border", "target", "targets")
+REQUEST_KEYS = ("steps", "fit", "seeds", "iterations", "method", "solver", "population",
+                "photo", "pixel_size", "photo_step", "photo_cracks", "photo_border", "target",
+                "targets")
 
 
 def load_request(path) -> dict:
     """A fitting request from TOML or JSON: the film (``scene``, ``faces``, ``scene_seed``, or
     ``mesh`` relative to the request file, and ``remesh``: :func:`check_film`), ``steps``,
     ``fit`` (names), ``seeds`` (count), ``iterations``, ``method`` (``"gradient"``, default,
-    or ``"cmaes"``; ``population``: CMA-ES candidates per generation, ``iterations``
+    or ``"cmaes"``; ``solver``: the gradient method's ``"adam"``, default, or
+    ``"levenberg_marquardt"``; ``population``: CMA-ES candidates per generation, ``iterations``
     generations), a list of ``target`` tables (``step`` plus quantities) and/or a crack image
     ``photo`` (relative to the request file) with its ``pixel_size`` (mesh units per pixel),
     ``photo_step`` (default: ``steps``), ``photo_cracks`` (auto, dark, light) and
@@ -65,6 +67,10 @@ def load_request(path) -> dict:
                        f"{', '.join(FILM_KEYS + REQUEST_KEYS[:-1])}")
     method = data.get("method", "gradient")
     check_method(method, f"{path}: ")
+    solver = data.get("solver", "adam")
+    from .gradient import SOLVERS
+    if solver not in SOLVERS:
+        raise FitError(f"{path}: solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     raw = data.get("target", data.get("targets")) or []
     if not raw and "photo" not in data:
         raise FitError(f"{path}: no [[target]] entries and no photo")
@@ -97,7 +103,7 @@ def load_request(path) -> dict:
     return {**check_film(film, where=f"{path}: "), "steps": steps,
             "names": tuple(data.get("fit", default_names())),
             "seeds": int(data.get("seeds", 2)), "iterations": int(data.get("iterations", 8)),
-            "method": method, "population": int(data.get("population", 8)),
+            "method": method, "solver": solver, "population": int(data.get("population", 8)),
             "targets": targets, "shown": shown}
 
 
