@@ -36,6 +36,23 @@ print(json.dumps({"process": pid, "processes": n, "devices": len(jax.devices()),
 """
 
 
+# CMA-ES on the hard model: the looped seeds run on their own process's device (shard_map), so
+# a process runs two of the four (3 and a weight-0 pad) per candidate
+_CMAES = r"""
+import json
+from jaxfilm.fit import distributed
+pid, n = distributed.initialize()
+import jaxfilm
+from jaxfilm import fit, mesh
+film = mesh.scene("plate", n_faces=300, seed=0)
+r = fit.cmaes(film, [fit.Target(40, crack_density_per_edge=0.1, separated_fraction=0.5)],
+              ["tension_growth", "adhesion_decay"], base=jaxfilm.Params(tension_growth=0.006),
+              seeds=range(3), samples=8, population=4, seed=1)
+print(json.dumps({"process": pid, "processes": n, "history": r.history,
+                  "params": [r.params.tension_growth, r.params.adhesion_decay]}))
+"""
+
+
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -81,6 +98,22 @@ def test_two_processes_fit_what_one_process_fits():
         np.testing.assert_allclose(t["loss"], one["loss"], rtol=1e-5)
         np.testing.assert_allclose(t["check"], one["check"], rtol=1e-5, atol=1e-9)
     assert one["loss"][-1] != one["loss"][0]  # the fit moved
+
+
+def test_two_processes_search_what_one_process_searches():
+    address = f"127.0.0.1:{_free_port()}"
+    envs = [_env()] + [_env(coordinator=address, num_processes=2, process_id=i)
+                       for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, "-c", _CMAES], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for env in envs]
+    one, *two = [_result(p) for p in procs]
+    assert [t["processes"] for t in (one, *two)] == [1, 2, 2]
+    # the seed sums add over the processes instead of on one device: a few ulps at most
+    for t in two:
+        np.testing.assert_allclose(t["history"], one["history"], rtol=1e-5)
+        np.testing.assert_allclose(t["params"], one["params"], rtol=1e-5)
+    assert one["history"][-1] < one["history"][0]
 
 
 @pytest.mark.parametrize("argv, env, message", [

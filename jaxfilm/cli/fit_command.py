@@ -126,8 +126,6 @@ def _request(args, fit):
 def _fit(fit, film, req, across, quiet):
     """Fit the request by its method: (FitResult, what its simulations were)."""
     if req["method"] == "cmaes":
-        if across is not None:
-            raise JaxfilmError("--method cmaes runs in one process (no --coordinator)")
         res = fit.cmaes(film, req["targets"], req["names"], steps=req["steps"],
                         seeds=range(req["seeds"]),
                         samples=req["iterations"] * req["population"],

@@ -20,8 +20,8 @@ import numpy as np
 
 from ..errors import JaxfilmError
 
-__all__ = ["DistributedError", "ENV", "settings", "initialize", "is_main", "seed_array",
-           "gather_rows"]
+__all__ = ["DistributedError", "ENV", "settings", "initialize", "is_main", "seed_mesh",
+           "seed_array", "gather_rows"]
 
 ENV = {"coordinator": "JAXFILM_COORDINATOR", "num_processes": "JAXFILM_NUM_PROCESSES",
        "process_id": "JAXFILM_PROCESS_ID"}
@@ -115,6 +115,14 @@ def is_main() -> bool:
     return jax.process_index() == 0
 
 
+def seed_mesh():
+    """The device mesh a fit's seeds are sharded over: every process's devices along one axis,
+    ``"seeds"``."""
+    import jax
+
+    return jax.sharding.Mesh(np.asarray(jax.devices()), ("seeds",))
+
+
 def seed_array(rows, make, dtype):
     """A (len(rows), ...) array sharded over every process's devices along its first axis (one
     device: on it), each process making only the rows its own devices hold.
@@ -123,10 +131,9 @@ def seed_array(rows, make, dtype):
     ``rows`` must be a multiple of the device count (pad the batch)."""
     import jax
 
-    devices = jax.devices()
-    if rows % len(devices):
-        raise ValueError(f"{rows} rows do not divide over {len(devices)} devices")
-    mesh = jax.sharding.Mesh(np.asarray(devices), ("seeds",))
+    mesh = seed_mesh()
+    if rows % mesh.size:
+        raise ValueError(f"{rows} rows do not divide over {mesh.size} devices")
     first = np.asarray(make(0))
     spec = jax.sharding.PartitionSpec("seeds", *([None] * first.ndim))
     sharding = jax.sharding.NamedSharding(mesh, spec)

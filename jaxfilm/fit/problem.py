@@ -162,7 +162,8 @@ class Problem:
         """The hard model's observables at the target steps (seed means over ``batch``, as
         :meth:`predict`) at one parameter vector ``u``; jit- and vmap-able over ``u``. The seeds
         run vmapped (``vectorize``, sharded over the devices) or one after another in a
-        ``lax.map`` loop (whose ``lax.cond`` branches stay branches; see :func:`cmaes`).
+        ``lax.map`` loop (whose ``lax.cond`` branches stay branches; see :func:`cmaes`), each
+        device (of every process) looping over its own shard of the seeds.
 
         The hard model is :func:`jaxfilm.core.step.step` (fracture only, as
         :func:`hard_check`), started with a vertex slot for every face corner, so no run
@@ -177,28 +178,51 @@ class Problem:
                                                  with_pbd=False, dtype=self.dtype)
             self.hard_start = (self._sweeps_follow(model), state)
         model0, state0 = self.hard_start
-        get, forces = self._values(u)
-        model0 = dataclasses.replace(model0, forces=forces)
-        stress0 = None if state0.stress is None else settle_stress(
-            model0, stressmod.identity(state0.stress.shape[0], self.dtype))
         at = np.asarray(self.record) - 1
 
-        def one(defect, bond_scale, offset):
-            model = dataclasses.replace(model0, defect=defect, bond_scale=bond_scale)
-            a0 = self._adhesion(get, offset)
-            state = dataclasses.replace(state0, stress=stress0,
-                                        adhesion0=state0.adhesion0.at[:a0.shape[0]].set(a0))
+        def runs(u, defects, bond_scales, offsets):
+            """(n, ...) observables of the seeds given, one after another or vmapped."""
+            get, forces = self._values(u)
+            model_u = dataclasses.replace(model0, forces=forces)
+            stress0 = None if state0.stress is None else settle_stress(
+                model_u, stressmod.identity(state0.stress.shape[0], self.dtype))
 
-            def body(s, _):
-                s = stepmod.step(model, s)
-                return s, obsmod.observables(model, s)
+            def one(defect, bond_scale, offset):
+                model = dataclasses.replace(model_u, defect=defect, bond_scale=bond_scale)
+                a0 = self._adhesion(get, offset)
+                state = dataclasses.replace(state0, stress=stress0,
+                                            adhesion0=state0.adhesion0.at[:a0.shape[0]].set(a0))
 
-            _, obs = jax.lax.scan(body, state, None, length=self.steps)
-            return {k: v[at] for k, v in obs.items()}
+                def body(s, _):
+                    s = stepmod.step(model, s)
+                    return s, obsmod.observables(model, s)
 
-        seeds = (batch.defects, batch.bond_scales, batch.offsets)
-        obs = jax.vmap(one)(*seeds) if vectorize else jax.lax.map(lambda a: one(*a), seeds)
-        return self._seed_mean(obs, batch)
+                _, obs = jax.lax.scan(body, state, None, length=self.steps)
+                return {k: v[at] for k, v in obs.items()}
+
+            seeds = (defects, bond_scales, offsets)
+            return jax.vmap(one)(*seeds) if vectorize else \
+                jax.lax.map(lambda a: one(*a), seeds)
+
+        if vectorize:  # the vmapped seeds are partitioned over the devices by the compiler
+            return self._seed_mean(runs(u, batch.defects, batch.bond_scales, batch.offsets),
+                                   batch)
+
+        # a loop cannot be partitioned: each device runs its own seeds' loop, and their
+        # weighted sums are added up over the devices (of every process)
+        def local(u, defects, bond_scales, offsets, weight):
+            obs = runs(u, defects, bond_scales, offsets)
+            obs["crack_spacing"] = spacing(obs["crack_density"])
+            return ({k: jax.lax.psum(weight @ v, "seeds") for k, v in obs.items()},
+                    jax.lax.psum(weight.sum(), "seeds"))
+
+        by_seed = jax.sharding.PartitionSpec("seeds")
+        sums, total = jax.shard_map(
+            local, mesh=distributed.seed_mesh(),
+            in_specs=(jax.sharding.PartitionSpec(),) + (by_seed,) * 4,
+            out_specs=jax.sharding.PartitionSpec(), check_vma=False)(
+            u, batch.defects, batch.bond_scales, batch.offsets, batch.weight)
+        return {k: v / total for k, v in sums.items()}
 
     def keys(self):
         """(step, quantity) of each residual, in order."""
