@@ -1,13 +1,13 @@
-"""Gradient fitting against two gradient-free baselines: random search (relaxed model at the
-final temperature) and CMA-ES on the hard model (jaxfilm.fit.cmaes), on the same loss.
+"""Gradient fitting (Adam and Levenberg-Marquardt) against two gradient-free baselines: random
+search (relaxed model at the final temperature) and CMA-ES on the hard model
+(jaxfilm.fit.cmaes), on the same loss.
 
 Targets come from the hard model at hidden parameters on the default plate (crack density and
-flaked fraction at step 300, mean of 4 seeds), under the paper-literal tearing law (whose
-relaxed model runs several times faster than the shear-lag one's, so that all three methods fit
-in one sitting on a 2-core machine; the comparison does not depend on the law). Every method
-fits noise_amplitude, tension_growth and bond_decay in the same logit-of-bounds coordinates
-on the same 4 fit seeds, from the same start (the defaults; random search samples the bounds
-uniformly). Reported: best loss against simulations (a run of one seed; a gradient
+flaked fraction at step 300, mean of 4 seeds). Under the shear-lag law (default, ``--law``)
+every method fits relief_length, tension_growth and adhesion_decay (hidden: those of
+fitting/plate_look.toml); under the paper-literal law noise_amplitude, tension_growth and
+bond_decay. All in the same logit-of-bounds coordinates on the same 4 fit seeds, from the same
+start (the defaults; random search samples the bounds uniformly). Reported: best loss against simulations (a run of one seed; a gradient
 iteration's relaxed run with its backward pass counts as one) and wall time (including compilation), and each method's final
 parameters run by the hard model on the fit seeds and on fresh seeds, so that all three are
 compared on the same model.
@@ -26,7 +26,12 @@ import jaxfilm
 from jaxfilm import fit, mesh
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-NAMES = ("noise_amplitude", "tension_growth", "bond_decay")
+LAWS = {
+    "shear_lag": (("relief_length", "tension_growth", "adhesion_decay"),
+                  {"relief_length": 0.05, "tension_growth": 0.0035, "adhesion_decay": 0.0007}),
+    "paper_literal": (("noise_amplitude", "tension_growth", "bond_decay"),
+                      {"noise_amplitude": 1.0, "tension_growth": 0.002, "bond_decay": 0.0006}),
+}
 SEEDS = range(4)
 FRESH = range(100, 104)
 
@@ -47,10 +52,14 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=128,
                     help="candidates for random search and for CMA-ES (x 4 seeds simulations)")
     ap.add_argument("--population", type=int, default=8, help="CMA-ES population")
+    ap.add_argument("--lm-iterations", type=int, default=8,
+                    help="Levenberg-Marquardt iterations")
+    ap.add_argument("--law", choices=list(LAWS), default="shear_lag")
     args = ap.parse_args(argv)
     film = mesh.scene("plate")
-    base = jaxfilm.Params.paper_literal()
-    hidden = base.replace(noise_amplitude=1.0, tension_growth=0.002, bond_decay=0.0006)
+    NAMES, hidden_values = LAWS[args.law]
+    base = jaxfilm.Params() if args.law == "shear_lag" else jaxfilm.Params.paper_literal()
+    hidden = base.replace(**hidden_values)
     runs = [jaxfilm.simulate(film, hidden, steps=args.steps, seed=s, with_pbd=False,
                              save=jaxfilm.SaveAt(every=args.steps)) for s in range(4)]
     mean = lambda q: float(np.mean([r.observables[q][-1] for r in runs]))  # noqa: E731
@@ -64,6 +73,13 @@ def main(argv=None):
                   trace_every=max(1, args.iterations // 8), identify=False)
     fit_wall = time.perf_counter() - t0
     rows += [("gradient (adam)", k * n, sec, loss) for k, sec, loss in res.trace]
+
+    lm = fit.fit(film, targets, NAMES, base=base, seeds=SEEDS, iterations=args.lm_iterations,
+                 solver="levenberg_marquardt", trace_every=1, identify=False)
+    # the trace counts iterations; its simulations are the runs up to each (as reported)
+    per_it = lm.simulations / max(args.lm_iterations, 1)
+    rows += [("gradient (Levenberg-Marquardt)", round(k * per_it), sec, loss)
+             for k, sec, loss in lm.trace]
 
     rs = fit.random_search(film, targets, NAMES, base=base, seeds=SEEDS, samples=args.samples,
                            batch=8, temperature=1e-5)
@@ -82,6 +98,8 @@ def main(argv=None):
     final = {}
     for name, params, sims, sec in (("gradient (adam)", res.params, res.simulations,
                                      res.seconds),
+                                    ("gradient (Levenberg-Marquardt)", lm.params,
+                                     lm.simulations, lm.seconds),
                                     ("random search", rs.params, rs.simulations, rs.seconds),
                                     ("CMA-ES (hard model)", cm.params, cm.simulations,
                                      cm.seconds)):
@@ -112,11 +130,13 @@ def main(argv=None):
         summary.append(f"| {name} | {sims} | {sec:.1f} | {on_fit:.4f} | {on_fresh:.4f} | "
                        f"{off} |")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    law = "shear-lag" if args.law == "shear_lag" else "paper-literal"
     text = (f"# Fitting: gradient vs random search vs CMA-ES (default plate, {film.n_faces} "
-            f"faces, {args.steps} steps, {n} seeds)\n\n"
+            f"faces, {args.steps} steps, {n} seeds, {law} law: {', '.join(NAMES)})\n\n"
             "Best loss as each method goes. Gradient rows: the relaxed loss at the final "
             "temperature (1e-5, where the relaxed model is the hard one) at the current "
-            "iterate; random search: the relaxed loss at 1e-5; CMA-ES: the hard model's "
+            "iterate (Levenberg-Marquardt: simulations counted as its runs, averaged over the "
+            "iterations); random search: the relaxed loss at 1e-5; CMA-ES: the hard model's "
             "loss.\n\n" + "\n".join(table) + "\n\n"
             "Each method's final parameters on the hard model (jaxfilm.simulate, fracture "
             "only):\n\n" + "\n".join(summary) + "\n\n"

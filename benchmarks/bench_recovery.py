@@ -5,7 +5,7 @@ defaults, checked by the hard model on fresh seeds.
     python benchmarks/bench_recovery.py [--quick] [--seeds 4] [--film NAME] [--solver NAME]
                                         [--out benchmarks/results/recovery.md]
 
-Each film is fitted by each solver (default both): Levenberg-Marquardt for 6 iterations
+Each film is fitted by each solver (default both): Levenberg-Marquardt for 10 iterations
 (``--lm-iterations``; an iteration is a Jacobian and one or more residual runs) and Adam for
 12 (``--iterations``).
 
@@ -109,7 +109,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--seeds", type=int, default=4, help="fit seeds")
     ap.add_argument("--iterations", type=int, default=12, help="Adam iterations")
-    ap.add_argument("--lm-iterations", type=int, default=6,
+    ap.add_argument("--lm-iterations", type=int, default=10,
                     help="Levenberg-Marquardt iterations")
     ap.add_argument("--solver", choices=["levenberg_marquardt", "adam"], action="append",
                     help="only these solvers (repeatable; default both)")
