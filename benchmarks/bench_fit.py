@@ -6,7 +6,9 @@ Targets come from the hard model at hidden parameters on the default plate (crac
 flaked fraction at step 300, mean of 4 seeds). Under the shear-lag law (default, ``--law``)
 every method fits relief_length, tension_growth and adhesion_decay (hidden: those of
 fitting/plate_look.toml); under the paper-literal law noise_amplitude, tension_growth and
-bond_decay. All in the same logit-of-bounds coordinates on the same 4 fit seeds, from the same
+bond_decay (under the shear-lag law the flaked fraction at step 300 is mostly seed noise, as
+loose pieces hold on 200 steps: pass --steps 600 for a target that means something). All in
+the same logit-of-bounds coordinates on the same 4 fit seeds, from the same
 start (the defaults; random search samples the bounds uniformly). Reported: best loss against simulations (a run of one seed; a gradient
 iteration's relaxed run with its backward pass counts as one) and wall time (including compilation), and each method's final
 parameters run by the hard model on the fit seeds and on fresh seeds, so that all three are
