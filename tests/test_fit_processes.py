@@ -77,16 +77,22 @@ def _result(proc, timeout=300):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def test_two_processes_fit_what_one_process_fits():
-    """The same request fitted by one process and by two (all three at once: the pair waits
-    on each other's collectives, the single one fills the gaps)."""
+def _alone_and_in_pair(script):
+    """The results of ``script`` run by one process and by a pair (all three at once: the pair
+    waits on each other's collectives, the single one fills the gaps)."""
     address = f"127.0.0.1:{_free_port()}"
     envs = [_env()] + [_env(coordinator=address, num_processes=2, process_id=i)
                        for i in range(2)]
-    procs = [subprocess.Popen([sys.executable, "-c", _SCRIPT], env=env,
+    procs = [subprocess.Popen([sys.executable, "-c", script], env=env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for env in envs]
-    one, *two = [_result(p) for p in procs]
+    return [_result(p) for p in procs]
+
+
+def test_two_processes_fit_what_one_process_fits():
+    """The same request fitted by one process and by two (all three at once: the pair waits
+    on each other's collectives, the single one fills the gaps)."""
+    one, *two = _alone_and_in_pair(_SCRIPT)
     assert one["processes"] == 1 and one["devices"] == 1
     assert [t["process"] for t in two] == [0, 1] and all(t["processes"] == 2 for t in two)
     assert all(t["devices"] == 2 for t in two)  # one CPU device each, both in the mesh
@@ -101,13 +107,7 @@ def test_two_processes_fit_what_one_process_fits():
 
 
 def test_two_processes_search_what_one_process_searches():
-    address = f"127.0.0.1:{_free_port()}"
-    envs = [_env()] + [_env(coordinator=address, num_processes=2, process_id=i)
-                       for i in range(2)]
-    procs = [subprocess.Popen([sys.executable, "-c", _CMAES], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for env in envs]
-    one, *two = [_result(p) for p in procs]
+    one, *two = _alone_and_in_pair(_CMAES)
     assert [t["processes"] for t in (one, *two)] == [1, 2, 2]
     # the seed sums add over the processes instead of on one device: a few ulps at most
     for t in two:

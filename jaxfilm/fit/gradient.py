@@ -20,12 +20,10 @@ from . import distributed, measures
 from .hard import hard_check
 from .identify import identifiability
 from .problem import Problem, process_local
-from .targets import FitError, check_request, default_names, refuse_hard_only, scene_mesh
+from .targets import (SOLVERS, FitError, check_request, default_names, refuse_hard_only,
+                      scene_mesh)
 
 __all__ = ["FitResult", "fit", "levenberg_marquardt", "SOLVERS"]
-
-#: the fit's optimisers (:func:`fit`'s ``solver``)
-SOLVERS = ("adam", "levenberg_marquardt")
 
 
 @dataclasses.dataclass

@@ -8,8 +8,8 @@ import math
 import pathlib
 
 from .. import mesh as meshmod
-from .targets import (HARD_ONLY, QUANTITIES, FitError, Target, check_method, check_targets,
-                      default_names, positive_int, refuse_hard_only)
+from .targets import (HARD_ONLY, QUANTITIES, SOLVERS, FitError, Target, check_method,
+                      check_targets, default_names, positive_int, refuse_hard_only)
 
 __all__ = ["photo_targets", "REQUEST_KEYS", "load_request", "FILM_KEYS", "check_film", "request_film", "describe_film"]
 
@@ -68,7 +68,6 @@ def load_request(path) -> dict:
     method = data.get("method", "gradient")
     check_method(method, f"{path}: ")
     solver = data.get("solver", "adam")
-    from .gradient import SOLVERS
     if solver not in SOLVERS:
         raise FitError(f"{path}: solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     raw = data.get("target", data.get("targets")) or []

@@ -40,6 +40,8 @@ RELAXED, HARD_ONLY = measures.RELAXED, measures.HARD_ONLY
 
 #: how a request is fitted: the gradient of the relaxed model, or CMA-ES on the hard one
 METHODS = ("gradient", "cmaes")
+#: the gradient method's optimisers (:func:`jaxfilm.fit.fit`'s ``solver``)
+SOLVERS = ("adam", "levenberg_marquardt")
 
 
 def fittable(params: Params = Params()) -> tuple[str, ...]:
