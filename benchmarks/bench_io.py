@@ -1,5 +1,5 @@
 """Cost of writing the HDF5 trajectory: the Stanford bunny remeshed to ~10,000 faces, default
-parameters and PBD (Jacobi, 10 iterations, float32), saving a frame every 10 steps.
+parameters and PBD (the default bend solver, float32), saving a frame every 10 steps.
 
 Each repeat runs the same simulation without and with a trajectory, alternating (compilation
 is done once, before the timed runs). Reported, as medians: wall time of ``simulate`` without
@@ -26,6 +26,7 @@ import numpy as np
 
 import jaxfilm
 from jaxfilm import mesh as meshmod
+from jaxfilm.pbd import SolverSettings
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -89,12 +90,15 @@ def main(argv=None):
             f"{100 * r['write_share_of_wall']:.1f} % | {r['cpu_without_s']:.2f} | "
             f"{r['write_cpu_s']:.3f} | {100 * r['write_cpu_share']:.1f} % | "
             f"{r['file_mib']:.1f} |")
+    defaults = SolverSettings()
+    solver = f"{defaults.solver}, {defaults.iterations} iterations"
     text = (
         f"# Trajectory writing cost: bunny ({film.n_faces} faces), a frame every {args.every} "
         f"steps\n\n"
         f"Machine: {machine}; load average at the end {os.getloadavg()[0]:.1f} (a shared "
         f"machine: wall times move with the load, CPU times much less). Default parameters, "
-        f"PBD Jacobi 10 iterations, float32; medians of {args.repeats} alternating runs each, "
+        f"PBD with the default bend solver ({solver}), float32; medians of {args.repeats} "
+        f"alternating runs each, "
         f"compiled beforehand. The writer's time covers creating the file, every frame, the "
         f"checkpoint, two flushes per chunk, closing and the XDMF sidecar.\n\n"
         + "\n".join(lines) + "\n")

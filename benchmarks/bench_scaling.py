@@ -2,7 +2,7 @@
 
 For each size N the default flat plate ``jaxfilm.mesh.scene("plate", n_faces=N)`` runs in a
 fresh subprocess (so memory peaks do not carry over from one size to the next), default
-parameters, seed 0, PBD Jacobi 10 iterations, float32:
+parameters (the default bend solver and fracture law), seed 0, float32:
 
 1. ``jaxfilm.simulate`` with PBD up to the late step (default 600: the film is fully separated,
    cracked into a network and partly flaked), chunks of ``--steps`` steps; its own split of
@@ -19,8 +19,8 @@ parameters, seed 0, PBD Jacobi 10 iterations, float32:
    installed) after each stage; the peak includes XLA's compile-time memory.
 4. With ``--profile`` (default in a full run), the parts of one fracture step in the late
    state (in the slot order simulate steps in, ``core.slots.slot_order``), each jitted alone
-   (minimum over repeats): separation, tearing, flaking, splits (and their corner grouping),
-   the bend step and the observables.
+   (minimum over repeats): separation, the step's stress relief, tearing (and one round's
+   loads), flaking, splits (and their corner grouping), the bend step and the observables.
 
 Exponents: least squares of log(time) against log(faces), over 10k-100k faces (acceptance:
 <= 1.1) and over the whole range. ``bench_table1.timed`` times whole 1,000-step runs from step
@@ -166,6 +166,8 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     return {
         "cores": len(os.sched_getaffinity(0)),
         "faces": film.n_faces, "vertices": film.n_vertices, "slots": capacity,
+        "solver": f"{r.model.bend.settings.solver} {r.model.bend.settings.iterations}",
+        "tearing": params.tearing,
         "steps": steps, "repeats": repeats,
         "late_step": late, "scene_s": scene_s,
         "simulate": {"compile_s": timings["compile_s"], "run_s": timings["run_s"],
@@ -178,6 +180,21 @@ def worker(n_faces: int, steps: int, repeats: int, late: int, profile: bool,
     }
 
 
+def _load(model, state, t):
+    """The tearing law's loads and bonds of one round (the part of ``_tear`` besides its
+    stress sweeps and the lead of each tip)."""
+    from jaxfilm import tearing
+
+    dt = state.x.dtype
+    if model.stress is None:
+        from jaxfilm import core
+
+        return core.tear.edge_load(model, state.torn.astype(dt), state.removed.astype(dt),
+                                   state.faces, state.n_slots, t)[:2]
+    return tearing.load(model, state.stress, state.torn.astype(dt), state.removed.astype(dt),
+                        state.faces, t)[:2]
+
+
 def _profile_parts(model, state, repeats):
     import jax
     import numpy as np
@@ -188,7 +205,9 @@ def _profile_parts(model, state, repeats):
     parts = {
         "step (fracture + bend)": lambda m, s: core.step.step(m, s),
         "_separate": lambda m, s: core.separate.separate(m, s, t),
+        "_relieve": lambda m, s: core.relieve.relieve(m, s),
         "_tear": lambda m, s: core.tear.tear(m, s, t),
+        "  _load": lambda m, s: _load(m, s, t),
         "_flake": lambda m, s: core.flake.flake(m, s),
         "_split": lambda m, s: core.split.split(m, s),
         "  _corner_groups": lambda m, s: core.split.corner_groups(m, s)[0],
@@ -467,10 +486,14 @@ def report(rows, args, machine=None):
                   "of repeats)\n",
                   _common.markdown_table(["part"] + [f"{f:,}" for f in faces]
                                          + ["p 10k–100k", "p all"], prow)]
+    done = [r for r in ok if "solver" in r]
+    solver = done[0]["solver"].replace("_", "-").capitalize() if done else "Jacobi 10"
+    law = f" ({done[0]['tearing'].replace('_', '-')} tearing)" if done else ""
     pinned = (f", each pinned to {args.cores} core(s)" if args.cores else
               ", free to use every core")
     notes = (
-        f"Default plate, default parameters, seed 0, Jacobi 10 iterations, float32, one fresh "
+        f"Default plate, default parameters{law}, seed 0, {solver} iterations, float32, "
+        f"one fresh "
         f"subprocess per size{pinned}, every size run {args.rounds} time(s), interleaved "
         f"(all sizes, then all again), each time below the minimum over those rounds ('whole run "
         f"per round' shows the spread). Times in ms per step: 'whole run' is simulate's run "

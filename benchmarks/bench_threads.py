@@ -3,10 +3,10 @@ restricted with ``jaxfilm.cpu_threads`` before JAX starts (XLA sizes its pool th
 
 Cases: one PBD step (bench_pbd.py's scenario: rest targets, 5 % noise, a pinned patch) on the
 bunny remeshed to about 10,000 faces, Jacobi and Gauss-Seidel at 10 iterations in float32;
-whole ``jaxfilm.simulate`` runs with PBD (Jacobi 10) on the default plate (3,000 faces), the
-bunny and plates of 30,000 and 100,000 faces. Median over repeats, compile apart; the results of one thread
-and of every core are compared (max |dx| in mean edge lengths), so speed is never reported
-without what it computes.
+whole ``jaxfilm.simulate`` runs with PBD (the default, Gauss-Seidel 3) on the default plate
+(3,000 faces), the bunny and plates of 30,000 and 100,000 faces. Median over repeats, compile
+apart; the results of one thread and of every core are compared (max |dx| in mean edge
+lengths), so speed is never reported without what it computes.
 
     python benchmarks/bench_threads.py [--quick] [--out benchmarks/results/threads.md]
 """
@@ -26,11 +26,14 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import _common  # noqa: E402
 
-CASES = [("pbd", "bunny", "jacobi", 0), ("pbd", "bunny", "gauss_seidel", 0),
-         ("simulate", "plate", "jacobi", 1000), ("simulate", "bunny", "jacobi", 1000),
-         ("simulate", "plate30k", "jacobi", 200), ("simulate", "plate100k", "jacobi", 60)]
-QUICK = [("pbd", "plate", "jacobi", 0), ("pbd", "plate", "gauss_seidel", 0),
-         ("simulate", "plate", "jacobi", 100)]
+# (what, mesh, bend solver, iterations, steps): the whole runs with the run's default solver
+CASES = [("pbd", "bunny", "jacobi", 10, 0), ("pbd", "bunny", "gauss_seidel", 10, 0),
+         ("simulate", "plate", "gauss_seidel", 3, 1000),
+         ("simulate", "bunny", "gauss_seidel", 3, 1000),
+         ("simulate", "plate30k", "gauss_seidel", 3, 200),
+         ("simulate", "plate100k", "gauss_seidel", 3, 60)]
+QUICK = [("pbd", "plate", "jacobi", 10, 0), ("pbd", "plate", "gauss_seidel", 10, 0),
+         ("simulate", "plate", "gauss_seidel", 3, 100)]
 
 
 def _mesh(name):
@@ -42,7 +45,7 @@ def _mesh(name):
     return meshmod.scene("plate", **({"n_faces": sizes[name]} if name in sizes else {}))
 
 
-def worker(kind, mesh, solver, steps, threads, repeats, out):
+def worker(kind, mesh, solver, iterations, steps, threads, repeats, out):
     import jaxfilm
 
     used = jaxfilm.cpu_threads(threads)
@@ -59,7 +62,8 @@ def worker(kind, mesh, solver, steps, threads, repeats, out):
         pinned = (_common.bunny_pinned(m) if mesh == "bunny"
                   else m.vertices[:, 1] < np.quantile(m.vertices[:, 1], 0.05))
         topo, free, phi0, start = bench_pbd.scenario(m, pinned)
-        model, state = bench_pbd.make(topo, m, free, phi0, start, solver, 10, jnp.float32)
+        model, state = bench_pbd.make(topo, m, free, phi0, start, solver, iterations,
+                                      jnp.float32)
         t0 = time.perf_counter()
         f = jax.jit(pbd.step).lower(model, state).compile()
         compile_s = time.perf_counter() - t0
@@ -75,7 +79,7 @@ def worker(kind, mesh, solver, steps, threads, repeats, out):
     else:
         from jaxfilm.pbd import SolverSettings
 
-        settings = SolverSettings(solver=solver, iterations=10)
+        settings = SolverSettings(solver=solver, iterations=iterations)
         compile_s = None
         for _ in range(repeats):
             r = jaxfilm.simulate(m, steps=steps, seed=0, settings=settings,
@@ -94,12 +98,12 @@ def worker(kind, mesh, solver, steps, threads, repeats, out):
 
 def run(cases, repeats):
     rows = []
-    for kind, mesh, solver, steps in cases:
+    for kind, mesh, solver, iterations, steps in cases:
         res = {}
         for threads in (1, len(os.sched_getaffinity(0))):
             out = pathlib.Path(tempfile.gettempdir()) / f"jaxfilm_threads_{kind}_{mesh}_{solver}_{threads}.npy"
             cmd = [sys.executable, __file__, "--worker", json.dumps(
-                [kind, mesh, solver, steps, threads, repeats, str(out)])]
+                [kind, mesh, solver, iterations, steps, threads, repeats, str(out)])]
             p = subprocess.run(cmd, capture_output=True, text=True)
             if p.returncode:
                 raise SystemExit(p.stderr)
@@ -112,7 +116,7 @@ def run(cases, repeats):
         dx = f"{float(np.abs(a - b).max()):.1e}" if a.shape == b.shape else "slots differ"
         unit = "ms / step" if kind == "pbd" else f"s / {steps} steps"
         scale = 1e3 if kind == "pbd" else 1.0
-        rows.append([kind, mesh, one["faces"], f"{solver} 10", unit,
+        rows.append([kind, mesh, one["faces"], f"{solver} {iterations}", unit,
                      f"{scale * one['median_s']:.2f}", f"{scale * every['median_s']:.2f}",
                      every["threads"], f"{every['median_s'] / one['median_s']:.2f}",
                      dx])
