@@ -322,13 +322,26 @@ def _reading(ok, exps, args):
         from jaxfilm.core.scan import LOCALIZE_MIN_SLOTS
 
         pb = fit_exponent([r["faces"] for r in hi], [r["parts_ms"]["_bend (PBD)"] for r in hi])
-        line += (f" `_bend (PBD)`, the largest part, has p = {_f(pb, '.2f')}: the step is "
+        line += (f" `_bend (PBD)` has p = {_f(pb, '.2f')}: the step is "
                  f"chains of gathers and scatters over (S,) and (3F,) arrays, dearer per element "
                  f"as they outgrow the CPU caches. Meshes are renumbered for locality "
                  f"(`jaxfilm.mesh.reorder`), and on meshes of at least "
                  f"{LOCALIZE_MIN_SLOTS:,} vertex slots simulate steps each chunk with the "
                  f"copies that splits append put next to their vertex (`core.slots.slot_order`); "
                  f"the parts are timed in that order.")
+        stages = {k: v for k, v in b["parts_ms"].items()
+                  if not k.startswith(" ") and k.startswith("_")}
+        top = max(stages, key=stages.get)
+        pt = fit_exponent([r["faces"] for r in hi], [r["parts_ms"][top] for r in hi])
+        line += (f"\n- The largest part at {b['faces']:,} faces is `{top}`: "
+                 f"{stages[top]:.0f} of {b['parts_ms']['step (fracture + bend)']:.0f} ms, "
+                 f"p = {_f(pt, '.2f')}.")
+        if top in ("_tear", "_relieve") and b.get("tearing", "shear_lag") == "shear_lag":
+            line += (" Under the shear-lag law a step's stress sweeps follow the relief length "
+                     "in mean edges and its tearing rounds the crack speed in mean edges per "
+                     "step (`jaxfilm.tearing.sweeps_per_step`, `rounds_per_step`), both about "
+                     "faces^0.5 at fixed physical lengths, and each sweep and round passes over "
+                     "the whole mesh: the fracture grows about as faces^1.5, by construction.")
     out.append(line)
     return out
 
@@ -487,7 +500,8 @@ def report(rows, args, machine=None):
                   _common.markdown_table(["part"] + [f"{f:,}" for f in faces]
                                          + ["p 10k–100k", "p all"], prow)]
     done = [r for r in ok if "solver" in r]
-    solver = done[0]["solver"].replace("_", "-").capitalize() if done else "Jacobi 10"
+    names = {"gauss_seidel": "Gauss-Seidel", "jacobi": "Jacobi"}
+    solver = " ".join(names.get(w, w) for w in done[0]["solver"].split()) if done else "Jacobi 10"
     law = f" ({done[0]['tearing'].replace('_', '-')} tearing)" if done else ""
     pinned = (f", each pinned to {args.cores} core(s)" if args.cores else
               ", free to use every core")

@@ -1,10 +1,13 @@
 """How many CPU cores XLA's CPU runtime may use.
 
 A step is a chain of many small array operations (per constraint colour, per fracture stage,
-per block of faces), and XLA's CPU runtime splits each across its thread pool; handing the
-pieces between threads costs more than it saves. On the 2-core machine measured
-(``benchmarks/bench_threads.py``) one thread ran whole simulations 1.3-1.6x faster than two from
-3,000 to 100,000 faces, so ``jaxfilm run`` uses one unless told otherwise.
+per block of faces), and XLA's CPU runtime splits each across its thread pool; on small meshes
+handing the pieces between threads costs more than it saves. On the 2-core machine measured
+(``benchmarks/bench_threads.py``, the default Gauss-Seidel 3 and shear-lag law) one thread ran
+the 3,000-face plate as fast as two and the 9,745-face bunny 1.36x faster, so ``jaxfilm run``
+uses one unless told otherwise; on plates of 30,000 and 100,000 faces, whose stress sweeps and
+tearing rounds pass over large arrays, every core was 1.45x and 1.6x faster (``--threads
+all``).
 
 XLA sizes its pool from the process's CPU affinity when it starts (at the first JAX
 computation), so the choice has to be made before that: :func:`cpu_threads`.

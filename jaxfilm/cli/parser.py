@@ -89,7 +89,8 @@ def _add_run(sub) -> None:
                    "after a crash) to its target, or to --steps")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--threads", default="1", help="CPU threads for XLA: a count or 'all' "
-                   "(default 1: one thread ran fastest from 3,000 to 100,000 faces on 2 cores)")
+                   "(default 1: fastest up to ~10,000 faces on 2 cores; 'all' was 1.45-1.6x "
+                   "faster at 30,000-100,000)")
     r.set_defaults(func=run_command)
 
 
