@@ -3,7 +3,7 @@ restricted with ``jaxfilm.cpu_threads`` before JAX starts (XLA sizes its pool th
 
 Cases: one PBD step (bench_pbd.py's scenario: rest targets, 5 % noise, a pinned patch) on the
 bunny remeshed to about 10,000 faces, Jacobi and Gauss-Seidel at 10 iterations in float32;
-whole ``jaxfilm.simulate`` runs with PBD (the default, Gauss-Seidel 3) on the default plate
+whole ``jaxfilm.simulate`` runs with PBD (the default solver) on the default plate
 (3,000 faces), the bunny and plates of 30,000 and 100,000 faces. Median over repeats, compile
 apart; the results of one thread and of every core are compared (max |dx| in mean edge
 lengths), so speed is never reported without what it computes.
@@ -26,14 +26,12 @@ HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import _common  # noqa: E402
 
-# (what, mesh, bend solver, iterations, steps): the whole runs with the run's default solver
+# (what, mesh, bend solver, iterations, steps); None: the run's default solver
 CASES = [("pbd", "bunny", "jacobi", 10, 0), ("pbd", "bunny", "gauss_seidel", 10, 0),
-         ("simulate", "plate", "gauss_seidel", 3, 1000),
-         ("simulate", "bunny", "gauss_seidel", 3, 1000),
-         ("simulate", "plate30k", "gauss_seidel", 3, 200),
-         ("simulate", "plate100k", "gauss_seidel", 3, 60)]
+         ("simulate", "plate", None, None, 1000), ("simulate", "bunny", None, None, 1000),
+         ("simulate", "plate30k", None, None, 200), ("simulate", "plate100k", None, None, 60)]
 QUICK = [("pbd", "plate", "jacobi", 10, 0), ("pbd", "plate", "gauss_seidel", 10, 0),
-         ("simulate", "plate", "gauss_seidel", 3, 100)]
+         ("simulate", "plate", None, None, 100)]
 
 
 def _mesh(name):
@@ -79,7 +77,9 @@ def worker(kind, mesh, solver, iterations, steps, threads, repeats, out):
     else:
         from jaxfilm.pbd import SolverSettings
 
-        settings = SolverSettings(solver=solver, iterations=iterations)
+        settings = (SolverSettings() if solver is None
+                    else SolverSettings(solver=solver, iterations=iterations))
+        solver, iterations = settings.solver, settings.iterations
         compile_s = None
         for _ in range(repeats):
             r = jaxfilm.simulate(m, steps=steps, seed=0, settings=settings,
@@ -92,7 +92,8 @@ def worker(kind, mesh, solver, iterations, steps, threads, repeats, out):
         ell = float(build_topology(m.vertices, m.faces).mean_edge_length)
         times = times[1:]  # the first run also compiles; its run time is apart but warms caches
     np.save(out, x / ell)
-    return {"threads": used, "faces": m.n_faces, "compile_s": compile_s,
+    return {"threads": used, "faces": m.n_faces, "solver": f"{solver} {iterations}",
+            "compile_s": compile_s,
             "median_s": float(np.median(times)), "runs_s": times}
 
 
@@ -116,7 +117,7 @@ def run(cases, repeats):
         dx = f"{float(np.abs(a - b).max()):.1e}" if a.shape == b.shape else "slots differ"
         unit = "ms / step" if kind == "pbd" else f"s / {steps} steps"
         scale = 1e3 if kind == "pbd" else 1.0
-        rows.append([kind, mesh, one["faces"], f"{solver} {iterations}", unit,
+        rows.append([kind, mesh, one["faces"], one["solver"], unit,
                      f"{scale * one['median_s']:.2f}", f"{scale * every['median_s']:.2f}",
                      every["threads"], f"{every['median_s'] / one['median_s']:.2f}",
                      dx])
