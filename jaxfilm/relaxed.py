@@ -129,7 +129,9 @@ def settle_sweeps(extent_edges: float, relief_length: float) -> int:
 
 def step(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperature,
          cascade: int = 1, coupled_gradient: bool = True) -> RelaxedState:
-    """One relaxed step at time t.
+    """One relaxed step at time t, with up to ``cascade`` tearing rounds (the hard model's
+    ``tear_rounds``); as there, under the shear-lag law the rounds end at the first that tears
+    nothing (an edge's drive crossing 0), so at T -> 0 the two agree.
 
     ``coupled_gradient=False`` stops gradients through the loads that tears put on their
     neighbours (the forward values are unchanged): a truncated gradient that stays bounded over
@@ -167,6 +169,7 @@ def _advance(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperat
     tear, stress = rs.tear, rs.stress
     if m.stress is not None:
         stress = _relieve(model, stress, torn, removed)
+    going = jnp.bool_(True)
     for _ in range(cascade):
         if m.stress is None:
             load, bond, (o, tt) = edge_load(model, torn, removed, su.faces, S, t)
@@ -180,12 +183,21 @@ def _advance(su: Setup, forces: Forces, adhesion0, rs: RelaxedState, t, temperat
             candidate = (tear <= 0) & (ends > 0) & (load > bond) & m.interior
             lead = tearlaw.lead(model, jnp.where(candidate, load - bond, -jnp.inf))
             drive = jnp.minimum(drive, lead)
-        tear = jnp.where(m.interior, jnp.maximum(tear, drive), -jnp.inf)
+        raised = jnp.where(m.interior, jnp.maximum(tear, drive), -jnp.inf)
+        if m.stress is None:
+            tear = raised
+        else:
+            # as the hard model, the step's rounds end at the first that tears nothing, and
+            # the field relaxes only after a round that tore
+            tore = going & jnp.any(m.interior & (tear <= 0) & (drive > 0))
+            tear = jnp.where(going, raised, tear)
+            going = tore
         torn = jax.nn.sigmoid(tear / temperature)
         if not coupled_gradient:
             torn = jax.lax.stop_gradient(torn)
         if m.stress is not None:
-            stress = _relieve(model, stress, torn, removed, per_round=True)
+            stress = jnp.where(tore, _relieve(model, stress, torn, removed, per_round=True),
+                               stress)
     cut = jnp.where(m.twin0 < 0, jnp.inf, tear[m.he_edge]).reshape(-1, 3)
     flake = jnp.maximum(rs.flake, per_face(jnp.minimum, cut))
     now = None

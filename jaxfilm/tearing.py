@@ -220,7 +220,8 @@ def faces_to_resolve(params, extent_edges: float, n_faces: int) -> int:
 
 
 def rounds_per_step(params, extent_edges: float) -> int:
-    """Tearing rounds a step runs (host side). A tip advances at most one edge per round, so
+    """Tearing rounds a step may run (host side; it stops at the first round that tears
+    nothing, :func:`jaxfilm.core.tear.tear`). A tip advances at most one edge per round, so
     under the shear-lag law the rounds follow ``crack_speed`` (a fraction of the extent per
     unit time): ``crack_speed dt extent_edges`` rounded, at least 1 and at most 1000, and a
     crack runs as far per unit time on a fine mesh as on a coarse one. The paper law runs

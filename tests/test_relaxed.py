@@ -22,13 +22,15 @@ FAST_V1 = jaxfilm.Params.paper_literal(adhesion_decay=0.01, tension_growth=0.006
                                        bond_decay=0.0012)
 
 
-@pytest.mark.parametrize("delay", [0, 20])
-def test_zero_temperature_reproduces_the_hard_model(delay):
+@pytest.mark.parametrize("delay,crack_speed", [(0, 0.028), (20, 0.028), (0, 0.2)])
+def test_zero_temperature_reproduces_the_hard_model(delay, crack_speed):
+    # crack_speed 0.2: 3 tearing rounds a step, which end at the first that tears nothing
     m = meshmod.scene("plate", n_faces=600, seed=1)
-    params = FAST.replace(flake_delay=float(delay))
+    params = FAST.replace(flake_delay=float(delay), crack_speed=crack_speed)
     topo, model, state = fracture.build(m.vertices, m.faces, params, seed=3,
                                         split_budget=3 * m.n_faces, with_pbd=False,
                                         dtype=jnp.float64)
+    assert model.tear_rounds == (3 if crack_speed > 0.1 else 1), model.tear_rounds
     su = relaxed.setup(model, state)
     offset = tuple(np.random.default_rng([3, 1]).uniform(0.0, 256.0, 3))
     a0 = relaxed.adhesion(su.points, su.live, adhesion=FAST.adhesion,
@@ -39,7 +41,9 @@ def test_zero_temperature_reproduces_the_hard_model(delay):
     n = 150
     hard = jax.jit(lambda mo, s: jax.lax.fori_loop(0, n, lambda i, s: core.step.step(mo, s),
                                                    s))(model, state)
-    rs, obs = jax.jit(relaxed.run, static_argnums=(3,))(su, model.forces, a0, n, 1e-9)
+    rs, obs = jax.jit(lambda su, f, a0: relaxed.run(su, f, a0, n, 1e-9,
+                                                     cascade=model.tear_rounds))(
+        su, model.forces, a0)
     sep, torn, removed = (np.asarray(d) > 0.5 for d in rs.degrees(1e-9))
     assert hard.torn.any() and hard.removed.any()
     if delay:   # pieces came loose and fell flake_delay steps later (single faces at once)
@@ -49,6 +53,9 @@ def test_zero_temperature_reproduces_the_hard_model(delay):
     np.testing.assert_array_equal(sep[:V], np.asarray(hard.separated)[:V])
     np.testing.assert_array_equal(torn, np.asarray(hard.torn))
     np.testing.assert_array_equal(removed, np.asarray(hard.removed))
+    # the stress field relaxed after the same rounds (those that tore)
+    np.testing.assert_allclose(np.asarray(rs.stress), np.asarray(hard.stress), rtol=1e-9,
+                               atol=1e-12)
     for k, v in core.observables.observables(model, hard).items():
         assert float(obs[k][0]) == pytest.approx(float(v), rel=1e-9), k
 

@@ -1,12 +1,15 @@
-"""Stage 3, tearing: in ``tear_rounds`` rounds per step, an interior edge with both ends
+"""Stage 3, tearing: in up to ``tear_rounds`` rounds per step, an interior edge with both ends
 separated tears when its load exceeds its bond, under the shear-lag law of
 :mod:`jaxfilm.tearing` (normal stress from the field, tips, joining; one advance per tip) or
 the paper-literal law ``S_e = (T_f1 + T_f2) (1 + kappa tip_e)`` of :func:`edge_load`; the
-stress field relaxes after each round (:func:`jaxfilm.core.relieve.relieve`)."""
+stress field relaxes after each round that tore (:func:`jaxfilm.core.relieve.relieve`). A
+round that tears nothing ends the step's tearing: the loads would only change through
+further relief, which the next step's sweeps give."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -54,11 +57,12 @@ def edge_load(model: FilmModel, torn, removed, faces, n_slots: int, t):
 
 
 def tear(model: FilmModel, state: FilmState, t) -> FilmState:
-    """``model.tear_rounds`` rounds of tearing at time ``t``, recording the step in
-    ``t_torn``."""
+    """Up to ``model.tear_rounds`` rounds of tearing at time ``t``, until one tears nothing,
+    recording the step in ``t_torn``."""
     dt = state.x.dtype
 
-    def round_(_, state):
+    def round_(carry):
+        k, _, state = carry
         if model.stress is None:
             load, bond, (o, tt) = edge_load(model, state.torn.astype(dt),
                                             state.removed.astype(dt), state.faces,
@@ -70,8 +74,16 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
         new = model.interior & ~state.torn & both & (load > bond)
         if model.stress is not None:
             new = new & (tearlaw.lead(model, jnp.where(new, load - bond, -jnp.inf)) > 0)
+        tore = jnp.any(new)
         state = dataclasses.replace(state, torn=state.torn | new,
                                     t_torn=jnp.where(new, state.step, state.t_torn))
-        return relieve(model, state, per_round=True)
+        if model.stress is not None:
+            state = jax.lax.cond(tore, functools.partial(relieve, model, per_round=True),
+                                 lambda s: s, state)
+        return k + 1, tore, state
 
-    return jax.lax.fori_loop(0, model.tear_rounds, round_, state)
+    def going(carry):
+        k, tore, _ = carry
+        return tore & (k < model.tear_rounds)
+
+    return jax.lax.while_loop(going, round_, (0, jnp.bool_(True), state))[2]

@@ -267,8 +267,9 @@ class FilmModel:
     mesh_x: (V, 3) rest positions of the mesh vertices (shear-lag law: tip directions), else
       None.
     bond_scale: (E,) bond scatter of each edge (1 under the paper law).
-    tear_rounds (tearing rounds per step, :func:`jaxfilm.tearing.rounds_per_step`),
-    stress_sweeps, round_sweeps (stress sweeps per step and per round,
+    tear_rounds (the most tearing rounds a step runs; it stops at one that tears nothing:
+    :func:`jaxfilm.tearing.rounds_per_step`),
+    stress_sweeps, round_sweeps (stress sweeps per step and per round that tore,
     :func:`jaxfilm.tearing.sweeps_per_step`; with ``sweep_settings``, the most a fit asks for),
     sweep_settings (None, or ``(stress_sweeps, stress_round_sweeps)`` settings when the counts
     follow the traced relief length: :func:`jaxfilm.fracture.follow_relief`), tip_walk (edges
