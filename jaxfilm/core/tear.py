@@ -9,7 +9,6 @@ further relief, which the next step's sweeps give."""
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -61,29 +60,33 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
     recording the step in ``t_torn``."""
     dt = state.x.dtype
 
+    def relieved(torn, stress):
+        now = dataclasses.replace(state, torn=torn, stress=stress)
+        return relieve(model, now, per_round=True).stress
+
+    # the loop carries only what a round changes (carrying the whole state, positions and
+    # all, made the bunny's default run 10 % slower)
     def round_(carry):
-        k, _, state = carry
+        k, _, torn, t_torn, stress = carry
         if model.stress is None:
-            load, bond, (o, tt) = edge_load(model, state.torn.astype(dt),
-                                            state.removed.astype(dt), state.faces,
-                                            state.n_slots, t)
+            load, bond, (o, tt) = edge_load(model, torn.astype(dt), state.removed.astype(dt),
+                                            state.faces, state.n_slots, t)
         else:
-            load, bond, (o, tt) = tearlaw.load(model, state.stress, state.torn.astype(dt),
+            load, bond, (o, tt) = tearlaw.load(model, stress, torn.astype(dt),
                                                state.removed.astype(dt), state.faces, t)
         both = state.separated[o] & state.separated[tt]
-        new = model.interior & ~state.torn & both & (load > bond)
+        new = model.interior & ~torn & both & (load > bond)
         if model.stress is not None:
             new = new & (tearlaw.lead(model, jnp.where(new, load - bond, -jnp.inf)) > 0)
         tore = jnp.any(new)
-        state = dataclasses.replace(state, torn=state.torn | new,
-                                    t_torn=jnp.where(new, state.step, state.t_torn))
+        torn, t_torn = torn | new, jnp.where(new, state.step, t_torn)
         if model.stress is not None:
-            state = jax.lax.cond(tore, functools.partial(relieve, model, per_round=True),
-                                 lambda s: s, state)
-        return k + 1, tore, state
+            stress = jax.lax.cond(tore, relieved, lambda torn, stress: stress, torn, stress)
+        return k + 1, tore, torn, t_torn, stress
 
     def going(carry):
-        k, tore, _ = carry
-        return tore & (k < model.tear_rounds)
+        return carry[1] & (carry[0] < model.tear_rounds)
 
-    return jax.lax.while_loop(going, round_, (0, jnp.bool_(True), state))[2]
+    _, _, torn, t_torn, stress = jax.lax.while_loop(
+        going, round_, (0, jnp.bool_(True), state.torn, state.t_torn, state.stress))
+    return dataclasses.replace(state, torn=torn, t_torn=t_torn, stress=stress)
