@@ -17,7 +17,11 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["cpu_threads", "available_cores", "runtime_started"]
+__all__ = ["cpu_threads", "available_cores", "runtime_started", "threads_for", "ALL_CORES_FACES"]
+
+# meshes of at least this many faces run on every core under ``--threads auto``: the measured
+# crossover between the bunny (one thread faster) and the 30,000-face plate (every core faster)
+ALL_CORES_FACES = 20_000
 
 
 def available_cores() -> int:
@@ -35,6 +39,12 @@ def runtime_started() -> bool:
         return False
     started = getattr(xla_bridge, "backends_are_initialized", None)
     return bool(started()) if started is not None else bool(getattr(xla_bridge, "_backends", {}))
+
+
+def threads_for(n_faces: int) -> int:
+    """The thread count ``--threads auto`` takes for a mesh of ``n_faces`` faces: every core
+    from :data:`ALL_CORES_FACES` faces up, one below."""
+    return available_cores() if n_faces >= ALL_CORES_FACES else 1
 
 
 def cpu_threads(n: int) -> int:

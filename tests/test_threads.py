@@ -7,6 +7,7 @@ import sys
 import pytest
 
 import jaxfilm
+from jaxfilm import threads
 
 _PROBE = """
 import os, sys
@@ -65,11 +66,13 @@ def test_bad_counts_are_refused():
             jaxfilm.cpu_threads(bad)
 
 
-@pytest.mark.parametrize("command", [
-    ["run", "--faces", "300", "--steps", "1", "--no-trajectory", "--quiet"],
-    ["fit", "--crack-density", "0.1", "--steps", "10", "--iterations", "1", "--quiet"]])
-def test_cli_threads_option_errors_are_one_line(tmp_path, command):
-    for value, expected in (("0", "at least 1"), ("many", "a count or 'all'")):
+@pytest.mark.parametrize("command,takes", [
+    (["run", "--faces", "300", "--steps", "1", "--no-trajectory", "--quiet"],
+     "a count, 'all' or 'auto'"),
+    (["fit", "--crack-density", "0.1", "--steps", "10", "--iterations", "1", "--quiet"],
+     "a count or 'all'")])
+def test_cli_threads_option_errors_are_one_line(tmp_path, command, takes):
+    for value, expected in (("0", "at least 1"), ("many", takes)):
         r = subprocess.run([sys.executable, "-m", "jaxfilm", *command, "--threads", value],
                            capture_output=True, text=True, cwd=tmp_path)
         assert r.returncode == 2 and expected in r.stderr and "Traceback" not in r.stderr
@@ -101,3 +104,23 @@ def test_cli_threads_apply_before_jax_starts_for_every_option(tmp_path, options)
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "CORES 1" in r.stdout, r.stdout
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2,
+                    reason="needs CPU affinity and at least two cores to restrict")
+@pytest.mark.parametrize("all_from", [None, 100])
+def test_cli_threads_auto_follows_the_mesh_size(tmp_path, all_from):
+    # the default, auto: one thread below jaxfilm.threads.ALL_CORES_FACES faces, every core
+    # from there (lowered to 100 here, so a small plate takes every core)
+    probe = _CLI_PROBE.replace(
+        "from jaxfilm.cli import main",
+        "from jaxfilm.cli import main\nimport jaxfilm.threads\n"
+        + ("" if all_from is None else f"jaxfilm.threads.ALL_CORES_FACES = {all_from}\n"))
+    r = subprocess.run([sys.executable, "-c", probe, "run", "--faces", "200", "--steps", "1",
+                        "--no-trajectory", "--quiet"], capture_output=True, text=True,
+                       cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    cores = os.cpu_count() if all_from else 1
+    assert f"CORES {cores}" in r.stdout, r.stdout
+    assert threads.threads_for(threads.ALL_CORES_FACES - 1) == 1
+    assert threads.threads_for(threads.ALL_CORES_FACES) == threads.available_cores()

@@ -13,7 +13,7 @@ from ..export.run import check_outputs, remove_partial, write_output
 from ..units import DEFAULT_UNIT, check_unit
 from .interrupts import check_ctrl_c
 from .options import (RUN_DEFAULTS, announced_scene, apply_threads, check_faces, check_seed,
-                      check_writable)
+                      check_threads, check_writable)
 
 __all__ = ["mesh_command", "run_command", "analyze_command", "export_command", "render_command"]
 
@@ -55,7 +55,7 @@ def mesh_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _resume(args, n_threads):
+def _resume(args):
     """Continue ``--resume FILE``: (result, film, params, seed, out folder)."""
     from ..rollout import Progress, simulate
 
@@ -75,8 +75,8 @@ def _resume(args, n_threads):
     if pathlib.Path(args.resume).is_file():
         # a live run's file is refused as one (it may be mid-write) before it is read
         WriteLock(args.resume).release()
-    with open_trajectory(args.resume):  # refuses a bad file before anything runs
-        pass
+    with open_trajectory(args.resume) as t:  # refuses a bad file before anything runs
+        n_threads = apply_threads(args.threads, t.geometry.faces.shape[0])
     args.writing_trajectory = args.resume  # what a Ctrl-C from here on names
     out = pathlib.Path(args.out) if args.out else pathlib.Path(args.resume).parent
     check_outputs(out, args.overwrite, resume=args.resume)
@@ -90,7 +90,7 @@ def _resume(args, n_threads):
     return result, film, params, seed, out
 
 
-def _new_run(args, n_threads):
+def _new_run(args):
     """A new run from the options: (result, film, params, seed, out folder)."""
     from .. import mesh as meshmod
     from ..params import Params
@@ -135,6 +135,7 @@ def _new_run(args, n_threads):
         film = dataclasses.replace(film, unit=check_unit(args.unit))
     if args.remesh is not None:
         film = meshmod.remesh(film, args.remesh)
+    n_threads = apply_threads(args.threads, film.n_faces)  # before anything starts JAX
     out.mkdir(parents=True, exist_ok=True)
     stains = None
     if args.stains:
@@ -172,11 +173,11 @@ def resolution_note(film, params, option: str) -> None:
 
 def run_command(args: argparse.Namespace) -> int:
     """``jaxfilm run``: a new run or a resumed one, its summary printed and its files written."""
-    n_threads = apply_threads(args.threads)  # before anything below can start JAX's runtime
+    check_threads(args.threads)  # applied once the mesh is known, before JAX starts
     from ..export.run import write_run_outputs
 
     run = _resume if args.resume else _new_run
-    result, film, params, seed, out = run(args, n_threads)
+    result, film, params, seed, out = run(args)
     check_ctrl_c()
     args.writing_trajectory = None  # the run is done: an interrupt from here on loses no steps
     summary = result.summary()

@@ -8,22 +8,36 @@ import pathlib
 
 from ..errors import JaxfilmError
 
-__all__ = ["apply_threads", "RUN_DEFAULTS", "MAX_FACES", "SHOW_GENERATION", "check_faces", "check_seed", "announced_scene", "check_writable", "version"]
+__all__ = ["apply_threads", "check_threads", "RUN_DEFAULTS", "MAX_FACES", "SHOW_GENERATION", "check_faces", "check_seed", "announced_scene", "check_writable", "version"]
 
 
-def apply_threads(spec: str) -> int:
-    """Apply ``--threads`` (a count or ``all``) before JAX starts; the count in use."""
+def check_threads(spec: str, auto: bool = True) -> int | None:
+    """``--threads`` (a count, ``all``, or where ``auto`` is allowed ``auto``) checked before
+    any work: the count, or None for ``auto`` (decided by the mesh, :func:`apply_threads`)."""
     from .. import threads
 
+    if spec == "auto" and auto:
+        return None
     if spec == "all":
-        n = threads.available_cores()
-    else:
-        try:
-            n = int(spec)
-        except ValueError:
-            raise JaxfilmError(f"--threads takes a count or 'all', got {spec!r}") from None
-        if n < 1:
-            raise JaxfilmError(f"--threads must be at least 1, got {n}")
+        return threads.available_cores()
+    try:
+        n = int(spec)
+    except ValueError:
+        takes = "a count, 'all' or 'auto'" if auto else "a count or 'all'"
+        raise JaxfilmError(f"--threads takes {takes}, got {spec!r}") from None
+    if n < 1:
+        raise JaxfilmError(f"--threads must be at least 1, got {n}")
+    return n
+
+
+def apply_threads(spec: str, n_faces: int | None = None) -> int:
+    """Apply ``--threads`` before JAX starts; the count in use. ``auto`` is taken only with
+    the mesh's ``n_faces`` (:func:`jaxfilm.threads.threads_for`)."""
+    from .. import threads
+
+    n = check_threads(spec, auto=n_faces is not None)
+    if n is None:
+        n = threads.threads_for(n_faces)
     if threads.runtime_started():  # called in-process after JAX started: its pool stays
         return threads.available_cores()
     try:

@@ -88,9 +88,9 @@ def _add_run(sub) -> None:
     r.add_argument("--resume", metavar="FILE", help="continue the run a trajectory holds (e.g. "
                    "after a crash) to its target, or to --steps")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--threads", default="1", help="CPU threads for XLA: a count or 'all' "
-                   "(default 1: fastest up to ~10,000 faces on 2 cores; 'all' was 1.45-1.6x "
-                   "faster at 30,000-100,000)")
+    r.add_argument("--threads", default="auto", help="CPU threads for XLA: a count, 'all', "
+                   "or 'auto' (the default: every core on meshes of 20,000 faces or more, "
+                   "where it was faster, else 1, fastest up to the 10,000-face bunny)")
     r.set_defaults(func=run_command)
 
 
