@@ -10,11 +10,11 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - run from a source t
 from .errors import JaxfilmError, MeshError, SceneError  # noqa: E402
 from .params import ParameterError, Params  # noqa: E402
 from .cache import compile_cache  # noqa: E402
-from .threads import cpu_threads  # noqa: E402
+from .threads import cpu_threads, threads_for  # noqa: E402
 
 __all__ = ["simulate", "Result", "SaveAt", "Progress", "Capacity", "Params", "cpu_threads",
-           "compile_cache", "JaxfilmError", "MeshError", "SceneError", "ParameterError",
-           "__version__"]
+           "threads_for", "compile_cache", "JaxfilmError", "MeshError", "SceneError",
+           "ParameterError", "__version__"]
 
 _LAZY = {name: "rollout" for name in ("simulate", "Result", "SaveAt", "Progress", "Capacity")}
 

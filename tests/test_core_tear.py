@@ -1,5 +1,7 @@
 """The tearing stage (jaxfilm.core.tear): the rounds loop, the paper law against a reference."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -71,3 +73,31 @@ def test_paper_law_loads_match_the_reference():
     want_load, want_bond = reference_edge_load(model, torn, removed, state.faces, t)
     np.testing.assert_allclose(np.asarray(load), want_load, rtol=0, atol=LOAD_TOL)
     np.testing.assert_allclose(np.asarray(bond), want_bond, rtol=0, atol=LOAD_TOL)
+
+
+def test_rounds_end_at_the_first_that_tears_nothing():
+    """A step runs up to ``tear_rounds`` rounds and stops at one that tears nothing; only a
+    round that tore relaxes the stress field. Three rounds that all tear are one round three
+    times; a quiet round leaves the field as it was."""
+    m = meshmod.scene("plate", n_faces=600, seed=1)
+    _, model, state = fracture.build(m.vertices, m.faces, Params(crack_speed=0.2), 0,
+                                     split_budget=0, with_pbd=False, dtype=jnp.float64)
+    assert model.tear_rounds == 3 and model.round_sweeps >= 1
+    one = dataclasses.replace(model, tear_rounds=1)
+    tear = jax.jit(core.tear.tear)
+
+    # nothing separated: nothing can tear, and the field is left as it was (no round's sweeps)
+    quiet = tear(model, state, 400.0)
+    assert not quiet.torn.any()
+    np.testing.assert_array_equal(np.asarray(quiet.stress), np.asarray(state.stress))
+
+    busy = dataclasses.replace(state, separated=jnp.ones_like(state.separated))
+    got = tear(model, busy, 400.0)
+    want, tears = busy, []
+    for _ in range(3):
+        before = want
+        want = tear(one, want, 400.0)
+        tears.append(int((want.torn & ~before.torn).sum()))
+    assert min(tears) > 0, tears  # every round tore: all three ran, each with its sweeps
+    np.testing.assert_array_equal(np.asarray(got.torn), np.asarray(want.torn))
+    np.testing.assert_array_equal(np.asarray(got.stress), np.asarray(want.stress))
