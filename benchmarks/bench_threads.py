@@ -25,6 +25,7 @@ import time
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import _common  # noqa: E402
+from jaxfilm.threads import ALL_CORES_FACES  # noqa: E402  (starts no JAX runtime)
 
 # (what, mesh, bend solver, iterations, steps); None: the run's default solver
 CASES = [("pbd", "bunny", "jacobi", 10, 0), ("pbd", "bunny", "gauss_seidel", 10, 0),
@@ -143,7 +144,8 @@ def main(argv=None):
              "(simulate) in a fresh process restricted with "
              "`jaxfilm.cpu_threads` before JAX starts (simulate: the runs after the first, which"
              " compiles; compile excluded). Above 1 in the ratio column, one thread is faster. "
-             "`jaxfilm run` takes one thread unless told otherwise (`--threads`). The last "
+             f"`jaxfilm run` takes one thread below {ALL_CORES_FACES:,} faces and every core "
+             "from there (`--threads auto`, its default). The last "
              "column compares the final positions of the two.")
     text = _common.write_table(args.out, "One CPU thread against every core", header, rows,
                                notes)

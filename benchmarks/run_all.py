@@ -31,7 +31,7 @@ BENCHMARKS = {
     "stages": ("bench_stages.py", "stages.md", [], ["--steps", "400"]),
     "stress": ("bench_stress.py", "stress.md", [], ["--quick"]),
     "spacing": ("bench_spacing.py", "spacing.md", ["--sweeps", "--jobs", "2"], ["--quick"]),
-    "look": ("bench_look.py", "look.md", [], ["--seeds", "1", "--scenes", "plate"]),
+    "look": ("bench_look.py", "look.md", ["--seeds", "4"], ["--seeds", "1", "--scenes", "plate"]),
     "table1": ("bench_table1.py", "table1.md", [], ["--quick"]),
     "pbd": ("bench_pbd.py", "pbd.md", [], ["--quick"]),
     "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),

@@ -4,10 +4,10 @@ A step is a chain of many small array operations (per constraint colour, per fra
 per block of faces), and XLA's CPU runtime splits each across its thread pool; on small meshes
 handing the pieces between threads costs more than it saves. On the 2-core machine measured
 (``benchmarks/bench_threads.py``, the default Gauss-Seidel 3 and shear-lag law) one thread ran
-the 3,000-face plate as fast as two and the 9,745-face bunny 1.36x faster, so ``jaxfilm run``
-uses one unless told otherwise; on plates of 30,000 and 100,000 faces, whose stress sweeps and
-tearing rounds pass over large arrays, every core was 1.45x and 1.6x faster (``--threads
-all``).
+the 3,000-face plate 1.24x and the 9,745-face bunny 1.16x faster than two, while on plates of
+30,000 and 100,000 faces, whose stress sweeps and tearing rounds pass over large arrays, every
+core was 1.19x and 1.49x faster. So ``jaxfilm run --threads auto`` (its default) takes one
+thread below :data:`ALL_CORES_FACES` faces and every core from there (:func:`threads_for`).
 
 XLA sizes its pool from the process's CPU affinity when it starts (at the first JAX
 computation), so the choice has to be made before that: :func:`cpu_threads`.
