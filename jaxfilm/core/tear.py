@@ -64,8 +64,7 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
         now = dataclasses.replace(state, torn=torn, stress=stress)
         return relieve(model, now, per_round=True).stress
 
-    # the loop carries only what a round changes (carrying the whole state, positions and
-    # all, made the bunny's default run 10 % slower)
+    # the loop carries only what a round changes; the rest of the state is read, not copied
     def round_(carry):
         k, _, torn, t_torn, stress = carry
         if model.stress is None:
