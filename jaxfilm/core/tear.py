@@ -64,7 +64,7 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
         now = dataclasses.replace(state, torn=torn, stress=stress)
         return relieve(model, now, per_round=True).stress
 
-    # the loop carries only what a round changes; the rest of the state is read, not copied
+    # the loop carries only what a round changes; the rest of the state is only read
     def round_(carry):
         k, _, torn, t_torn, stress = carry
         if model.stress is None:
