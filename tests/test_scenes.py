@@ -234,7 +234,8 @@ def _check_normals(name, V, F, **kw):
     cosv = np.einsum("ij,ij->i", N, out) / (
         np.linalg.norm(N, axis=1) * np.linalg.norm(out, axis=1)
     )
-    assert np.all(cosv > 0.9), f"normals not outward (min cos {cosv.min():.3f})"
+    min_cos = kw.get("min_cos", 0.9)
+    assert np.all(cosv > min_cos), f"normals not outward (min cos {cosv.min():.3f})"
 
 
 @pytest.mark.parametrize("n_faces", SIZES)
@@ -426,8 +427,10 @@ def test_any_small_size_is_valid(name, n_faces, seed):
     chi = len(V) - len(E) + len(F)
     assert chi == (1 if name in OPEN else 2)
     if name != "capped_pipe":
-        # The capsule needs a few hundred faces to resolve its caps.
-        _check_normals(name, V, F)
+        # The capsule needs a few hundred faces to resolve its caps. A sphere of under 20 faces
+        # is a crude polyhedron whose face normals can lie 40 degrees off the radial direction
+        # (8 faces, seed 504268331: min cos 0.776) while still pointing outward.
+        _check_normals(name, V, F, min_cos=0.9 if n_faces >= 20 else 0.5)
     if n_faces >= 300:
         cv, p1 = _homogeneity(V, F)
         assert cv <= 0.25 and p1 >= 20.0
