@@ -8,7 +8,7 @@ creating the file, every frame, the checkpoint, both flushes per chunk, closing 
 sidecar) over the simulation's wall time; and, since a shared machine's load moves wall times,
 the writer's CPU time (``timings['write_cpu_s']``) over the CPU time of the run without writing.
 
-    python benchmarks/bench_io.py [--steps 200 1000] [--every 10] [--repeats 5] [--out ...]
+    python benchmarks/bench_io.py [--steps 200 1000] [--every 10] [--repeats 5] [--threads 1] [--out ...]
 """
 
 from __future__ import annotations
@@ -17,18 +17,18 @@ import argparse
 import json
 import os
 import pathlib
-import platform
+import sys
 import tempfile
 import time
 
-import jax
 import numpy as np
 
-import jaxfilm
-from jaxfilm import mesh as meshmod
-from jaxfilm.pbd import SolverSettings
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+import jaxfilm  # noqa: E402
+from jaxfilm import mesh as meshmod  # noqa: E402
+from jaxfilm.pbd import SolverSettings  # noqa: E402
+from _common import ROOT, add_threads_option, apply_threads, machine_line  # noqa: E402
 
 
 def timed(film, **kw):
@@ -74,12 +74,12 @@ def main(argv=None):
     ap.add_argument("--faces", type=int, help="bunny remeshed to this many faces (default: as "
                     "shipped, 9,745)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "io.md"))
+    add_threads_option(ap)
     args = ap.parse_args(argv)
+    apply_threads(args.threads)
     film = meshmod.scene("bunny", n_faces=args.faces)
     rows = [measure(film, steps, args.every, args.repeats) for steps in args.steps]
-    machine = (f"{platform.processor() or platform.machine()}, "
-               f"{len(os.sched_getaffinity(0))} cores, {jax.default_backend()}, "
-               f"jax {jax.__version__}")
+    machine = machine_line()
     lines = ["| faces | steps | frames | simulate s (no file) | simulate s (writing) | wall "
              "increase | writer s | writer / run (wall) | run CPU s (no file) | writer CPU s | "
              "writer / run (CPU) | file MiB |", "|" + "---|" * 12]

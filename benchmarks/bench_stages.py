@@ -1,7 +1,7 @@
 """The stages the default run goes through (docs/model.md), measured: when separation,
 the crack network and flaking set in on each built-in plate, with the default parameters.
 
-    python benchmarks/bench_stages.py [--steps 1000] [--out benchmarks/results/stages.md]
+    python benchmarks/bench_stages.py [--steps 1000] [--threads 1] [--out benchmarks/results/stages.md]
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 import jaxfilm  # noqa: E402
 from jaxfilm import pbd  # noqa: E402
-from _common import RESULTS, write_table  # noqa: E402
+from _common import RESULTS, add_threads_option, apply_threads, write_table  # noqa: E402
 
 
 def first(series, level):
@@ -29,7 +29,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--out", default=str(RESULTS / "stages.md"))
+    add_threads_option(ap)
     args = ap.parse_args(argv)
+    apply_threads(args.threads)
     rows = []
     for scene in ("plate", "curved_plate"):
         clusters = {}

@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import pytest
 import trimesh
 
 from jaxfilm.cli import main
@@ -77,8 +78,21 @@ def test_the_run_command_defaults_are_the_solver_settings_defaults():
     assert "iterations" not in RUN_DEFAULTS  # the solver's own default
 
 
+def test_the_iterations_help_names_each_solvers_default(capsys):
+    from jaxfilm import pbd
+    from jaxfilm.cli.options import SOLVER_ITERATIONS
+    from jaxfilm.cli.parser import build_parser
+
+    assert SOLVER_ITERATIONS == pbd.DEFAULT_ITERATIONS
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    for solver, n in pbd.DEFAULT_ITERATIONS.items():
+        assert f"{n} for {solver}" in help_text
+
+
 def test_the_iteration_default_follows_the_solver():
-    """Jacobi 2 leaves the curl 57 % short: a run naming Jacobi alone gets Jacobi's default."""
+    """Jacobi 2 leaves the curl 61 % short: a run naming Jacobi alone gets Jacobi's default."""
     from jaxfilm import pbd
 
     assert pbd.SolverSettings().iterations == pbd.DEFAULT_ITERATIONS["gauss_seidel"] == 3

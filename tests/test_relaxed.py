@@ -12,6 +12,7 @@ import pytest
 
 import jaxfilm
 from jaxfilm import core, fit, fracture, relaxed
+from jaxfilm.fit import measures
 from jaxfilm import mesh as meshmod
 
 FAST = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012,
@@ -153,6 +154,27 @@ def test_infeasible_targets_are_refused():
     with pytest.raises(fit.FitError, match="cannot fit"):
         fit.Problem(film, FAST, ("wobble",), [fit.Target(50, flaked_fraction=0.1)], 100,
                      range(1))
+
+
+def test_new_target_values_compile_nothing_new():
+    """The target values are an argument of the compiled loss (``Problem.goal``), not constants
+    in it: a fit to other values of the same targets lowers to the same program (so JAX's
+    caches serve it), and the misfits still read each value (``measures.misfit``)."""
+    film = meshmod.scene("plate", n_faces=200, seed=0)
+    probs = [fit.Problem(film, FAST_V1, ("tension_growth",),
+                         [fit.Target(20, crack_density_per_edge=c, flaking_grade=g)], 20,
+                         range(1), weights={"flaking_grade": w}, dtype=jnp.float64)
+             for c, g, w in ((0.2, 1, 1.0), (0.35, 3, 4.0))]
+    u = probs[0].to_u(FAST_V1)
+    texts = [jax.jit(p.loss).lower(u, 0.3, p.batch, p.goal).as_text() for p in probs]
+    assert texts[0] == texts[1]
+    pred = {"crack_density_per_edge": jnp.asarray([0.3]), "flaked_fraction": jnp.asarray([0.02])}
+    for p, (c, g, w) in zip(probs, ((0.2, 1, 1.0), (0.35, 3, 4.0))):
+        want = [measures.misfit("crack_density_per_edge", 0.3, c),
+                np.sqrt(w) * measures.misfit("flaking_grade", 0.02, g)]
+        np.testing.assert_allclose(np.asarray(p.misfits(pred)), want, rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(jax.jit(p.misfits)(pred, p.goal)), want,
+                                   rtol=1e-12)
 
 
 _SHARDED = r"""

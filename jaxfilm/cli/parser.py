@@ -9,7 +9,7 @@ from ..units import DEFAULT_UNIT, UNITS
 from .commands import (analyze_command, export_command, mesh_command, render_command,
                        run_command)
 from .fit_command import fit_command
-from .options import MAX_FACES, version
+from .options import MAX_FACES, SOLVER_ITERATIONS, version
 
 __all__ = ["build_parser"]
 
@@ -74,8 +74,8 @@ def _add_run(sub) -> None:
     r.add_argument("--save-every", type=int, help="steps per compiled chunk and saved frame "
                    "(default 50)")
     r.add_argument("--solver", choices=["jacobi", "gauss_seidel"], help="default gauss_seidel")
-    r.add_argument("--iterations", type=int, help="PBD iterations per step (default: 2 for "
-                   "gauss_seidel, 10 for jacobi)")
+    r.add_argument("--iterations", type=int, help="PBD iterations per step (default: " + ", ".join(
+        f"{n} for {solver}" for solver, n in SOLVER_ITERATIONS.items()) + ")")
     r.add_argument("--no-pbd", action="store_true", help="fracture only, no bend simulation")
     r.add_argument("--stains", action="store_true", help="grow rust and dust")
     r.add_argument("--out", help="output folder (default: here; with --resume: the file's)")

@@ -27,8 +27,9 @@ SOLVER_NAMES = ("jacobi", "gauss_seidel")
 
 DEFAULT_ITERATIONS = {"gauss_seidel": 3, "jacobi": 10}
 """Iterations per substep each solver gets when :class:`SolverSettings` names none: the
-fewest that bring the default plate's curl within about a third of the converged one (Gauss-Seidel
-2: 8 % short; Jacobi 10: 34 % short, where Jacobi 2 is 57 % short; docs/benchmarks.md)."""
+fewest that bring the default plate's curl within about a third of the converged one (Table 1
+in docs/benchmarks.md: Gauss-Seidel 3 is 6 % short, 2 is 13 % short; Jacobi 10 is 36 % short,
+where Jacobi 2 is 61 % short)."""
 
 
 def static(default: Any = dataclasses.MISSING) -> Any:
@@ -82,7 +83,7 @@ class SolverSettings:
 
     iterations: constraint-projection sweeps per substep; None (the default) takes the
         solver's own default, :data:`DEFAULT_ITERATIONS` (3 for Gauss-Seidel, 10 for Jacobi:
-        Jacobi 2 leaves the curl 57 % short).
+        Jacobi 2 leaves the curl 61 % short).
     substeps: predict/project cycles per step (each with ``dt / substeps``).
     solver: ``"jacobi"`` (averaged, relaxed) or ``"gauss_seidel"`` (graph-coloured).
     relaxation: Jacobi over-relaxation factor applied to the averaged correction.

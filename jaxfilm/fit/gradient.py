@@ -176,8 +176,9 @@ def _levenberg_marquardt(prob, u, iterations, temperatures, learning_rate, bar, 
             bar.set_postfix(loss=f"{loss:.3g}")
 
     u, history, runs = levenberg_marquardt(
-        lambda u: process_local(res(u, t1, prob.batch)),
-        lambda u: process_local(jac(u, t0, prob.batch)), u, iterations, on_iteration=seen)
+        lambda u: process_local(res(u, t1, prob.batch, prob.goal)),
+        lambda u: process_local(jac(u, t0, prob.batch, prob.goal)), u, iterations,
+        on_iteration=seen)
     if trace_every:
         trace.insert(0, (0, 0.0, history[0]))
     return u, history, runs, trace
@@ -195,9 +196,9 @@ def _adam(prob, u, iterations, temperatures, learning_rate, bar, trace_every, st
     for k in range(iterations):
         if trace_every and k % trace_every == 0:
             trace.append((k, time.perf_counter() - start,
-                          float(final_loss(u, jnp.asarray(t1, dtype), prob.batch))))
+                          float(final_loss(u, jnp.asarray(t1, dtype), prob.batch, prob.goal))))
         temp = t0 * (t1 / t0) ** (k / max(iterations - 1, 1))
-        value, g = grad(u, jnp.asarray(temp, dtype), prob.batch)
+        value, g = grad(u, jnp.asarray(temp, dtype), prob.batch, prob.goal)
         value, g = float(value), process_local(g)
         history.append(value)
         if value < best[0] and k >= iterations // 2:
@@ -210,7 +211,7 @@ def _adam(prob, u, iterations, temperatures, learning_rate, bar, trace_every, st
     u = best[1] if np.isfinite(best[0]) else u
     if trace_every:
         trace.append((iterations, time.perf_counter() - start,
-                      float(final_loss(u, jnp.asarray(t1, dtype), prob.batch))))
+                      float(final_loss(u, jnp.asarray(t1, dtype), prob.batch, prob.goal))))
     return u, history, iterations, trace
 
 

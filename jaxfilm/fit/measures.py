@@ -19,12 +19,14 @@ honest smooth stand-in, fitted by CMA-ES on the hard model only (:func:`jaxfilm.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .. import analysis
 
 __all__ = ["QUANTITIES", "RELAXED", "HARD_ONLY", "NEEDS_BEND", "OBSERVED", "DESCRIPTIONS",
-           "grade_interval", "frame_values", "misfit"]
+           "grade_interval", "frame_values", "misfit", "goal", "misfit_to"]
 
 QUANTITIES = ("crack_density_per_edge", "crack_spacing", "separated_fraction",
               "flaked_fraction", "flaking_grade", "cell_area", "cell_area_cv",
@@ -70,14 +72,28 @@ def misfit(q: str, predicted, target: float, xp=np):
     """The log misfit of one quantity: ``log(pred + eps) - log(target + eps)``, or for
     ``flaking_grade`` (``predicted`` is then the flaked fraction) the log distance of the
     flaked fraction from the grade's interval. ``xp``: numpy or jax.numpy."""
+    return misfit_to(q, predicted, goal(q, target), xp)
+
+
+def goal(q: str, target: float) -> tuple[float, float]:
+    """The two numbers :func:`misfit_to` needs of a target of ``q``: the grade's flaked
+    interval ``(lo, hi)`` for ``flaking_grade``, else ``(eps, log(target + eps))``. A fit
+    passes them to its compiled loss as an array, so a new target value compiles nothing."""
     if q == "flaking_grade":
-        lo, hi = grade_interval(int(round(target)))
-        f = predicted
-        return xp.log(f + _GRADE_EPS) - xp.log(xp.clip(f, lo, hi) + _GRADE_EPS)
+        return grade_interval(int(round(target)))
     eps = _EPS[q]
     if eps is None:  # lengths and areas: an offset a thousandth of the target
         eps = 1e-3 * float(target)
-    return xp.log(xp.maximum(predicted + eps, 1e-30)) - xp.log(target + eps)
+    return eps, math.log(target + eps)
+
+
+def misfit_to(q: str, predicted, goal, xp=np):
+    """:func:`misfit` of ``predicted`` against a target given by its :func:`goal` ``(a, b)``
+    (numbers or traced scalars)."""
+    a, b = goal
+    if q == "flaking_grade":
+        return xp.log(predicted + _GRADE_EPS) - xp.log(xp.clip(predicted, a, b) + _GRADE_EPS)
+    return xp.log(xp.maximum(predicted + a, 1e-30)) - b
 
 
 def frame_values(frame, quantities, reach: int = 2, t_angle: float = 150.0) -> dict:

@@ -5,6 +5,7 @@ and the loss. The seeds' fields are a :class:`SeedBatch` sharded over every devi
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 
 import jax
@@ -64,6 +65,10 @@ class Problem:
         self.lo = jnp.asarray([BOUNDS[n][0] for n in names], dtype)
         self.hi = jnp.asarray([BOUNDS[n][1] for n in names], dtype)
         self.weights = weights or {}
+        # (R, 3) per residual: its target's measures.goal and sqrt(weight); an argument of the
+        # compiled losses, so a fit to other values of the same targets reuses their programs
+        self.goal = jnp.asarray([[*measures.goal(q, v), math.sqrt(self.weights.get(q, 1.0))]
+                                 for t in self.targets for q, v in t.values().items()], dtype)
         self.hard_start = None
         self.set_seeds(seeds)
 
@@ -228,30 +233,30 @@ class Problem:
         """(step, quantity) of each residual, in order."""
         return [(t.step, q) for t in self.targets for q in t.values()]
 
-    def residuals(self, u, temperature, batch: SeedBatch):
+    def residuals(self, u, temperature, batch: SeedBatch, goal=None):
         """(R,) weighted log misfits ``sqrt(w) (log(pred + eps) - log(target + eps))``, one per
-        target quantity (:meth:`keys`; :func:`jaxfilm.fit.measures.misfit`)."""
-        return self.misfits(self.predict(u, temperature, batch))
+        target quantity (:meth:`keys`; :func:`jaxfilm.fit.measures.misfit`), against ``goal``
+        (default :attr:`goal`; compiled callers pass it, so its values are not constants)."""
+        return self.misfits(self.predict(u, temperature, batch), goal)
 
-    def misfits(self, pred):
+    def misfits(self, pred, goal=None):
         """(R,) the residuals of predictions ``pred`` (dict of (n_steps,) arrays at
-        :attr:`record`), from either model."""
+        :attr:`record`), from either model, against ``goal`` (R, 3) (default :attr:`goal`)."""
+        goal = self.goal if goal is None else goal
         out = []
-        for t in self.targets:
-            i = self.record.index(t.step)
-            for q, v in t.values().items():
-                got = pred["flaked_fraction" if q == "flaking_grade" else q][i]
-                out.append(jnp.sqrt(self.weights.get(q, 1.0))
-                           * measures.misfit(q, got, v, jnp))
+        for r, (step, q) in enumerate(self.keys()):
+            got = pred["flaked_fraction" if q == "flaking_grade" else q][self.record.index(step)]
+            out.append(goal[r, 2] * measures.misfit_to(q, got, (goal[r, 0], goal[r, 1]), jnp))
         return jnp.stack(out)
 
-    def loss(self, u, temperature, batch: SeedBatch):
-        return jnp.sum(self.residuals(u, temperature, batch) ** 2)
+    def loss(self, u, temperature, batch: SeedBatch, goal=None):
+        return jnp.sum(self.residuals(u, temperature, batch, goal) ** 2)
 
     def log_jacobian(self, u, temperature, batch: SeedBatch):
         """(R, P) derivatives of the residuals with respect to the log of each fitted
         parameter (forward mode, P tangents), at ``u``."""
-        jac = process_local(jax.jit(jax.jacfwd(self.residuals))(u, temperature, batch))
+        jac = process_local(jax.jit(jax.jacfwd(self.residuals))(u, temperature, batch,
+                                                                 self.goal))
         sig = jax.nn.sigmoid(u)
         p = self.from_u(u)
         return jac * (p / ((self.hi - self.lo) * sig * (1.0 - sig)))[None, :]

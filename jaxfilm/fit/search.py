@@ -48,14 +48,13 @@ def random_search(scene, targets, names=None, *,
     steps = steps or max(t.step for t in targets)
     prob = Problem(film, base, names, targets, steps, seeds, None, dtype)
     rng = np.random.default_rng(seed)
-    loss = jax.jit(jax.vmap(lambda u, b: prob.loss(u, jnp.asarray(temperature, dtype), b),
-                            in_axes=(0, None)))
+    loss = jax.jit(jax.vmap(prob.loss, in_axes=(0, None, None, None)))
     best, best_u, history = np.inf, None, []
     start = time.perf_counter()
     for _ in range(max(1, samples // batch)):
         frac = rng.uniform(1e-3, 1 - 1e-3, (batch, len(names)))
         u = jnp.asarray(np.log(frac) - np.log1p(-frac), dtype)
-        values = np.asarray(loss(u, prob.batch))
+        values = np.asarray(loss(u, jnp.asarray(temperature, dtype), prob.batch, prob.goal))
         i = int(np.argmin(values))
         if values[i] < best:
             best, best_u = float(values[i]), u[i]
@@ -109,14 +108,14 @@ def cmaes(scene, targets, names=None, *,
         vectorize = jax.default_backend() != "cpu"
     vectorize = bool(vectorize)
 
-    def one(u, b):
-        return jnp.sum(prob.misfits(prob.hard_predict(u, b, vectorize)) ** 2)
+    def one(u, b, goal):
+        return jnp.sum(prob.misfits(prob.hard_predict(u, b, vectorize), goal) ** 2)
 
     if any(q not in measures.OBSERVED for t in targets for q in t.values()):
         loss = _host_loss(prob, film, targets, steps, seeds)
     else:
-        loss = jax.jit(jax.vmap(one, in_axes=(0, None)) if vectorize else
-                       lambda us, b: jax.lax.map(lambda u: one(u, b), us))
+        loss = jax.jit(jax.vmap(one, in_axes=(0, None, None)) if vectorize else
+                       lambda us, b, goal: jax.lax.map(lambda u: one(u, b, goal), us))
     # cma reads a seed of 0 as "from the clock"
     es = cma.CMAEvolutionStrategy(np.asarray(prob.to_u(base), np.float64), float(sigma),
                                   {"popsize": population, "seed": int(seed) + 1,
@@ -126,7 +125,8 @@ def cmaes(scene, targets, names=None, *,
     start = time.perf_counter()
     for g in range(samples // population):
         xs = es.ask()
-        values = np.asarray(loss(jnp.asarray(np.stack(xs), dtype), prob.batch), np.float64)
+        values = np.asarray(loss(jnp.asarray(np.stack(xs), dtype), prob.batch, prob.goal),
+                            np.float64)
         values = np.where(np.isfinite(values), values, np.inf)
         es.tell(xs, np.minimum(values, 1e300).tolist())
         i = int(np.argmin(values))
@@ -152,7 +152,7 @@ def _host_loss(prob, film, targets, steps, seeds):
     keys = [(t.step, q) for t in probe for q in t.values()]
     record = prob.record
 
-    def loss(us, _batch):
+    def loss(us, _batch, _goal):
         out = []
         for u in np.asarray(us):
             mean = hard_values(film, prob.params_of(jnp.asarray(u, prob.dtype)), probe, steps,
