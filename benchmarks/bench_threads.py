@@ -1,5 +1,12 @@
 """One CPU thread against every core: the bend step and whole runs, each in a fresh process
-restricted with ``jaxfilm.cpu_threads`` before JAX starts (XLA sizes its pool then).
+that calls ``jaxfilm.cpu_threads`` before JAX starts (XLA sizes its pool then).
+
+``--pool-vs-process`` instead compares two ways of running the default bunny run on one
+thread, alternated in fresh processes: 'process', the whole process restricted to one core
+before JAX starts (what ``jaxfilm.cpu_threads`` did before), and 'cpu_threads', what it does
+now: XLA's compute pool sized to one thread and pinned with the main thread to one core, while
+XLA's other threads, its compiler's among them, keep every core. Compile and run time of each,
+written to ``threads_pool.md``.
 
 Cases: one PBD step (bench_pbd.py's scenario: rest targets, 5 % noise, a pinned patch) on the
 bunny remeshed to about 10,000 faces, Jacobi and Gauss-Seidel at 10 iterations in float32;
@@ -9,6 +16,7 @@ apart; the results of one thread and of every core are compared (max |dx| in mea
 lengths), so speed is never reported without what it computes.
 
     python benchmarks/bench_threads.py [--quick] [--out benchmarks/results/threads.md]
+    python benchmarks/bench_threads.py --pool-vs-process [--quick]
 """
 
 from __future__ import annotations
@@ -47,7 +55,11 @@ def _mesh(name):
 def worker(kind, mesh, solver, iterations, steps, threads, repeats, out):
     import jaxfilm
 
-    used = jaxfilm.cpu_threads(threads)
+    if threads == "process":  # the whole process on its first core before JAX starts
+        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:1])
+        used = 1
+    else:
+        used = jaxfilm.cpu_threads(threads)
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -121,7 +133,7 @@ def run(cases, repeats):
         rows.append([kind, mesh, one["faces"], one["solver"], unit,
                      f"{scale * one['median_s']:.2f}", f"{scale * every['median_s']:.2f}",
                      every["threads"], f"{every['median_s'] / one['median_s']:.2f}",
-                     dx])
+                     f"{one['compile_s']:.1f} / {every['compile_s']:.1f}", dx])
         print(" | ".join(map(str, rows[-1])), flush=True)
     return rows
 
@@ -130,26 +142,75 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int)
-    ap.add_argument("--out", default=str(_common.RESULTS / "threads.md"))
+    ap.add_argument("--out", help="result file (default benchmarks/results/threads.md, or "
+                    "threads_pool.md with --pool-vs-process)")
+    ap.add_argument("--pool-vs-process", action="store_true",
+                    help="compare a pinned one-thread pool with a one-core process instead")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(*json.loads(args.worker))))
         return
     repeats = args.repeats or (3 if args.quick else 5)
+    if args.pool_vs_process:
+        case = QUICK[-1] if args.quick else CASES[3]
+        out = args.out or _common.RESULTS / "threads_pool.md"
+        notes = ("'process': the whole process restricted to one core before JAX starts (what "
+                 "`jaxfilm.cpu_threads(1)` did before). 'cpu_threads': `jaxfilm.cpu_threads(1)` "
+                 "now: XLA's compute pool sized to one thread (XLA's `NPROC`) and pinned with "
+                 "the main thread to one core, XLA's other threads (its compiler's among them) "
+                 "on every core. Fresh processes, alternated; compile s is each process's "
+                 "first `simulate`, run s the median of its later runs; the "
+                 f"{case[1]} run of `threads.md` ({case[4]} steps, default solver).")
+        text = _common.write_table(
+            out, "One thread: the process restricted, or the compute pool pinned",
+            ["how", "compile s", "run s", "compile s (each process)", "run s (each process)"],
+            pool_against_process(case, 2 if args.quick else 3), notes)
+        print(text)
+        return
     rows = run(QUICK if args.quick else CASES, repeats)
     header = ["what", "mesh", "faces", "solver", "unit", "1 thread", "every core", "cores",
-              "every core / 1 thread", "max abs dx between them (mean edge lengths)"]
+              "every core / 1 thread", "compile s (1 thread / every core)",
+              "max abs dx between them (mean edge lengths)"]
     notes = (f"Each cell is the median of {4 * repeats} steps (pbd) or {repeats - 1} runs "
-             "(simulate) in a fresh process restricted with "
+             "(simulate) in a fresh process that calls "
              "`jaxfilm.cpu_threads` before JAX starts (simulate: the runs after the first, which"
              " compiles; compile excluded). Above 1 in the ratio column, one thread is faster. "
              f"`jaxfilm run` takes one thread below {ALL_CORES_FACES:,} faces and every core "
              "from there (`--threads auto`, its default). The last "
              "column compares the final positions of the two.")
-    text = _common.write_table(args.out, "One CPU thread against every core", header, rows,
+    text = _common.write_table(args.out or _common.RESULTS / "threads.md",
+                               "One CPU thread against every core", header, rows,
                                notes)
     print(text)
+
+
+def pool_against_process(case, processes):
+    """Rows (how, compile s, run s, per-process lists) for one thread as a restricted process
+    and by ``jaxfilm.cpu_threads`` (a pinned pool), ``processes`` fresh processes each,
+    alternated."""
+    import numpy as np
+
+    kind, mesh, solver, iterations, steps = case
+    modes = (("process", "process"), ("cpu_threads", 1))
+    got = {how: [] for how, _ in modes}
+    for _ in range(processes):
+        for how, threads in modes:
+            out = pathlib.Path(tempfile.gettempdir()) / f"jaxfilm_threads_{threads}.npy"
+            p = subprocess.run([sys.executable, __file__, "--worker", json.dumps(
+                [kind, mesh, solver, iterations, steps, threads, 3, str(out)])],
+                capture_output=True, text=True)
+            if p.returncode:
+                raise SystemExit(p.stderr)
+            got[how].append(json.loads(p.stdout.strip().splitlines()[-1]))
+    rows = []
+    for how, runs in got.items():
+        c = [r["compile_s"] for r in runs]
+        t = [r["median_s"] for r in runs]
+        rows.append([how, f"{np.median(c):.2f}", f"{np.median(t):.2f}",
+                     " / ".join(f"{v:.2f}" for v in c), " / ".join(f"{v:.2f}" for v in t)])
+        print(" | ".join(rows[-1]), flush=True)
+    return rows
 
 
 if __name__ == "__main__":

@@ -36,6 +36,8 @@ BENCHMARKS = {
     "pbd": ("bench_pbd.py", "pbd.md", [], ["--quick"]),
     "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),
     "threads": ("bench_threads.py", "threads.md", [], ["--quick"]),
+    "threads_pool": ("bench_threads.py", "threads_pool.md", ["--pool-vs-process"],
+                     ["--pool-vs-process", "--quick"]),
     "dt": ("bench_dt.py", "dt.md", [], ["--quick"]),
     "scaling": ("bench_scaling.py", "scaling.md", [], ["--quick"]),
     "io": ("bench_io.py", "io.md", [], ["--steps", "200", "--repeats", "2"]),

@@ -1,4 +1,5 @@
-"""CPU thread control: before JAX starts it sizes XLA's pool; after, it refuses to pretend."""
+"""CPU thread control: before JAX starts it sizes and pins XLA's compute pool; after, it refuses
+to pretend."""
 
 import os
 import subprocess
@@ -14,26 +15,40 @@ import os, sys
 os.sched_setaffinity(0, range(os.cpu_count()))  # undo a test runner's pinning
 before = len(os.sched_getaffinity(0))
 import jaxfilm
+from jaxfilm import threads
 n = jaxfilm.cpu_threads(int(sys.argv[1]))
+import jax
 import jax.numpy as jnp
-jnp.arange(4.0).sum().block_until_ready()  # the runtime starts here, on the chosen cores
-print(before, n, len(os.sched_getaffinity(0)))
+jnp.arange(4.0).sum().block_until_ready()
+pool = threads.pool_threads()
+jax.jit(lambda x: jnp.sin(x) * 2.0).lower(jnp.ones(8)).compile()
+others = [t for t in map(int, os.listdir("/proc/self/task")) if t not in pool and t != os.getpid()]
+print(before, n, len(os.sched_getaffinity(0)), len(pool),
+      max(len(os.sched_getaffinity(t)) for t in pool),
+      max(len(os.sched_getaffinity(t)) for t in others), int(threads.NPROC in os.environ))
 """
 
 
 def _probe(n):
+    env = {k: v for k, v in os.environ.items() if k != "NPROC"}
     out = subprocess.run([sys.executable, "-c", _PROBE, str(n)], capture_output=True, text=True,
-                         check=True).stdout.split()
+                         check=True, env=env).stdout.split()
     return [int(v) for v in out]
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2,
-                    reason="needs CPU affinity and at least two cores to restrict")
-def test_cpu_threads_before_the_runtime_restricts_the_process():
-    before, n, after = _probe(1)
-    assert before >= 2 and n == after == 1
-    # asking for more cores than there are gives what there is
-    assert _probe(before + 5) == [before, before, before]
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2
+                    or not os.path.isdir("/proc/self/task"),
+                    reason="needs CPU affinity, /proc and at least two cores to restrict")
+def test_cpu_threads_before_the_runtime_sizes_and_pins_the_pool():
+    """One thread: XLA's compute pool has one thread, it and the calling thread are pinned to
+    one core, XLA's other threads (its compiler's among them) keep every core, and NPROC, which
+    sized the pool, is gone from the environment again."""
+    before, n, main, pool, pool_cores, other_cores, nproc_left = _probe(1)
+    assert before >= 2 and n == main == pool == pool_cores == 1
+    assert other_cores == before and nproc_left == 0
+    # asking for more cores than there are gives what there is, untouched
+    before, n, main, pool, pool_cores, other_cores, nproc_left = _probe(before + 5)
+    assert n == main == pool == pool_cores == other_cores == before and nproc_left == 0
 
 
 _LATE = """
