@@ -154,6 +154,10 @@ def test_infeasible_targets_are_refused():
     with pytest.raises(fit.FitError, match="cannot fit"):
         fit.Problem(film, FAST, ("wobble",), [fit.Target(50, flaked_fraction=0.1)], 100,
                      range(1))
+    for bad in (-1.0, float("nan"), "2"):   # a weight's square root scales its residual
+        with pytest.raises(fit.FitError, match="weight of flaked_fraction"):
+            fit.Problem(film, FAST, ("tension_growth",), [fit.Target(50, flaked_fraction=0.1)],
+                        100, range(1), weights={"flaked_fraction": bad})
 
 
 def test_new_target_values_compile_nothing_new():

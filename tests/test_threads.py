@@ -22,10 +22,17 @@ import jax.numpy as jnp
 jnp.arange(4.0).sum().block_until_ready()
 pool = threads.pool_threads()
 jax.jit(lambda x: jnp.sin(x) * 2.0).lower(jnp.ones(8)).compile()
+def cores(tids):  # of the threads still alive
+    out = []
+    for t in tids:
+        try:
+            out.append(len(os.sched_getaffinity(t)))
+        except OSError:
+            pass
+    return max(out)
 others = [t for t in map(int, os.listdir("/proc/self/task")) if t not in pool and t != os.getpid()]
-print(before, n, len(os.sched_getaffinity(0)), len(pool),
-      max(len(os.sched_getaffinity(t)) for t in pool),
-      max(len(os.sched_getaffinity(t)) for t in others), int(threads.NPROC in os.environ))
+print(before, n, len(os.sched_getaffinity(0)), len(pool), cores(pool), cores(others),
+      int(threads.NPROC in os.environ))
 """
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import typing
 
 import jax
@@ -64,7 +65,11 @@ class Problem:
         self.dtype = dtype
         self.lo = jnp.asarray([BOUNDS[n][0] for n in names], dtype)
         self.hi = jnp.asarray([BOUNDS[n][1] for n in names], dtype)
-        self.weights = weights or {}
+        self.weights = dict(weights or {})
+        for q, w in self.weights.items():
+            if isinstance(w, bool) or not isinstance(w, numbers.Real) or not (
+                    math.isfinite(w) and w >= 0):
+                raise FitError(f"the weight of {q} must be a finite number >= 0, got {w!r}")
         # (R, 3) per residual: its target's measures.goal and sqrt(weight); an argument of the
         # compiled losses, so a fit to other values of the same targets reuses their programs
         self.goal = jnp.asarray([[*measures.goal(q, v), math.sqrt(self.weights.get(q, 1.0))]
