@@ -9,7 +9,7 @@ import pytest
 
 from jaxfilm import mesh as meshmod
 from jaxfilm import pbd
-from jaxfilm.pbd import cpu, jacobi
+from jaxfilm.pbd import cpu, gauss_seidel, jacobi
 from jaxfilm.pbd.activity import Activity, activity
 from jaxfilm.topology import build_topology, next_half_edge, prev_half_edge
 
@@ -516,6 +516,41 @@ def test_blocked_sweep_gives_the_one_block_sweep_and_its_gradient(monkeypatch):
     np.testing.assert_allclose(x_blk, x_one, rtol=0, atol=1e-12)
     assert abs(g_one) > 1e-3
     np.testing.assert_allclose(g_blk, g_one, rtol=1e-10)
+
+
+def test_gauss_seidel_blocks_skip_the_inactive_and_change_no_bit(monkeypatch):
+    """Gauss–Seidel colours cut into blocks, active constraints first, with the blocks that hold
+    none skipped: positions and gradients equal those of whole colours bit for bit, and the
+    blocks that run are exactly those the active constraints need."""
+    m = meshmod.scene("plate", n_faces=2000)
+    topo = build_topology(m.vertices, m.faces, split_budget=0)
+    free = m.vertices[:, 0] > np.quantile(m.vertices[:, 0], 0.7)   # a third of the film free
+    weights = jnp.asarray(np.random.default_rng(4).normal(size=m.vertices.shape))
+    model, state = pbd.make_bend(topo, m.vertices, phi0=0.7 * PI, free=free, dtype=jnp.float64,
+                                 settings=_free_space(iterations=2))
+    act = Activity(state.free.astype(state.x.dtype), *activity(model, state))
+
+    def run(block, blocks):
+        monkeypatch.setattr(cpu, "COLOUR_BLOCK", block)
+        monkeypatch.setattr(cpu, "COLOUR_BLOCKS", blocks)
+        plan = jax.jit(lambda *a: gauss_seidel.plan(*a))(model, state, act)  # traced anew
+        return plan, _positions_and_phi0_gradient(model, state, weights)
+
+    whole, (x_whole, g_whole) = run(10**9, 1)
+    blocked, (x_blk, g_blk) = run(64, 10**9)
+    for colours, (v, _, on, _, any_on), (_, _, on_whole, _, _) in zip(
+            (model.length_colours, model.bend_colours), blocked, whole):
+        C = colours.shape[0]
+        assert on_whole.shape[0] == C and on.shape[1] == 64 and on.shape[0] % C == 0
+        n_on = np.asarray((on_whole > 0).sum(axis=1))
+        assert n_on.sum() > 0 and (n_on < colours.shape[1]).any()  # some colours partly active
+        need = -(-n_on // 64)                       # blocks each colour's active ones fill
+        runs = np.asarray(any_on).reshape(C, -1)
+        np.testing.assert_array_equal(runs.sum(axis=1), need)
+        assert runs[:, 0][need > 0].all()              # the active come first
+    assert np.abs(x_whole - m.vertices).max() > 1e-2 and abs(g_whole) > 1e-3
+    np.testing.assert_array_equal(x_blk, x_whole)
+    assert g_blk == g_whole
 
 
 # ---------------------------------------------------------------------------------------------

@@ -4,7 +4,8 @@ XLA CPU re-evaluates a cheap producer inside each of its consumers, runs loops w
 not a multiple of the vector width scalar, and spends about 20 ns per float32 ``atan2``. The
 helpers here work around each: :func:`staged` and :func:`when` (a computation of its own, or
 skipped, through ``lax.cond``), :func:`padded` (axes padded to multiples of 64),
-:func:`block_size` (faces swept block by block to stay in cache) and :func:`atan2` (a float32
+:func:`block_size` (faces swept block by block to stay in cache), :func:`colour_block`
+(Gauss–Seidel colours swept in blocks, the inactive ones skipped) and :func:`atan2` (a float32
 polynomial), and :func:`dot3` (a last axis of size 3 summed as written products, about 4x
 faster than XLA's reduction). On other backends ``staged`` and ``when`` call their function
 directly.
@@ -16,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["staged", "when", "padded", "block_size", "BLOCK", "BLOCK_MIN_FACES", "ATAN",
-           "atan2", "dot3"]
+__all__ = ["staged", "when", "padded", "block_size", "BLOCK", "BLOCK_MIN_FACES",
+           "colour_block", "COLOUR_BLOCK", "COLOUR_BLOCKS", "ATAN", "atan2", "dot3"]
 
 
 def dot3(u, v):
@@ -71,6 +72,27 @@ def block_size(F):
     in blocks of 512 to 2,048 faces). Reads :data:`BLOCK` and :data:`BLOCK_MIN_FACES` when
     called (tests set them to sweep a small mesh in blocks)."""
     return BLOCK if F >= BLOCK_MIN_FACES else 0
+
+
+COLOUR_BLOCK = 128
+"""Fewest constraints per block of a Gauss–Seidel colour on CPU (:func:`colour_block`)."""
+COLOUR_BLOCKS = 12
+"""Most blocks a Gauss–Seidel colour is cut into on CPU (:func:`colour_block`)."""
+
+
+def colour_block(M):
+    """Constraints per block of a Gauss–Seidel colour of ``M`` (a multiple of 64, dividing the
+    colour padded to it). On CPU a sweep skips the blocks with nothing active, and a block
+    costs in proportion to its width, with little more per block: on the 9,745-face bunny
+    (blocks of 128) the default Gauss–Seidel 3 projection ran 1.5x to 1.7x faster, in states
+    after 150, 600 and 1,000 steps, than with whole colours (``benchmarks/bench_colours.py``). Blocks are at least :data:`COLOUR_BLOCK`
+    wide, and a colour is cut into at most :data:`COLOUR_BLOCKS`, so that on large meshes,
+    which run on every core, each block still splits over the threads. On other backends,
+    which run a colour whether active or not, one block: the whole colour."""
+    whole = padded(M - 1) if M else 64
+    if jax.default_backend() != "cpu":
+        return whole
+    return min(whole, max(COLOUR_BLOCK, padded(-(-M // COLOUR_BLOCKS) - 1)))
 
 
 # minimax coefficients of atan(a) / a as a polynomial in a^2 on [0, 1] (float32 error 1e-7)

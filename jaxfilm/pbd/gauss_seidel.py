@@ -17,18 +17,22 @@ import numpy as np
 
 from .activity import pairs
 from .constraints import bend_lambda, components, length_correction
-from .cpu import when
+from .cpu import colour_block, when
 
-__all__ = ["plan", "length_deltas", "bend_deltas", "iteration", "iterate", "solve"]
+__all__ = ["plan", "active_first", "length_deltas", "bend_deltas", "iteration", "iterate", "solve"]
 
 
 def plan(model, state, act):
-    """Per constraint colour (loop-invariant): the vertices of each constraint, role-major
-    (C, R M), their weights, the activity (a bending pair's: 0 to 2) and the rest length or the
-    pair's phi0, and whether any is active; padding entries point at the extra vertex slot S,
-    with weight 0 and inactive. A pair ``(length colours, bend colours)`` of such tuples. M is
-    padded to a multiple of 64: XLA's CPU loops then split evenly over threads and
-    vectorise."""
+    """Per block of a constraint colour (loop-invariant): the vertices of each constraint,
+    role-major (B, R W), their weights, the activity (a bending pair's: 0 to 2) and the rest
+    length or the pair's phi0, and whether any is active; padding entries point at the extra
+    vertex slot S, with weight 0 and inactive. A pair ``(length colours, bend colours)`` of
+    such tuples.
+
+    Each colour is cut into blocks of W constraints (:func:`jaxfilm.pbd.cpu.colour_block`),
+    its active constraints first, so the sweep skips the blocks of a colour that hold none
+    (the ends of most, late in a run: half-edges of torn edges, say, are few). The blocks of a
+    colour share no vertex either, so running them one after another changes no bit."""
     w = act.w
     S = w.shape[0]
     pad = lambda a, v: jnp.concatenate([a, jnp.full((1,), v, a.dtype)])  # noqa: E731
@@ -36,9 +40,14 @@ def plan(model, state, act):
 
     def colours(ids, roles, on, param, fill):
         M = ids.shape[1]
-        ids = jnp.pad(ids, ((0, 0), (0, -M % 64)), constant_values=on.shape[0])
-        v = jnp.concatenate([pad(r, S)[ids] for r in roles], axis=1)   # (C, R M)
-        on = pad(on, 0)[ids]
+        W = colour_block(M)
+        ids = jnp.pad(ids, ((0, 0), (0, -M % W)), constant_values=on.shape[0])
+        on = pad(on, 0)
+        if W < ids.shape[1]:
+            ids = active_first(ids, on[ids] > 0)
+        ids = ids.reshape(-1, W)
+        v = jnp.concatenate([pad(r, S)[ids] for r in roles], axis=1)   # (B, R W)
+        on = on[ids]
         return v, wp[v], on, pad(param, fill)[ids], jnp.any(on > 0, axis=1)
 
     far = act.opp[jnp.maximum(state.twin, 0)]
@@ -47,6 +56,17 @@ def plan(model, state, act):
                     model.rest_length, 1),
             colours(model.bend_colours, (act.origin, act.target, act.opp, far), pair, phi0,
                     np.pi))
+
+
+def active_first(ids, key):
+    """``ids`` (C, M) with each row's entries where ``key`` (C, M) holds first, each part in
+    its order (a stable partition: a running count places each entry; XLA's CPU sort costs
+    about ten times as much here)."""
+    M = ids.shape[1]
+    count = jnp.cumsum(key, axis=1, dtype=jnp.int32)
+    slot = jnp.where(key, count - 1, count[:, -1:] + jnp.arange(M, dtype=jnp.int32) - count)
+    rows = jnp.broadcast_to(jnp.arange(ids.shape[0], dtype=jnp.int32)[:, None], ids.shape)
+    return jnp.zeros_like(ids).at[rows, slot].set(ids, unique_indices=True)
 
 
 def length_deltas(k, tiny, p, w, rest, on):
@@ -76,9 +96,9 @@ def bend_deltas(k, tiny, p, w, phi0, pair):
 
 
 def iteration(model, plan, x, tiny):
-    """One graph-coloured Gauss–Seidel sweep of ``x`` (3, S): length colours, then bend colours
-    (the vertices of one colour are distinct, so one gather and one scatter serve all of its
-    roles)."""
+    """One graph-coloured Gauss–Seidel sweep of ``x`` (3, S): length colours, then bend colours,
+    block by block, skipping blocks with nothing active (the vertices of one colour are
+    distinct, so one gather and one scatter serve all of a block's roles)."""
     S = x.shape[1]
     xw = jnp.concatenate([x, jnp.zeros((3, 1), x.dtype)], axis=1)
 
