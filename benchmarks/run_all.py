@@ -34,6 +34,8 @@ BENCHMARKS = {
     "look": ("bench_look.py", "look.md", ["--seeds", "4"], ["--seeds", "1", "--scenes", "plate"]),
     "table1": ("bench_table1.py", "table1.md", [], ["--quick"]),
     "pbd": ("bench_pbd.py", "pbd.md", [], ["--quick"]),
+    "colours": ("bench_colours.py", "colours.md", [], ["--steps", "100", "200", "--repeats",
+                                                       "5", "--scene", "plate"]),
     "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),
     "threads": ("bench_threads.py", "threads.md", [], ["--quick"]),
     "threads_pool": ("bench_threads.py", "threads_pool.md", ["--pool-vs-process"],

@@ -262,6 +262,31 @@ def test_colouring_is_valid():
             assert len(vs) == len(set(vs.tolist()))
 
 
+def test_colours_are_balanced_and_stay_valid(bunny_10k):
+    """Gauss–Seidel colours come out of equal size (the largest holds the mean, rounded up),
+    where the maximal independent sets they start from are far apart, and balancing keeps
+    every colour free of shared vertices."""
+    for m in (meshmod.scene("plate", n_faces=400, seed=3), bunny_10k):
+        topo = build_topology(m.vertices, m.faces)
+        f, twin = np.asarray(topo.faces), np.asarray(topo.twin)
+        h = np.arange(twin.shape[0])
+        origin = f.reshape(-1)
+        cv = np.stack([origin, origin[next_half_edge(h)], origin[prev_half_edge(h)],
+                       origin[prev_half_edge(h)][np.maximum(twin, 0)]], 1)
+        active = (twin >= 0) & (h < twin)                      # the bending pairs
+        for k in (2, 4):                                       # length edges, bending pairs
+            todo = (twin < 0) | (h < twin) if k == 2 else active
+            start = pbd.model.independent_colours(cv[:, :k], todo)
+            colour = pbd.model.balance_colours(cv[:, :k], start)
+            C, n = start.max() + 1, int(todo.sum())
+            assert colour.max() + 1 == C and np.array_equal(colour >= 0, todo)
+            before, after = np.bincount(start[todo]), np.bincount(colour[todo])
+            assert after.max() == -(-n // C) < 0.85 * before.max()
+            for c in range(C):
+                vs = cv[colour == c, :k].ravel()
+                assert len(vs) == len(np.unique(vs))
+
+
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 @pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
 def test_hard_cases_stay_finite_and_bounded(dtype, solver):
