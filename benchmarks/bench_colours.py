@@ -8,7 +8,7 @@ colours built from them (the default), each swept whole or in blocks (the defaul
 changes the order constraints are met in.
 
     python benchmarks/bench_colours.py [--steps 150 600 1000] [--repeats 25] [--threads 1]
-        [--out benchmarks/results/colours.md]
+        [--scene bunny] [--faces N] [--out benchmarks/results/colours.md]
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, nargs="+", default=[150, 600, 1000])
     ap.add_argument("--repeats", type=int, default=25)
     ap.add_argument("--scene", default="bunny")
+    ap.add_argument("--faces", type=int, help="the built-in scene with this many faces")
     ap.add_argument("--out", default=str(RESULTS / "colours.md"))
     add_threads_option(ap)
     args = ap.parse_args(argv)
@@ -43,6 +44,7 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
+    from jaxfilm import mesh as meshmod
     from jaxfilm import pbd
     from jaxfilm.core.bend import bend_state
     from jaxfilm.pbd import cpu, gauss_seidel
@@ -56,10 +58,11 @@ def main(argv=None):
 
     last = max(args.steps)
     every = int(np.gcd.reduce(args.steps))
-    r = jaxfilm.simulate(args.scene, steps=last, seed=0, save=jaxfilm.SaveAt(every=every),
+    scene = meshmod.scene(args.scene, **({"n_faces": args.faces} if args.faces else {}))
+    r = jaxfilm.simulate(scene, steps=last, seed=0, save=jaxfilm.SaveAt(every=every),
                          progress=jaxfilm.Progress(on_chunk=keep))
     model, n_faces = r.model, r.mesh.n_faces
-    faces0, twin0 = np.asarray(jaxfilm.simulate(args.scene, steps=0).state.faces), \
+    faces0, twin0 = np.asarray(jaxfilm.simulate(scene, steps=0).state.faces), \
         np.asarray(model.twin0)
     colours = {b: pbd.model.mesh_colours(faces0, twin0, balance=b) for b in (False, True)}
 
@@ -120,16 +123,17 @@ def main(argv=None):
         f"The {args.scene} ({n_faces} faces), default run (seed 0), its states after "
         f"{', '.join(map(str, args.steps))} steps; one bend step there (`pbd.step`: predict, "
         f"Gauss–Seidel {model.bend.settings.iterations} iterations, substrate, pin), jitted "
-        f"with the state as an argument, {args.repeats} repeats of every row, interleaved. 'independent sets': the "
-        "randomised maximal independent sets the colouring starts from (their sizes fall off: "
-        "the last colours are small); 'balanced': the default, the same number of colours "
-        "rebalanced by Kempe swaps to equal sizes (`pbd.model.balance_colours`). 'whole': "
-        "each colour swept at its full width, skipped only when nothing in it is active; "
-        "'blocks': the default, colours cut into blocks of 128 with the active constraints "
-        "first, blocks with none skipped (`pbd.cpu.colour_block`). Slots: the constraint "
-        "slots one sweep runs (padding and inactive constraints included). Residuals: "
-        "relative RMS of the active length and bending constraints after the step (blocks "
-        "change no bit; balancing changes the order of the sweep).",
+        f"with the state as an argument, {args.repeats} repeats of every row, interleaved; "
+        f"{args.threads} thread(s). 'independent sets': the randomised maximal independent "
+        "sets the colouring starts from (their sizes fall off: the last colours are small); "
+        "'balanced': the default, the same number of colours rebalanced by Kempe swaps to equal "
+        "sizes (`pbd.model.balance_colours`). 'whole': each colour swept at its full width, "
+        "skipped only when nothing in it is active; 'blocks': the default, colours cut into "
+        "blocks of 128 or more with the active constraints first, blocks with none skipped "
+        "(`pbd.cpu.colour_block`). Slots: the constraint slots one sweep runs (padding and "
+        "inactive constraints included). Residuals: relative RMS of the active length and bending"
+        " constraints after the step (blocks change no bit; balancing changes the order of the "
+        "sweep).",
         data={"results": data})
     print(text)
 

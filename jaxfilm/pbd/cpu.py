@@ -85,10 +85,11 @@ def colour_block(M):
     colour padded to it). On CPU a sweep skips the blocks with nothing active, and a block
     costs in proportion to its width, with little more per block: on the 9,745-face bunny
     (blocks of 128) the default bend step ran 1.5x to 1.8x faster, in its run's states after
-    150, 600 and 1,000 steps, than with whole colours (``benchmarks/results/colours.md``). Blocks are at least :data:`COLOUR_BLOCK`
-    wide, and a colour is cut into at most :data:`COLOUR_BLOCKS`, so that on large meshes,
-    which run on every core, each block still splits over the threads. On other backends,
-    which run a colour whether active or not, one block: the whole colour."""
+    150, 600 and 1,000 steps, than with whole colours (``benchmarks/results/colours.md``).
+    Blocks are at least :data:`COLOUR_BLOCK` wide, and a colour is cut into at most
+    :data:`COLOUR_BLOCKS`, so that on large meshes, which run on every core, each block still
+    splits over the threads. On other backends, which run a colour whether active or not, one
+    block: the whole colour."""
     whole = padded(M - 1) if M else 64
     if jax.default_backend() != "cpu":
         return whole

@@ -29,8 +29,8 @@ def colour_constraints(constraint_vertices: np.ndarray, active: np.ndarray | Non
     (:func:`independent_colours`), then, with ``balance``, balanced (:func:`balance_colours`):
     a Gauss–Seidel sweep runs every colour at the width of the largest, so equal sizes do the
     same work in fewer slots (the bunny's default bend step: 1.3x to 1.4x faster with whole
-    colours, about 1.1x with blocks; ``benchmarks/results/colours.md``). A colouring of the unsplit mesh stays valid after vertex splits, since a split
-    only removes shared vertices.
+    colours, about 1.1x with blocks; ``benchmarks/results/colours.md``). A colouring of the
+    unsplit mesh stays valid after vertex splits, since a split only removes shared vertices.
     """
     cv = np.asarray(constraint_vertices, dtype=np.int64)
     n = cv.shape[0]
@@ -96,8 +96,8 @@ def balance_colours(cv: np.ndarray, colour: np.ndarray) -> np.ndarray:
         a = int(np.argmax(size))
         if size[a] <= goal:
             return colour
-        for b in np.argsort(size, kind="stable")[:-1]:
-            if _kempe_swap(cv, colour, a, int(b), (size[a] - size[b]) // 2, n_vert):
+        for b in np.argsort(size, kind="stable"):
+            if b != a and _kempe_swap(cv, colour, a, int(b), (size[a] - size[b]) // 2, n_vert):
                 break
         else:
             return colour
