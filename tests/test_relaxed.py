@@ -256,6 +256,12 @@ def test_bend_gradient_and_phi0_fit_on_a_fixed_fracture_history():
     phi0, history = fit.fit_phi0(run, target, rollout_steps=10, iterations=60)
     assert history[-1] < 1e-2 * history[0]
     assert phi0 == pytest.approx(0.6 * np.pi, rel=0.02)
+    # the target height is an argument of the compiled loss, not a constant in it
+    loss, _ = fit.phi0_loss(run, rollout_steps=10)
+    grad = jax.jit(jax.value_and_grad(loss))
+    hlo = [grad.lower(jnp.float64(0.1), jnp.float64(t), jnp.float64(0.5)).as_text()
+           for t in (target, 2 * target + 1e-3)]
+    assert hlo[0] == hlo[1]
 
 
 def test_fit_cli_refuses_infeasible_and_writes_params(tmp_path):

@@ -24,7 +24,7 @@ processes (:mod:`~jaxfilm.fit.distributed`). Everything public is importable fro
 from .gradient import SOLVERS, FitResult, fit, levenberg_marquardt
 from .hard import hard_check, hard_values, seeds_needed
 from .identify import identifiability
-from .phi0 import bend_problem, fit_phi0, peel_height
+from .phi0 import bend_problem, fit_phi0, peel_height, phi0_loss
 from .problem import FORCE_NAMES, Problem, SeedBatch
 from .request import (FILM_KEYS, REQUEST_KEYS, check_film, describe_film, load_request,
                       photo_targets, request_film)
@@ -36,5 +36,6 @@ __all__ = ["Target", "FitError", "FitResult", "identifiability", "BOUNDS", "QUAN
            "RELAXED", "HARD_ONLY", "METHODS", "refuse_hard_only", "spacing", "FILM_KEYS",
            "check_film", "check_targets", "request_film", "hard_values", "photo_targets",
            "REQUEST_KEYS", "describe_film", "fittable", "default_names", "fit", "random_search",
-           "cmaes", "levenberg_marquardt", "SOLVERS", "hard_check", "seeds_needed", "SeedBatch", "SearchResult", "Problem",
-           "FORCE_NAMES", "load_request", "peel_height", "bend_problem", "fit_phi0"]
+           "cmaes", "levenberg_marquardt", "SOLVERS", "hard_check", "seeds_needed", "SeedBatch",
+           "SearchResult", "Problem", "FORCE_NAMES", "load_request", "peel_height",
+           "bend_problem", "phi0_loss", "fit_phi0"]

@@ -1,5 +1,5 @@
 """The bending target phi0 fitted to a peel height through the differentiable bend simulation
-on a run's fixed fracture history (:func:`bend_problem`, :func:`fit_phi0`)."""
+on a run's fixed fracture history (:func:`bend_problem`, :func:`phi0_loss`, :func:`fit_phi0`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import optax
 from ..core.tear import twin_now
 from .targets import FitError
 
-__all__ = ["peel_height", "bend_problem", "fit_phi0"]
+__all__ = ["peel_height", "bend_problem", "phi0_loss", "fit_phi0"]
 
 
 def peel_height(bend_model, bend_state):
@@ -44,27 +44,38 @@ def bend_problem(result, rollout_steps=30):
     return jax.jit(peel), model
 
 
+def phi0_loss(result, rollout_steps=30):
+    """The phi0 fit's loss on a fixed fracture history: returns ``(loss(u, target_height,
+    stiffness_bend), bend_model)``, where ``phi0 = 2 pi sigmoid(u)`` and the loss is the squared
+    miss of the peel height in mean edge lengths. The target and stiffness are arguments, not
+    constants of the compiled loss, so fits to other heights reuse its program."""
+    peel, model = bend_problem(result, rollout_steps)
+    scale = float(result.model.edge_length_world.mean())
+
+    def loss(u, target_height, stiffness_bend):
+        phi0 = 2 * jnp.pi * jax.nn.sigmoid(u)
+        return ((peel(phi0, stiffness_bend) - target_height) / scale) ** 2
+
+    return loss, model
+
+
 def fit_phi0(result, target_height, *, rollout_steps=30, iterations=40, learning_rate=0.3):
     """Fit the bending target phi0 so the separated film's mean peel height is
     ``target_height`` (world units), through the bend simulation; returns (phi0, history)."""
     if not (math.isfinite(target_height) and target_height >= 0):
         raise FitError(f"target peel height must be a non-negative number, got {target_height}")
-    peel, model = bend_problem(result, rollout_steps)
-    k = result.params.stiffness_bend
-    scale = float(result.model.edge_length_world.mean())
-
-    def loss(u):
-        phi0 = 2 * jnp.pi * jax.nn.sigmoid(u)
-        return ((peel(phi0, k) - target_height) / scale) ** 2
-
+    loss, model = phi0_loss(result, rollout_steps)
+    dtype = model.phi0.dtype
+    target = jnp.asarray(target_height, dtype)
+    k = jnp.asarray(result.params.stiffness_bend, dtype)
     grad = jax.jit(jax.value_and_grad(loss))
     p = result.params.phi0 / (2 * math.pi)
-    u = jnp.asarray(math.log(p) - math.log1p(-p), model.phi0.dtype)
+    u = jnp.asarray(math.log(p) - math.log1p(-p), dtype)
     opt = optax.adam(learning_rate)
     st = opt.init(u)
     history = []
     for _ in range(iterations):
-        value, g = grad(u)
+        value, g = grad(u, target, k)
         history.append(float(value))
         upd, st = opt.update(g, st)
         u = optax.apply_updates(u, upd)
