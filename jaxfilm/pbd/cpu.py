@@ -90,10 +90,11 @@ def colour_block(M):
     :data:`COLOUR_BLOCKS`, so that on large meshes, which run on every core, each block still
     splits over the threads. On other backends, which run a colour whether active or not, one
     block: the whole colour."""
-    whole = padded(M - 1) if M else 64
+    up = lambda n: max(64, -(-n // 64) * 64)  # noqa: E731  (a multiple of 64 at or above n)
+    whole = up(M)
     if jax.default_backend() != "cpu":
         return whole
-    return min(whole, max(COLOUR_BLOCK, padded(-(-M // COLOUR_BLOCKS) - 1)))
+    return min(whole, max(COLOUR_BLOCK, up(-(-M // COLOUR_BLOCKS))))
 
 
 # minimax coefficients of atan(a) / a as a polynomial in a^2 on [0, 1] (float32 error 1e-7)
