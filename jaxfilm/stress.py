@@ -99,17 +99,20 @@ def identity(n_faces: int, dtype=jnp.float32):
     return jnp.tile(jnp.asarray([1.0, 1.0, 0.0], dtype), (n_faces, 1))
 
 
-# Sweeps work on (p, q1, q2) = ((xx + yy) / 2, (xx - yy) / 2, xy), (3, F): a change of frame by
-# an angle a keeps p and turns (q1, q2) by 2a, and the reflection about an edge whose normal is
-# at angle phi maps, in the edge's frame, (p, q1', q2') to (-q1', -p, -q2').
+# Sweeps work on (p, q1, q2) = ((xx + yy) / 2, (xx - yy) / 2, xy), three (F,) arrays: a change
+# of frame by an angle a keeps p and turns (q1, q2) by 2a, and the reflection about an edge whose
+# normal is at angle phi maps, in the edge's frame, (p, q1', q2') to (-q1', -p, -q2'). Three
+# arrays rather than one (3, F): XLA on CPU fuses a sweep whose three outputs are stacked into
+# one loop that recomputes what they share per component, about 1.4x slower.
 
 def _to_pq(stress):
     xx, yy, xy = stress[:, 0], stress[:, 1], stress[:, 2]
-    return jnp.stack([(xx + yy) / 2, (xx - yy) / 2, xy])
+    return (xx + yy) / 2, (xx - yy) / 2, xy
 
 
 def _from_pq(pq):
-    return jnp.stack([pq[0] + pq[1], pq[0] - pq[1], pq[2]], axis=1)
+    p, q1, q2 = pq
+    return jnp.stack([p + q1, p - q1, q2], axis=1)
 
 
 def _free(sm: StressModel, free):
@@ -119,10 +122,11 @@ def _free(sm: StressModel, free):
 
 
 def _sweep(sm: StressModel, pq, free, relief):
-    p, q1, q2 = pq[0], pq[1], pq[2]                                  # (F,) each
+    p, q1, q2 = pq                                                   # (F,) each
     # intact: the neighbour's tensor turned into this frame, (3, F) each
+    nb = sm.neighbour
     c, s = sm.turn[0], sm.turn[1]
-    np_, nq1, nq2 = pq[:, sm.neighbour]                              # one gather, (3, 3, F)
+    np_, nq1, nq2 = p[nb], q1[nb], q2[nb]
     ia, ib, ic = np_, c * nq1 - s * nq2, s * nq1 + c * nq2
     # free: this face's tensor reflected about the edge
     c, s = sm.edge[0], sm.edge[1]
@@ -132,9 +136,9 @@ def _sweep(sm: StressModel, pq, free, relief):
     w = (relief * relief) * sm.coupling
     wi, wf = w * (1.0 - free), w * free
     den = sm.area + _edges(w)
-    return jnp.stack([(sm.area + _edges(wi * ia + wf * ra)) / den,
-                      _edges(wi * ib + wf * rb) / den,
-                      _edges(wi * ic + wf * rc) / den])
+    return ((sm.area + _edges(wi * ia + wf * ra)) / den,
+            _edges(wi * ib + wf * rb) / den,
+            _edges(wi * ic + wf * rc) / den)
 
 
 def _edges(a):
@@ -192,10 +196,11 @@ def relax(sm: StressModel, stress, free, relief, sweeps: int, chebyshev: bool = 
     def body(k, c):
         prev, x, omega = c
         omega = jnp.where(k == 1, 2.0 / (2.0 - rho2), 1.0 / (1.0 - 0.25 * rho2 * omega))
-        return x, prev + omega * (_sweep(sm, x, fr, relief) - prev), omega
+        new = _sweep(sm, x, fr, relief)
+        return x, tuple(a + omega * (b - a) for a, b in zip(prev, new)), omega
 
     x1 = _sweep(sm, x0, fr, relief)
-    _, x, _ = jax.lax.fori_loop(1, sweeps, upto(body), (x0, x1, jnp.ones((), x0.dtype)))
+    _, x, _ = jax.lax.fori_loop(1, sweeps, upto(body), (x0, x1, jnp.ones((), stress.dtype)))
     return _from_pq(x)
 
 
@@ -206,8 +211,8 @@ def residual(sm: StressModel, stress, free, relief):
 
 def normal_stress(sm: StressModel, stress):
     """(H,) normal stress ``n.sigma.n`` across each half-edge's edge, from its own face."""
-    pq = _to_pq(stress)
-    sn = pq[0] + sm.edge[0] * pq[1] + sm.edge[1] * pq[2]             # (3, F)
+    p, q1, q2 = _to_pq(stress)
+    sn = p + sm.edge[0] * q1 + sm.edge[1] * q2                       # (3, F)
     return sn.T.reshape(-1)
 
 
