@@ -4,6 +4,7 @@ mesh file (relative to the request) with an optional remesh; the CLI takes the s
 import numpy as np
 import pytest
 
+import jaxfilm
 from jaxfilm import fit
 from jaxfilm import mesh as meshmod
 from jaxfilm.cli import main
@@ -58,12 +59,17 @@ def test_the_cli_fits_the_film_a_request_names(tmp_path, capsys):
     meshmod.save(meshmod.scene("plate", n_faces=300), tmp_path / "tiny.obj")
     req = _request(tmp_path, 'mesh = "tiny.obj"\nsteps = 40\nseeds = 1\niterations = 1\n'
                              'fit = ["tension_growth"]\n')
-    assert main(["fit", str(req), "--quiet"]) == 0
+    fitted = tmp_path / "fitted.toml"
+    assert main(["fit", str(req), "--quiet", "--out", str(fitted)]) == 0
     out = capsys.readouterr().out
     film = meshmod.load(tmp_path / "tiny.obj")
     assert f"jaxfilm fit: tiny.obj, {film.n_faces} faces" in out
     assert "what the targets determine" in out and "tension_growth" in out.split(
         "what the targets determine")[1]
+    # the fitted parameters load back; the fitted one moved from its default
+    params = jaxfilm.Params.from_toml(fitted)
+    assert isinstance(params.tension_growth, float)
+    assert params.tension_growth != jaxfilm.Params().tension_growth
     # the command line's film replaces the request's; both at once is refused
     assert main(["fit", str(req), "--mesh", "x.obj", "--scene", "plate", "--quiet"]) == 2
     assert "not both" in capsys.readouterr().err

@@ -264,7 +264,9 @@ def test_bend_gradient_and_phi0_fit_on_a_fixed_fracture_history():
     assert hlo[0] == hlo[1]
 
 
-def test_fit_cli_refuses_infeasible_and_writes_params(tmp_path):
+def test_fit_cli_refuses_infeasible_targets_and_keeps_an_existing_out(tmp_path):
+    """Targets no film can reach, and an --out that exists, are refused before any fit (a fit
+    that writes its --out: test_fit_request.py::test_the_cli_fits_the_film_a_request_names)."""
     import subprocess
     import sys
 
@@ -278,11 +280,6 @@ def test_fit_cli_refuses_infeasible_and_writes_params(tmp_path):
     kept.write_text("kappa = 1.0\n")
     assert main(["fit", "--crack-density", "0.2", "--out", str(kept), "--quiet"]) == 2
     assert kept.read_text() == "kappa = 1.0\n"
-    out = tmp_path / "fitted.toml"
-    assert main(["fit", "--crack-density", "0.2", "--steps", "60", "--scene", "plate",
-                 "--seeds", "1", "--iterations", "3", "--quiet", "--out", str(out)]) == 0
-    fitted = jaxfilm.Params.from_toml(out)
-    assert isinstance(fitted.tension_growth, float)
 
 
 def test_default_names_are_fittable_under_each_law(tmp_path):
