@@ -238,20 +238,25 @@ def test_inertia_free_fall_is_symplectic_euler():
     assert float(s.x[0, 2]) == 0.0  # attached vertices do not fall
 
 
+def constraint_vertices(topo):
+    """(H, 4) per half-edge: its origin, target, opposite vertex and the twin's opposite vertex
+    (a length constraint's two vertices and a bending pair's four)."""
+    f, twin = np.asarray(topo.faces), np.asarray(topo.twin)
+    h = np.arange(twin.shape[0])
+    origin = f.reshape(-1)
+    opp = origin[prev_half_edge(h)]
+    return np.stack([origin, origin[next_half_edge(h)], opp, opp[np.maximum(twin, 0)]], 1)
+
+
 def test_colouring_is_valid():
     m = meshmod.scene("plate", n_faces=400, seed=3)
     topo = build_topology(m.vertices, m.faces)
     model, state = pbd.make_bend(topo, m.vertices)
-    f = np.asarray(topo.faces)
-    H = 3 * len(f)
-    h = np.arange(H)
-    origin, target, opp = f.reshape(-1), f.reshape(-1)[next_half_edge(h)], \
-        f.reshape(-1)[prev_half_edge(h)]
-    far = opp[np.maximum(np.asarray(topo.twin), 0)]
+    H = 3 * len(np.asarray(topo.faces))
+    cv = constraint_vertices(topo)
     for colours, verts, n_expected in (
-        (model.length_colours, np.stack([origin, target], 1), H),
-        (model.bend_colours, np.stack([origin, target, opp, far], 1),   # one per pair
-         int((np.asarray(topo.twin) >= 0).sum()) // 2),
+        (model.length_colours, cv[:, :2], H),
+        (model.bend_colours, cv, int((np.asarray(topo.twin) >= 0).sum()) // 2),  # per pair
     ):
         c = np.asarray(colours)
         ids = c[c < H]
@@ -268,11 +273,9 @@ def test_colours_are_balanced_and_stay_valid(bunny_10k):
     every colour free of shared vertices."""
     for m in (meshmod.scene("plate", n_faces=400, seed=3), bunny_10k):
         topo = build_topology(m.vertices, m.faces)
-        f, twin = np.asarray(topo.faces), np.asarray(topo.twin)
+        twin = np.asarray(topo.twin)
         h = np.arange(twin.shape[0])
-        origin = f.reshape(-1)
-        cv = np.stack([origin, origin[next_half_edge(h)], origin[prev_half_edge(h)],
-                       origin[prev_half_edge(h)][np.maximum(twin, 0)]], 1)
+        cv = constraint_vertices(topo)
         active = (twin >= 0) & (h < twin)                      # the bending pairs
         for k in (2, 4):                                       # length edges, bending pairs
             todo = (twin < 0) | (h < twin) if k == 2 else active
