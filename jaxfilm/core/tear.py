@@ -76,7 +76,9 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
         both = state.separated[o] & state.separated[tt]
         new = model.interior & ~torn & both & (load > bond)
         if model.stress is not None:
-            new = new & (tearlaw.lead(model, jnp.where(new, load - bond, -jnp.inf)) > 0)
+            # most steps have no edge over its bond: then there is nothing to lead
+            new = jax.lax.cond(jnp.any(new), lambda n: n & (tearlaw.lead(
+                model, jnp.where(n, load - bond, -jnp.inf)) > 0), lambda n: n, new)
         tore = jnp.any(new)
         torn, t_torn = torn | new, jnp.where(new, state.step, t_torn)
         if model.stress is not None:
