@@ -76,7 +76,8 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
         both = state.separated[o] & state.separated[tt]
         new = model.interior & ~torn & both & (load > bond)
         if model.stress is not None:
-            # most steps have no edge over its bond: then there is nothing to lead
+            # no edge over its bond, nothing to lead: the last round of a step that tore, and
+            # every step that tears nothing (420 of the bunny's default 1,000)
             new = jax.lax.cond(jnp.any(new), lambda n: n & (tearlaw.lead(
                 model, jnp.where(n, load - bond, -jnp.inf)) > 0), lambda n: n, new)
         tore = jnp.any(new)
