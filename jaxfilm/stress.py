@@ -102,8 +102,9 @@ def identity(n_faces: int, dtype=jnp.float32):
 # Sweeps work on (p, q1, q2) = ((xx + yy) / 2, (xx - yy) / 2, xy), three (F,) arrays: a change
 # of frame by an angle a keeps p and turns (q1, q2) by 2a, and the reflection about an edge whose
 # normal is at angle phi maps, in the edge's frame, (p, q1', q2') to (-q1', -p, -q2'). Three
-# arrays rather than one (3, F): XLA on CPU fuses a sweep whose three outputs are stacked into
-# one loop that recomputes what they share per component, about 1.4x slower.
+# arrays rather than one (3, F): XLA on CPU fuses a sweep whose outputs are stacked into one
+# loop rooted at the stack, which computes each output entry on its own (so, it seems, what
+# the three components share once per component); that ran 1.4x slower on the bunny.
 
 def _to_pq(stress):
     xx, yy, xy = stress[:, 0], stress[:, 1], stress[:, 2]
