@@ -9,7 +9,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .tear import twin_now
 from .types import NEVER, FilmModel, FilmState
 
 __all__ = ["fragments", "flake", "fall"]
@@ -24,16 +23,17 @@ def fragments(model: FilmModel, state: FilmState):
     follows its own label twice. A label is always a face of the same fragment and never
     grows, so the rounds settle on the fragment's lowest face in about log(fragment size)
     rounds (a 3,000-face plate: 6), where spreading the minimum one face per round took as
-    many rounds as the widest fragment is across (169)."""
-    twin = twin_now(model, state)
+    many rounds as the widest fragment is across (169). The hooks run over the (E,) edges,
+    not the (3F,) half-edges, which would hook each pair twice."""
     F = state.faces.shape[0]
-    here = jnp.arange(3 * F) // 3
-    there = jnp.where(twin >= 0, twin // 3, here)
-    intact = ~state.removed[here] & ~state.removed[there]
+    he = model.edge_he
+    across = model.twin0[he]
+    one, other = he // 3, jnp.where(across >= 0, across // 3, he // 3)
+    intact = model.interior & ~state.torn & ~state.removed[one] & ~state.removed[other]
 
     def body(c):
         label, _ = c
-        a, b = label[here], label[there]
+        a, b = label[one], label[other]
         root = jnp.where(intact, jnp.maximum(a, b), F)          # F: no hook (dropped)
         new = label.at[root].min(jnp.minimum(a, b), mode="drop")
         new = new[new]
