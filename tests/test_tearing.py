@@ -272,6 +272,18 @@ def test_the_hoop_factor_is_the_mode_one_hoop_stress():
     want = np.cos(theta / 2) ** 3
     want[-1] = 1.0
     np.testing.assert_allclose(np.asarray(tearing.hoop_factor(d, toward)), want, atol=1e-7)
+    # its derivative in theta, -1.5 cos^2(theta / 2) sin(theta / 2), finite straight back too
+    # (where cos^2(theta / 2) = 0 has an infinite square-root derivative)
+    def hoop_at(angle):
+        edge = 0.3 * jnp.stack([jnp.cos(angle), jnp.sin(angle), 0.0 * angle])
+        return tearing.hoop_factor(d[:1], edge[None])[0]
+
+    slope = jax.vmap(jax.grad(hoop_at))(jnp.asarray(theta[:5], d.dtype))
+    want = -1.5 * np.cos(theta[:5] / 2) ** 2 * np.sin(theta[:5] / 2)
+    assert np.isfinite(np.asarray(slope)).all()
+    np.testing.assert_allclose(np.asarray(slope), want, atol=1e-6)
+    back = jax.grad(lambda t: tearing.hoop_factor(d[:1], t[None])[0])(-d[0])
+    np.testing.assert_array_equal(np.asarray(back), 0.0)
 
 
 def _tip_on_a_cut_line(n_faces, relief_length=0.06, tip_length=0.03, sweeps=300):
