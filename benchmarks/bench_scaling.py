@@ -192,7 +192,7 @@ def _load(model, state, t):
         return core.tear.edge_load(model, state.torn.astype(dt), state.removed.astype(dt),
                                    state.faces, state.n_slots, t)[:2]
     return tearing.load(model, state.stress, state.torn.astype(dt), state.removed.astype(dt),
-                        state.faces, t)[:2]
+                        state.faces, t, hard=True)[:2]
 
 
 def _profile_parts(model, state, repeats):

@@ -34,8 +34,9 @@ from .pbd.cpu import dot3
 from .topology import next_half_edge, prev_half_edge
 
 __all__ = ["far_field", "bond_strength", "free_half_edges", "running_direction", "hoop_factor",
-           "opening_stress", "load", "lead", "relief_edges", "rounds_per_step", "sweeps_per_step",
-           "sweep_count", "tip_walk", "seed_fields", "MIN_RELIEF_EDGES", "faces_to_resolve"]
+           "opening_stress", "load", "tip_chunk", "lead", "relief_edges", "rounds_per_step",
+           "sweeps_per_step", "sweep_count", "tip_walk", "seed_fields", "MIN_RELIEF_EDGES",
+           "faces_to_resolve"]
 
 MAX_ROUNDS = 1000
 #: relief length in mean edges below which crack cells come out narrower than about 6 mean
@@ -134,12 +135,14 @@ def opening_stress(model, stress, faces, direction):
     return 0.5 * (one(faces[0]) + one(faces[1]))
 
 
-def load(model, stress, torn, removed, faces, t):
+def load(model, stress, torn, removed, faces, t, hard: bool = False):
     """Per edge: tearing load and bond at time t, and the corner slots ``(o, tt)`` of its
     canonical half-edge (whose separation the tear needs).
 
-    stress: (F, 3) in far-field units; torn: (E,) and removed: (F,) degrees in [0, 1]."""
-    F = model.forces
+    stress: (F, 3) in far-field units; torn: (E,) and removed: (F,) degrees in [0, 1].
+    hard: the degrees are 0 or 1 (the hard model), so only the edges at a tip (under 1 % of
+    them on the built-in scenes) need the tip terms; they are computed for those edges alone,
+    in chunks of :func:`tip_chunk` (the same numbers as for every edge)."""
     he = model.edge_he
     tw = jnp.maximum(model.twin0[he], 0)
     sn = stressmod.normal_stress(model.stress, stress)
@@ -153,6 +156,63 @@ def load(model, stress, torn, removed, faces, t):
     count = jnp.zeros(V, cut.dtype).at[a].add(cut).at[b].add(cut)
     tip = jnp.clip(count, 0.0, 1.0) * jnp.clip(2.0 - count, 0.0, 1.0)
     on = jnp.clip(count, 0.0, 1.0)
+    around = jnp.zeros(V, cut.dtype).at[a].add(on[b]).at[b].add(on[a])
+    d = running_direction(model, cut)
+    terms = (torn, stress, sigma_nn, tip, on, around, d)
+    base = jnp.where(model.defect, model.forces.defect_bond,
+                     bond_strength(model.forces, t) * model.bond_scale)
+    if hard:
+        s, bond = _tip_edges(model, terms, base, t)
+    else:
+        s, bond = _at_tips(model, None, terms, base, t)
+    flat = faces.reshape(-1)
+    return (jnp.where(model.interior, s, 0.0), bond,
+            (flat[he], flat[next_half_edge(he)]))
+
+
+def tip_chunk(n_edges: int) -> int:
+    """Edges at a tip :func:`load` computes at once in the hard model: a multiple of 64 about
+    1 / 64 of the edges (the built-in scenes have under 1 % at a tip), at least 64."""
+    return max(64, -(-n_edges // 64 // 64) * 64)
+
+
+def _tip_edges(model, terms, base, t):
+    """:func:`_at_tips` for hard degrees: the far-field load and plain bond on every edge, and
+    the tip terms only on the edges with a tip at an end, chunk by chunk."""
+    torn, stress, sigma_nn, tip, on, around, d = terms
+    a, b = model.edge_v[0], model.edge_v[1]
+    E = a.shape[0]
+    at_tip = jnp.maximum(tip[a], tip[b]) > 0
+    rank = jnp.cumsum(at_tip.astype(jnp.int32)) - 1
+    n = rank[-1] + 1
+    C = tip_chunk(E)
+    e = jnp.arange(E, dtype=jnp.int32)
+    # where no tip is at an end the tip terms are multiplied by 0 (and join is 0): these are
+    # the same numbers as _at_tips gives there
+    s = far_field(model.forces, t) * sigma_nn
+
+    def chunk(c):
+        k, s, bond = c
+        j = jnp.where(at_tip, rank - k * C, C)
+        idx = jnp.full((C,), E, jnp.int32).at[jnp.where(j >= 0, j, C)].set(e, mode="drop")
+        s_k, bond_k = _at_tips(model, jnp.minimum(idx, E - 1), terms, base[idx], t)
+        return k + 1, s.at[idx].set(s_k, mode="drop"), bond.at[idx].set(bond_k, mode="drop")
+
+    _, s, bond = jax.lax.while_loop(lambda c: c[0] * C < n, chunk, (jnp.int32(0), s, base))
+    return s, bond
+
+
+def _at_tips(model, e, terms, base, t):
+    """Load and bond ``(n,)`` of edges ``e`` (n,), or of every edge where ``e`` is None: the
+    far field's normal stress, or at a tip the opening stress raised by the near-tip field, and
+    the bond, lowered on the last ligament before another crack. base: (n,) the edges' bond
+    before joining."""
+    F = model.forces
+    torn, stress, sigma_nn, tip, on, around, d = terms
+    pick = (lambda x: x) if e is None else (lambda x: x[e])  # noqa: E731
+    he = pick(model.edge_he)
+    tw = jnp.maximum(model.twin0[he], 0)
+    a, b = pick(model.edge_v[0]), pick(model.edge_v[1])
     # the tip's own crack in one of the edge's faces (then joining would cut off a triangle)
     own_a = jnp.maximum(torn[model.he_edge[prev_half_edge(he)]],
                         torn[model.he_edge[next_half_edge(tw)]])
@@ -160,13 +220,11 @@ def load(model, stress, torn, removed, faces, t):
                         torn[model.he_edge[prev_half_edge(tw)]])
     # within about one edge of another crack: on a free edge, or next to a vertex on one (not
     # counting the tip itself)
-    around = jnp.zeros(V, cut.dtype).at[a].add(on[b]).at[b].add(on[a])
     reach_a = jnp.maximum(on[a], jnp.clip(around[a] - on[b], 0.0, 1.0))
     reach_b = jnp.maximum(on[b], jnp.clip(around[b] - on[a], 0.0, 1.0))
     join = jnp.maximum(tip[a] * reach_b * (1.0 - own_a), tip[b] * reach_a * (1.0 - own_b))
     # at a tip: the stress opening the crack along its running direction, raised by the
     # near-tip field on the edge's plane (hoop factor); the tip end with the larger of the two
-    d = running_direction(model, cut)
     ab = model.mesh_x[b] - model.mesh_x[a]
     hoop_a, hoop_b = hoop_factor(d[a], ab), hoop_factor(d[b], -ab)
     from_a = tip[a] * hoop_a >= tip[b] * hoop_b
@@ -175,16 +233,12 @@ def load(model, stress, torn, removed, faces, t):
     run = jnp.where(from_a[:, None], d[a], d[b])
     # no direction (a soft tip of the relaxed model that is not a tip at degree 0.5, or a
     # zero-length crack edge): the edge's own normal stress, with a hoop factor of 1
-    opening = jnp.where(dot3(run, run) > 0, opening_stress(model, stress, (f1, f2), run),
-                        sigma_nn)
-    singular = F.kappa * jnp.sqrt(relief_edges(model) / jnp.maximum(model.edge_length, 0.1))
-    s = far_field(F, t) * ((1.0 - at_tip) * sigma_nn
-                           + at_tip * opening * (1.0 + singular * hoop))
-    base = jnp.where(model.defect, F.defect_bond, bond_strength(F, t) * model.bond_scale)
-    bond = base * (1.0 - (1.0 - F.join_bond) * join)
-    flat = faces.reshape(-1)
-    return (jnp.where(model.interior, s, 0.0), bond,
-            (flat[he], flat[next_half_edge(he)]))
+    sigma = pick(sigma_nn)
+    opening = jnp.where(dot3(run, run) > 0, opening_stress(model, stress, (he // 3, tw // 3),
+                                                           run), sigma)
+    singular = F.kappa * jnp.sqrt(relief_edges(model) / jnp.maximum(pick(model.edge_length), 0.1))
+    s = far_field(F, t) * ((1.0 - at_tip) * sigma + at_tip * opening * (1.0 + singular * hoop))
+    return s, base * (1.0 - (1.0 - F.join_bond) * join)
 
 
 def lead(model, drive):

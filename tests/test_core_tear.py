@@ -11,6 +11,7 @@ from jaxfilm import mesh as meshmod
 from jaxfilm.params import Params
 
 LOAD_TOL = 1e-12     # float64 loads and bonds, reference summed edge by edge
+TIP_TOL = 1e-12      # float64 load of the tip edges alone against every edge (fused otherwise)
 
 
 def test_tearing_rounds_are_a_loop_not_unrolled():
@@ -101,3 +102,50 @@ def test_rounds_end_at_the_first_that_tears_nothing():
     assert min(tears) > 0, tears  # every round tore: all three ran, each with its sweeps
     np.testing.assert_array_equal(np.asarray(got.torn), np.asarray(want.torn))
     np.testing.assert_array_equal(np.asarray(got.stress), np.asarray(want.stress))
+
+
+def test_the_hard_load_computes_the_tip_terms_at_tips_alone_with_the_same_numbers(monkeypatch):
+    """The hard model's load (``hard=True``) computes the tip terms only on the edges with a
+    tip at an end, in chunks: on every edge that can still tear, its load is the load computed
+    on every edge (to rounding: XLA fuses the two programs differently) and its bond the same
+    number, with many tips over several chunks, with no tip at all, and with flaked faces. (A
+    torn edge's own tip reads its crack straight behind it, a hoop factor of exactly 0 whose
+    rounding can pick the other end's direction: it never tears again, so its load is unused.)"""
+    from jaxfilm import stress, tearing
+
+    m = meshmod.scene("plate", n_faces=1200)
+    _, model, state = fracture.build(m.vertices, m.faces, Params(), 0, split_budget=0,
+                                     with_pbd=False, dtype=jnp.float64)
+    E, F = model.edge_he.shape[0], m.faces.shape[0]
+    rng = np.random.default_rng(5)
+    interior = np.asarray(model.interior)
+    he, twin0 = np.asarray(model.edge_he), np.asarray(model.twin0)
+    a, b = np.asarray(model.edge_v)
+    V = int(model.n_mesh_vertices)
+    t = jnp.asarray(300.0)
+    loads = jax.jit(lambda s, torn, removed, hard: tearing.load(model, s, torn, removed,
+                                                                 state.faces, t, hard=hard)[:2],
+                    static_argnums=3)
+    tips = []
+    for share, flaked in ((0.0, 0.0), (0.15, 0.0), (0.15, 0.05)):
+        torn = (rng.random(E) < share) & interior
+        removed = rng.random(F) < flaked
+        tj, rj = jnp.asarray(torn, jnp.float64), jnp.asarray(removed, jnp.float64)
+        s = stress.relax(model.stress, state.stress, tearing.free_half_edges(model, tj, rj),
+                         tearing.relief_edges(model), 20)
+        gone = removed[he // 3] | (interior & removed[np.maximum(twin0[he], 0) // 3])
+        cut = (~interior | torn | gone).astype(int)
+        count = np.bincount(a, cut, V) + np.bincount(b, cut, V)
+        at_tip = (count[a] == 1) | (count[b] == 1)
+        tips.append(int(at_tip.sum()))
+        can = interior & ~torn
+        for chunk in (tearing.tip_chunk(E), 32):
+            monkeypatch.setattr(tearing, "tip_chunk", lambda n_edges, c=chunk: c)
+            jax.clear_caches()
+            (dense, dense_bond), (hard, hard_bond) = loads(s, tj, rj, False), loads(s, tj, rj,
+                                                                                    True)
+            np.testing.assert_allclose(np.asarray(hard)[can], np.asarray(dense)[can],
+                                       rtol=TIP_TOL, atol=TIP_TOL)
+            np.testing.assert_array_equal(np.asarray(hard)[~at_tip], np.asarray(dense)[~at_tip])
+            np.testing.assert_array_equal(np.asarray(hard_bond), np.asarray(dense_bond))
+    assert tips[0] == 0 and min(tips[1:]) > 3 * 32, tips          # several chunks of 32

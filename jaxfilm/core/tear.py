@@ -72,7 +72,8 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
                                             state.faces, state.n_slots, t)
         else:
             load, bond, (o, tt) = tearlaw.load(model, stress, torn.astype(dt),
-                                               state.removed.astype(dt), state.faces, t)
+                                               state.removed.astype(dt), state.faces, t,
+                                               hard=True)
         both = state.separated[o] & state.separated[tt]
         new = model.interior & ~torn & both & (load > bond)
         if model.stress is not None:
