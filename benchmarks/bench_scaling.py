@@ -309,9 +309,11 @@ def _reading(ok, exps, args):
     out.append(
         f"\n- Splits in the early window: {fa:.0%} of its steps at {a['faces']:,} faces, "
         f"{fb:.0%} at {b['faces']:,}. Any one tear anywhere runs the split that step "
-        f"(`lax.cond(any(torn changed), split, ...)` in `core.step.step`); its corner grouping "
-        f"passes over every half-edge, while the copies follow their number (chunks of "
-        f"`core.slots.split_chunk`'s capacity). The "
+        f"(`lax.cond(any(torn changed), split, ...)` in `core.step.step`); it groups only the "
+        f"corners of the vertices the step's new tears reach (`core.split.fresh_groups`), but "
+        f"the slots' group minima and the ranks of the new groups pass over every half-edge, "
+        f"while the copies follow their number (chunks of `core.slots.split_chunk`'s "
+        f"capacity). The "
         f"chance that some edge tears in a given step grows with the mesh, so while tears are "
         f"sparse the cost per step grows faster than the mesh, until every step splits.")
     arr = next(e for e in exps if e["quantity"].startswith("model + late state"))

@@ -76,6 +76,7 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         stress=stress,
         edge_v=jnp.asarray(edge_v, jnp.int32), bond_scale=f(bond_scale),
         mesh_x=f(np.asarray(vertices)[:V]) if shear_lag else None,
+        vertex_corners=jnp.asarray(np.asarray(topo.vert_he)[:V], jnp.int32),
         tear_rounds=tearlaw.rounds_per_step(params, extent_edges),
         region_flaking=bool(params.region_flaking), flake_delay=flake_steps(params),
         with_pbd=with_pbd,

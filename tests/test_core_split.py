@@ -12,7 +12,7 @@ from jaxfilm import core, fracture
 from jaxfilm import mesh as meshmod
 from jaxfilm.params import Params
 
-from films import SHATTER, check_invariants
+from films import FAST, SHATTER, check_invariants
 
 
 _jit_flake, _jit_split = jax.jit(core.flake.flake), jax.jit(core.split.split)   # one per mesh
@@ -64,3 +64,34 @@ def test_split_copies_in_chunks_equal_one_chunk(monkeypatch):
     for a, b in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(whole)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert not bool(chunked.overflow)
+
+
+def test_a_step_splits_where_its_new_tears_reach_as_a_labelling_of_every_corner(monkeypatch):
+    """A step labels only the corners of the vertices at its new tears' ends
+    (:func:`jaxfilm.core.split.fresh_groups`, in chunks of 2 vertices here); on every step of a
+    shattering plate and of one whose loose pieces hold on and fall later, its split is the
+    split that labels every corner, bit for bit."""
+    checks = []
+    real = core.split.split
+
+    def both(model, state, fresh=None):
+        fresh_split, full = real(model, state, fresh), real(model, state)
+        same = jnp.all(jnp.stack([jnp.all(a == b) for a, b in zip(
+            jax.tree_util.tree_leaves(fresh_split), jax.tree_util.tree_leaves(full))]))
+        jax.debug.callback(lambda same, n: checks.append((bool(same), int(n))), same,
+                           jnp.sum(fresh))
+        return fresh_split
+
+    monkeypatch.setattr(core.step, "split", both)
+    monkeypatch.setattr(core.split, "vertex_chunk", lambda n_mesh_vertices: 2)
+    jax.clear_caches()
+    m = meshmod.scene("plate", n_faces=600, seed=2)
+    for params in (SHATTER, FAST.replace(flake_delay=20 * FAST.dt)):
+        _, model, state = fracture.build(m.vertices, m.faces, params, 3,
+                                         split_budget=4 * len(m.faces), with_pbd=False)
+        state = jax.jit(lambda s: jax.lax.scan(lambda s, _: (core.step.step(model, s), None),
+                                               s, None, length=200)[0])(state)
+        jax.block_until_ready(state)
+        assert not bool(state.overflow)
+    assert all(same for same, _ in checks)
+    assert len(checks) > 40 and sum(n > 1 for _, n in checks) > 10, checks  # several chunks

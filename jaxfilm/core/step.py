@@ -51,7 +51,8 @@ def step(model: FilmModel, state: FilmState) -> FilmState:
     changed = tore | jnp.any(state.separated != separated_before) | (state.step == 0)
     timed = model.region_flaking and model.flake_delay > 0
     state = jax.lax.cond(changed, flake, fall if timed else _same, model, state)
-    state = jax.lax.cond(tore, split, _same, model, state)
+    fresh = state.torn & ~torn_before
+    state = jax.lax.cond(tore, lambda m, s: split(m, s, fresh), _same, model, state)
     if model.with_pbd:
         state = bend(model, state)
     if model.stains is not None:

@@ -268,6 +268,9 @@ class FilmModel:
     mesh_x: (V, 3) rest positions of the mesh vertices (shear-lag law: tip directions), else
       None.
     bond_scale: (E,) bond scatter of each edge (1 under the paper law).
+    vertex_corners: (V, K) int32 the corners (half-edges leaving) of each mesh vertex, padded
+      with H (K the largest valence): where a split looks for the corners of a vertex a crack
+      reached.
     tear_rounds (the most tearing rounds a step runs; it stops at one that tears nothing:
     :func:`jaxfilm.tearing.rounds_per_step`),
     stress_sweeps, round_sweeps (stress sweeps per step and per round that tore,
@@ -296,6 +299,7 @@ class FilmModel:
     edge_v: Array | None = None
     bond_scale: Array | None = None
     mesh_x: Array | None = None
+    vertex_corners: Array | None = None
     tear_rounds: int = static(1)
     region_flaking: bool = static(False)
     flake_delay: int = static(0)
