@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import noise, pbd, stress as stressmod, tearing as tearlaw
+from .core.flake import fragments
 from .core.relieve import settle_stress
 from .core.types import (FORCE_NAMES, NEVER, FilmModel, FilmState, Forces, SolverSettings,
                          StainParams)
@@ -32,6 +34,9 @@ def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarra
                       octaves=int(params.noise_octaves), persistence=params.noise_persistence,
                       lacunarity=params.noise_lacunarity, offset=tuple(offset))
     return params.adhesion * (1.0 + params.noise_amplitude * np.asarray(n, np.float64))
+
+
+_fragments = jax.jit(fragments)
 
 
 def flake_steps(params: Params) -> int:
@@ -98,6 +103,8 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         dust=None if stains is None else jnp.zeros(S, dtype),
         stress=settle_stress(model, stressmod.identity(F, dtype)) if shear_lag else None,
         t_loose=jnp.full(F, NEVER, jnp.int32) if params.region_flaking else None)
+    if params.region_flaking:
+        state = dataclasses.replace(state, fragment=_fragments(model, state))
     return model, state
 
 

@@ -57,3 +57,43 @@ def test_a_loose_piece_falls_flake_delay_steps_after_it_came_loose():
     loose = np.asarray(now.t_loose) >= 0
     assert loose.any()
     np.testing.assert_array_equal(np.asarray(now.t_removed)[loose], np.asarray(now.t_loose)[loose])
+
+
+def test_the_kept_piece_labels_are_the_labels_of_every_step(monkeypatch):
+    """A step whose new tears cannot cut a piece in two (each has an end whose only free edge
+    it is) keeps ``FilmState.fragment`` instead of labelling the pieces again: after every step
+    of a run whose loose pieces hold on and fall later, and of the default law's run, the kept
+    labels are the pieces' labels, and most steps that tore or separated kept them."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxfilm import fracture
+    from jaxfilm import mesh as meshmod
+
+    real = core.flake.fragments
+    labelled = []
+
+    def counted(model, state):
+        jax.debug.callback(lambda: labelled.append(1))
+        return real(model, state)
+
+    monkeypatch.setattr(core.flake, "fragments", counted)
+    jax.clear_caches()
+    m = meshmod.scene("plate", n_faces=1200, seed=1)
+    for params in (FAST.replace(flake_delay=20 * FAST.dt), jaxfilm.Params()):
+        _, model, state = fracture.build(m.vertices, m.faces, params, 2,
+                                         split_budget=3 * len(m.faces), with_pbd=False)
+        np.testing.assert_array_equal(np.asarray(state.fragment), np.asarray(real(model, state)))
+
+        def body(s, _):
+            new = core.step.step(model, s)
+            changed = jnp.any(new.torn != s.torn) | jnp.any(new.separated != s.separated)
+            return new, (jnp.all(new.fragment == real(model, new)), changed)
+
+        labelled.clear()
+        state, (same, changed) = jax.jit(lambda s: jax.lax.scan(body, s, None, length=300))(state)
+        jax.block_until_ready(state)
+        assert np.asarray(same).all()
+        assert np.asarray(state.removed).any() and np.asarray(state.torn).sum() > 50
+        assert len(labelled) < 0.5 * int(np.asarray(changed).sum()), (len(labelled),
+                                                                       int(changed.sum()))

@@ -40,9 +40,10 @@ def test_step_is_its_stages_in_order():
         s = core.relieve.relieve(model, s, model.stress_sweeps)
         s = core.tear.tear(model, s, t)
         tore = jnp.any(s.torn != torn)
-        s = jax.lax.cond(tore | jnp.any(s.separated != separated) | (s.step == 0),
-                         core.flake.flake, same, model, s)
-        s = jax.lax.cond(tore, core.split.split, same, model, s)
+        changed = tore | jnp.any(s.separated != separated) | (s.step == 0)
+        fresh = s.torn & ~torn              # the new tears: all that flake and split look at
+        s = jax.lax.cond(changed, lambda m, s: core.flake.flake(m, s, fresh), same, model, s)
+        s = jax.lax.cond(tore, lambda m, s: core.split.split(m, s, fresh), same, model, s)
         s = core.bend.bend(model, s)
         s = core.stain.stain(model, s)
         return dataclasses.replace(s, step=s.step + 1)

@@ -451,6 +451,24 @@ def test_a_resume_keeps_the_loose_pieces_timers(tmp_path, film):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+def test_a_checkpoint_from_before_the_kept_piece_labels_resumes(tmp_path, film):
+    # checkpoints written before FilmState.fragment have no piece labels: the resume labels
+    # the pieces itself and goes on as the uninterrupted run
+    import h5py
+
+    whole = jaxfilm.simulate(film, FAST, steps=70, save=save(), **RUN)
+    path = tmp_path / "older.h5"
+    jaxfilm.simulate(film, FAST, steps=50, save=save(path), **RUN)
+    with h5py.File(path, "a") as f:
+        del f["jaxfilm/checkpoint/fragment"]
+    assert "fragment" not in trajmod.open_trajectory(path).checkpoint()
+    resumed = jaxfilm.simulate(resume=path, steps=70)
+    a, b = trajmod.state_arrays(whole.state), trajmod.state_arrays(resumed.state)
+    assert np.asarray(whole.state.torn).any() and set(a) == set(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
 def test_a_run_without_region_flaking_resumes(tmp_path, film):
     # such a run has no loose-piece timers (FilmState.t_loose is None), so neither has its
     # checkpoint: reading it back and resuming must not ask for them
@@ -458,9 +476,9 @@ def test_a_run_without_region_flaking_resumes(tmp_path, film):
     whole = jaxfilm.simulate(film, params, steps=30, save=save(), **RUN)
     path = tmp_path / "plain.h5"
     jaxfilm.simulate(film, params, steps=20, save=save(path), **RUN)
-    assert "t_loose" not in trajmod.open_trajectory(path).checkpoint()
+    assert not {"t_loose", "fragment"} & set(trajmod.open_trajectory(path).checkpoint())
     resumed = jaxfilm.simulate(resume=path, steps=30)
-    assert resumed.state.t_loose is None
+    assert resumed.state.t_loose is None and resumed.state.fragment is None
     a, b = trajmod.state_arrays(whole.state), trajmod.state_arrays(resumed.state)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)

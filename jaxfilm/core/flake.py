@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from .types import NEVER, FilmModel, FilmState
 
-__all__ = ["fragments", "flake", "fall"]
+__all__ = ["fragments", "flake", "may_cut_in_two", "fall"]
 
 
 def fragments(model: FilmModel, state: FilmState):
@@ -42,18 +42,28 @@ def fragments(model: FilmModel, state: FilmState):
 
     label, _ = jax.lax.while_loop(lambda c: c[1], body,
                                   (jnp.arange(F, dtype=jnp.int32), jnp.asarray(True)))
-    return jnp.where(state.removed, jnp.iinfo(jnp.int32).max, label)
+    return _gone(state, label)
 
 
-def flake(model: FilmModel, state: FilmState) -> FilmState:
+def flake(model: FilmModel, state: FilmState, fresh=None) -> FilmState:
     """Mark the pieces cut loose this step (``t_loose``) and remove the faces that fall off
     this step, recording the step in ``t_removed``. Depends only on the torn, separated and
-    removed states and the timers: a step that changed none of them needs only :func:`fall`."""
+    removed states and the timers: a step that changed none of them needs only :func:`fall`.
+
+    fresh: (E,) bool the edges torn since the state's ``fragment`` labels were right (a step's
+    new tears): where none of them can cut a piece in two (:func:`may_cut_in_two`) the labels
+    are kept; None labels the pieces anew."""
     torn_he = state.torn[model.he_edge] | (model.twin0 < 0)
     flaking = ~state.removed & torn_he.reshape(-1, 3).all(axis=1)
     if model.region_flaking:
         F = state.faces.shape[0]
-        label = jnp.minimum(fragments(model, state), F - 1)
+        if fresh is None or state.fragment is None:
+            label = fragments(model, state)
+        else:
+            label = jax.lax.cond(may_cut_in_two(model, state, fresh), fragments,
+                                 lambda m, s: _gone(s, s.fragment), model, state)
+        state = dataclasses.replace(state, fragment=label)
+        label = jnp.minimum(label, F - 1)
         face_sep = state.separated[state.faces].all(axis=1) | state.removed
         all_sep = jax.ops.segment_min(face_sep.astype(jnp.int32), label, F) > 0
         cracked = (state.torn[model.he_edge].reshape(-1, 3).any(axis=1)) & ~state.removed
@@ -62,6 +72,20 @@ def flake(model: FilmModel, state: FilmState) -> FilmState:
         state = dataclasses.replace(state, t_loose=jnp.where(cut, state.step, state.t_loose))
         flaking = flaking | _due(model, state)
     return _remove(state, flaking)
+
+
+def may_cut_in_two(model: FilmModel, state: FilmState, fresh):
+    """() bool whether some edge of ``fresh`` (E,) could have cut a piece in two: both its ends
+    have another free edge (torn, boundary, or beside a flaked face). An edge with an end whose
+    only free edge it is leaves its two faces joined around that end, so tears that all have
+    such an end (a tip that runs on, a crack that starts) keep every piece whole."""
+    he = model.edge_he
+    across = jnp.maximum(model.twin0[he], 0) // 3
+    free = ~model.interior | state.torn | state.removed[he // 3] | state.removed[across]
+    a, b = model.edge_v[0], model.edge_v[1]
+    n = jnp.zeros(model.n_mesh_vertices, jnp.int32)
+    n = n.at[a].add(free.astype(jnp.int32)).at[b].add(free.astype(jnp.int32))
+    return jnp.any(fresh & (n[a] > 1) & (n[b] > 1))
 
 
 def fall(model: FilmModel, state: FilmState) -> FilmState:
@@ -76,6 +100,16 @@ def _due(model: FilmModel, state: FilmState):
         (state.step - state.t_loose >= model.flake_delay)
 
 
+def _gone(state: FilmState, label):
+    """``label`` with the int32 maximum on the removed faces."""
+    return jnp.where(state.removed, jnp.iinfo(jnp.int32).max, label)
+
+
 def _remove(state: FilmState, flaking) -> FilmState:
-    return dataclasses.replace(state, removed=state.removed | flaking,
-                               t_removed=jnp.where(flaking, state.step, state.t_removed))
+    """Remove the faces ``flaking`` (F,) bool: whole pieces (or faces cut out on their own),
+    so the other pieces' labels stay as they are."""
+    state = dataclasses.replace(state, removed=state.removed | flaking,
+                                t_removed=jnp.where(flaking, state.step, state.t_removed))
+    if state.fragment is None:
+        return state
+    return dataclasses.replace(state, fragment=_gone(state, state.fragment))

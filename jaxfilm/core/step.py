@@ -50,8 +50,9 @@ def step(model: FilmModel, state: FilmState) -> FilmState:
     # nothing cuts nothing new loose, and only the timers can drop a piece
     changed = tore | jnp.any(state.separated != separated_before) | (state.step == 0)
     timed = model.region_flaking and model.flake_delay > 0
-    state = jax.lax.cond(changed, flake, fall if timed else _same, model, state)
     fresh = state.torn & ~torn_before
+    state = jax.lax.cond(changed, lambda m, s: flake(m, s, fresh), fall if timed else _same,
+                         model, state)
     state = jax.lax.cond(tore, lambda m, s: split(m, s, fresh), _same, model, state)
     if model.with_pbd:
         state = bend(model, state)

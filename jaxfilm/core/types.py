@@ -335,6 +335,9 @@ class FilmState:
     t_loose: (F,) int32 step a face's piece was cut loose (separated all over and cracked
       off; it falls ``flake_delay`` later), :data:`NEVER` if not; None without region
       flaking.
+    fragment: (F,) int32 label of each face's piece, :func:`jaxfilm.core.flake.fragments` of
+      this state (kept so that a step whose tears cannot cut a piece in two reuses it); None
+      without region flaking.
     stress: (F, 3) in-plane stress (xx, yy, xy) of each face in its tangent frame, in units of
       the far-field stress (shear-lag law; None under the paper law).
     """
@@ -360,6 +363,7 @@ class FilmState:
     dust: Array | None = None
     stress: Array | None = None
     t_loose: Array | None = None
+    fragment: Array | None = None
 
     @property
     def n_slots(self) -> int:

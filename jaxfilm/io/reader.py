@@ -332,7 +332,8 @@ class Trajectory:
                   "rest_x": (S, 3), "rest_normal": (S, 3), "adhesion0": (S,), "vertex": (S,),
                   "live": (S,), "separated": (S,), "t_separated": (S,), "rust": (S,),
                   "dust": (S,), "faces": (F, 3), "removed": (F,), "t_removed": (F,),
-                  "t_loose": (F,), "stress": (F, 3), "torn": (E,), "t_torn": (E,)}
+                  "t_loose": (F,), "fragment": (F,), "stress": (F, 3), "torn": (E,),
+                  "t_torn": (E,)}
 
         def bad(what):
             return TrajectoryError(f"{self.path}: damaged checkpoint ({what}); it cannot be "
@@ -347,7 +348,7 @@ class Trajectory:
         floats = [k for k, v in a.items() if v.dtype.kind == "f"]
         if any(a[k].dtype != np.dtype(want) for k in floats):
             raise bad(f"its floats are not the run's {want}")
-        optional = ("rust", "dust", "stress", "t_loose")
+        optional = ("rust", "dust", "stress", "t_loose", "fragment")
         missing = [k for k in shapes if k not in a and k not in optional]
         if missing:
             raise bad(f"lacks {', '.join(missing)}")
@@ -369,6 +370,11 @@ class Trajectory:
         for k in ("t_separated", "t_torn", "t_removed", "t_loose"):
             if k in a and (a[k].min(initial=-1) < -1 or a[k].max(initial=-1) >= step):
                 raise bad(f"{k} holds steps outside -1 .. {step - 1}")
+        if "fragment" in a:
+            label, gone = a["fragment"], a["removed"].astype(bool)
+            if (label[~gone] < 0).any() or (label[~gone] >= F).any() or \
+                    (label[gone] != np.iinfo(np.int32).max).any():
+                raise bad(f"fragment labels outside 0 .. {F - 1}")
 
 
     def close(self):

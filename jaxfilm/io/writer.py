@@ -163,13 +163,7 @@ class TrajectoryWriter:
                     .attrs["jaxfilm_count"] = "events"
             ck = f.create_group("jaxfilm/checkpoint")
             for k, v in a.items():
-                slotted = k in per_slot
-                store = v.astype(np.uint8) if v.dtype == bool else v
-                maxshape = (2,) + ((None,) + v.shape[1:] if slotted else v.shape)
-                d = ck.create_dataset(k, (2,) + v.shape, store.dtype, maxshape=maxshape,
-                                      chunks=(1,) + v.shape if v.ndim else (1,))
-                d[0] = d[1] = store
-                d.attrs["dtype"], d.attrs["slotted"] = v.dtype.str, slotted
+                _checkpoint_field(ck, k, v, k in per_slot)
             f.create_dataset("jaxfilm/commit", data=np.zeros(6, np.int64))
             self = cls(f, path, lock, reserve)
             self._write_frame(a, row)
@@ -322,6 +316,10 @@ class TrajectoryWriter:
         for k, v in a.items():
             if k in held and held[k].shape == v.shape and np.array_equal(held[k], v):
                 continue
+            if k not in self.f["jaxfilm/checkpoint"]:
+                # a field that a resumed run's state has and an older file lacks (per face,
+                # such as FilmState.fragment): both copies start as this state's
+                _checkpoint_field(self.f["jaxfilm/checkpoint"], k, v, False)
             d = self._get(f"jaxfilm/checkpoint/{k}")
             if k in self.slotted and d.id.shape[1] < S:
                 d.resize(S, axis=1)
@@ -406,3 +404,13 @@ class TrajectoryWriter:
     def __exit__(self, *exc):
         self.close()
 
+
+def _checkpoint_field(group, name: str, v: np.ndarray, slotted: bool):
+    """The two checkpoint copies of a state field, both holding ``v`` (bools stored as uint8;
+    per-slot fields can grow along their slot axis)."""
+    store = v.astype(np.uint8) if v.dtype == bool else v
+    maxshape = (2,) + ((None,) + v.shape[1:] if slotted else v.shape)
+    d = group.create_dataset(name, (2,) + v.shape, store.dtype, maxshape=maxshape,
+                             chunks=(1,) + v.shape if v.ndim else (1,))
+    d[0] = d[1] = store
+    d.attrs["dtype"], d.attrs["slotted"] = v.dtype.str, slotted
