@@ -467,6 +467,18 @@ def test_a_checkpoint_from_before_the_kept_piece_labels_resumes(tmp_path, film):
     assert np.asarray(whole.state.torn).any() and set(a) == set(b)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    # one from before loose pieces were timed lacks t_loose as well (none counts as loose; with
+    # no delay a piece fell the step it came loose, so only the fallen pieces' timers differ)
+    path = tmp_path / "oldest.h5"
+    jaxfilm.simulate(film, FAST, steps=50, save=save(path), **RUN)
+    with h5py.File(path, "a") as f:
+        del f["jaxfilm/checkpoint/fragment"], f["jaxfilm/checkpoint/t_loose"]
+    resumed = jaxfilm.simulate(resume=path, steps=70)
+    b = trajmod.state_arrays(resumed.state)
+    later = a["t_loose"] >= 50
+    np.testing.assert_array_equal(b["t_loose"][later], a["t_loose"][later])
+    for k in set(a) - {"t_loose"}:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
 def test_a_run_without_region_flaking_resumes(tmp_path, film):
