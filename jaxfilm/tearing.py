@@ -112,11 +112,7 @@ def hoop_factor(direction, toward):
     n2 = dot3(direction, direction) * dot3(toward, toward)
     ok = n2 > 0
     cos = jnp.where(ok, dot3(direction, toward) / jnp.sqrt(jnp.where(ok, n2, 1.0)), 1.0)
-    c2 = jnp.clip(0.5 * (1.0 + cos), 0.0, 1.0)                     # cos^2(theta / 2)
-    # c2^1.5 as c2 sqrt(c2): XLA's CPU pow with a float exponent is about 9 ns an entry, several
-    # times a square root; the inner where keeps the gradient at c2 = 0 finite
-    pos = c2 > 0
-    return jnp.where(pos, c2 * jnp.sqrt(jnp.where(pos, c2, 1.0)), 0.0)
+    return jnp.clip(0.5 * (1.0 + cos), 0.0, 1.0) ** 1.5
 
 
 def opening_stress(model, stress, faces, direction):

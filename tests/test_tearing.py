@@ -272,8 +272,8 @@ def test_the_hoop_factor_is_the_mode_one_hoop_stress():
     want = np.cos(theta / 2) ** 3
     want[-1] = 1.0
     np.testing.assert_allclose(np.asarray(tearing.hoop_factor(d, toward)), want, atol=1e-7)
-    # its derivative in theta, -1.5 cos^2(theta / 2) sin(theta / 2), finite straight back too
-    # (where cos^2(theta / 2) = 0 has an infinite square-root derivative)
+    # its derivative in theta, -1.5 cos^2(theta / 2) sin(theta / 2), finite everywhere, also
+    # straight back, where cos^2(theta / 2) = 0 (no NaN reaches a gradient through a tip)
     def hoop_at(angle):
         edge = 0.3 * jnp.stack([jnp.cos(angle), jnp.sin(angle), 0.0 * angle])
         return tearing.hoop_factor(d[:1], edge[None])[0]
