@@ -8,19 +8,18 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import noise, pbd, stress as stressmod, tearing as tearlaw
-from .core.flake import fragments
 from .core.relieve import settle_stress
 from .core.types import (FORCE_NAMES, NEVER, FilmModel, FilmState, Forces, SolverSettings,
                          StainParams)
+from .observables import fragment_labels
 from .params import Params
 from .topology import Topology, build_topology
 
-__all__ = ["adhesion_field", "init", "build", "follow_relief", "flake_steps"]
+__all__ = ["adhesion_field", "init", "build", "follow_relief", "flake_steps", "intact_fragments"]
 
 
 def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarray:
@@ -36,7 +35,18 @@ def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarra
     return params.adhesion * (1.0 + params.noise_amplitude * np.asarray(n, np.float64))
 
 
-_fragments = jax.jit(fragments)
+def intact_fragments(twin0: np.ndarray) -> np.ndarray:
+    """(F,) int32 the pieces of the intact mesh as :func:`jaxfilm.core.flake.fragments` labels
+    them, each face's lowest face number in its piece (host side, SciPy: no program to
+    compile for a run's start)."""
+    twin0 = np.asarray(twin0)
+    F = twin0.shape[0] // 3
+    h = np.flatnonzero(twin0 >= 0)
+    count, piece = fragment_labels(F, h // 3, twin0[h] // 3, np.ones(h.size, bool),
+                                   np.zeros(F, bool))
+    lowest = np.full(count, F)
+    np.minimum.at(lowest, piece, np.arange(F))
+    return lowest[piece].astype(np.int32)
 
 
 def flake_steps(params: Params) -> int:
@@ -104,7 +114,7 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         stress=settle_stress(model, stressmod.identity(F, dtype)) if shear_lag else None,
         t_loose=jnp.full(F, NEVER, jnp.int32) if params.region_flaking else None)
     if params.region_flaking:
-        state = dataclasses.replace(state, fragment=_fragments(model, state))
+        state = dataclasses.replace(state, fragment=jnp.asarray(intact_fragments(twin0)))
     return model, state
 
 

@@ -97,3 +97,24 @@ def test_the_kept_piece_labels_are_the_labels_of_every_step(monkeypatch):
         assert np.asarray(state.removed).any() and np.asarray(state.torn).sum() > 50
         assert len(labelled) < 0.5 * int(np.asarray(changed).sum()), (len(labelled),
                                                                        int(changed.sum()))
+
+
+def test_a_run_starts_with_the_pieces_labelled_as_fragments_labels_them():
+    """The intact film's labels, computed on the host (``fracture.intact_fragments``), are
+    ``fragments``' labels: on two plates in one mesh, numbered so that the second plate's faces
+    come first and last, each face gets the lowest face number of its own plate."""
+    import jax
+
+    from jaxfilm import fracture
+    from jaxfilm import mesh as meshmod
+
+    a = meshmod.scene("plate", n_faces=200, seed=1)
+    V = len(a.vertices)
+    faces = np.concatenate([a.faces[:50] + V, a.faces, a.faces[50:] + V])
+    vertices = np.concatenate([a.vertices, a.vertices + [2.0, 0.0, 0.0]])
+    _, model, state = fracture.build(vertices, faces, jaxfilm.Params(), 0, split_budget=0,
+                                     with_pbd=False)
+    label = np.asarray(state.fragment)
+    np.testing.assert_array_equal(label, np.asarray(jax.jit(core.flake.fragments)(model, state)))
+    n = len(a.faces)
+    assert set(label[:50]) == set(label[50 + n:]) == {0} and set(label[50:50 + n]) == {50}
