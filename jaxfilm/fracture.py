@@ -12,14 +12,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import noise, pbd, stress as stressmod, tearing as tearlaw
+from .core.observables import piece_labels
 from .core.relieve import settle_stress
 from .core.types import (FORCE_NAMES, NEVER, FilmModel, FilmState, Forces, SolverSettings,
                          StainParams)
-from .observables import fragment_labels
 from .params import Params
 from .topology import Topology, build_topology
 
-__all__ = ["adhesion_field", "init", "build", "follow_relief", "flake_steps", "intact_fragments"]
+__all__ = ["adhesion_field", "init", "build", "follow_relief", "flake_steps"]
 
 
 def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarray:
@@ -33,20 +33,6 @@ def adhesion_field(vertices: np.ndarray, params: Params, seed: int) -> np.ndarra
                       octaves=int(params.noise_octaves), persistence=params.noise_persistence,
                       lacunarity=params.noise_lacunarity, offset=tuple(offset))
     return params.adhesion * (1.0 + params.noise_amplitude * np.asarray(n, np.float64))
-
-
-def intact_fragments(twin0: np.ndarray) -> np.ndarray:
-    """(F,) int32 the pieces of the intact mesh as :func:`jaxfilm.core.flake.fragments` labels
-    them, each face's lowest face number in its piece (host side, SciPy: no program to
-    compile for a run's start)."""
-    twin0 = np.asarray(twin0)
-    F = twin0.shape[0] // 3
-    h = np.flatnonzero(twin0 >= 0)
-    count, piece = fragment_labels(F, h // 3, twin0[h] // 3, np.ones(h.size, bool),
-                                   np.zeros(F, bool))
-    lowest = np.full(count, F)
-    np.minimum.at(lowest, piece, np.arange(F))
-    return lowest[piece].astype(np.int32)
 
 
 def flake_steps(params: Params) -> int:
@@ -114,7 +100,7 @@ def init(topo: Topology, vertices: np.ndarray, params: Params = Params(), seed: 
         stress=settle_stress(model, stressmod.identity(F, dtype)) if shear_lag else None,
         t_loose=jnp.full(F, NEVER, jnp.int32) if params.region_flaking else None)
     if params.region_flaking:
-        state = dataclasses.replace(state, fragment=jnp.asarray(intact_fragments(twin0)))
+        state = dataclasses.replace(state, fragment=jnp.asarray(piece_labels(model, state)))
     return model, state
 
 

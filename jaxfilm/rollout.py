@@ -22,7 +22,6 @@ import numpy as np
 
 from . import fracture, pbd
 from .core import observables as obsmod, scan as scanmod, slots
-from .core.flake import fragments
 from .core.types import NEVER
 from .observables import NAMES, PER_STEP
 from . import io as trajmod
@@ -312,7 +311,8 @@ def simulate(scene="plate", params: Params = Params(), steps: int | None = None,
                                                                 jnp.int32))
         if state.fragment is None and model.region_flaking:
             # a trajectory from before the pieces' labels were kept
-            state = dataclasses.replace(state, fragment=jax.jit(fragments)(model, state))
+            state = dataclasses.replace(state,
+                                        fragment=jnp.asarray(obsmod.piece_labels(model, state)))
         writer = trajmod.TrajectoryWriter.reopen(resume, steps=steps, lock=lock)
     elif trajectory is not None:
         run = _run_record(topo, steps, save_every, with_pbd, dtype, settings, stains)

@@ -29,11 +29,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import noise, stress as stressmod
+from . import chunks, noise, stress as stressmod
 from .pbd.cpu import dot3
 from .topology import next_half_edge, prev_half_edge
 
-__all__ = ["far_field", "bond_strength", "free_half_edges", "running_direction", "hoop_factor",
+__all__ = ["far_field", "bond_strength", "free_half_edges", "free_edges", "free_count",
+           "running_direction", "hoop_factor",
            "opening_stress", "load", "tip_chunk", "lead", "relief_edges", "rounds_per_step",
            "sweeps_per_step", "sweep_count", "tip_walk", "seed_fields", "MIN_RELIEF_EDGES",
            "faces_to_resolve"]
@@ -79,6 +80,22 @@ def free_half_edges(model, torn, removed):
     return jnp.where(model.twin0 < 0, 1.0, 1.0 - intact)
 
 
+def free_edges(model, torn, removed):
+    """(E,) traction-free degree of each edge: torn, on the boundary, or beside a flaked face
+    (torn: (E,) and removed: (F,) degrees in [0, 1])."""
+    he = model.edge_he
+    f1, f2 = he // 3, jnp.maximum(model.twin0[he], 0) // 3
+    gone = 1.0 - (1.0 - removed[f1]) * (1.0 - jnp.where(model.interior, removed[f2], 0.0))
+    return jnp.where(model.interior, 1.0 - (1.0 - torn) * (1.0 - gone), 1.0)
+
+
+def free_count(model, cut):
+    """(V,) the free degrees ``cut`` (E,) summed over each mesh vertex's edges: 1 at a crack's
+    tip, 2 along a crack or the boundary."""
+    a, b = model.edge_v[0], model.edge_v[1]
+    return jnp.zeros(model.n_mesh_vertices, cut.dtype).at[a].add(cut).at[b].add(cut)
+
+
 def running_direction(model, cut):
     """(V, 3) the running direction of the crack at each tip (a mesh vertex with exactly one free
     edge): from the vertex ``model.tip_walk`` edges back along its crack to the tip, in the rest
@@ -89,7 +106,7 @@ def running_direction(model, cut):
     a, b = model.edge_v[0], model.edge_v[1]
     V = model.n_mesh_vertices
     hard = (cut > 0.5).astype(jnp.int32)
-    count = jnp.zeros(V, jnp.int32).at[a].add(hard).at[b].add(hard)
+    count = free_count(model, hard)
     # the sum of a vertex's free neighbours: at a vertex on a crack (two free edges) the one it
     # was not entered from is this minus the other
     around = jnp.zeros(V, jnp.int32).at[a].add(hard * b).at[b].add(hard * a)
@@ -143,13 +160,10 @@ def load(model, stress, torn, removed, faces, t, hard: bool = False):
     tw = jnp.maximum(model.twin0[he], 0)
     sn = stressmod.normal_stress(model.stress, stress)
     sigma_nn = 0.5 * (sn[he] + sn[tw])
-    # free edges per mesh vertex: torn, boundary, or beside a flaked face
-    f1, f2 = he // 3, tw // 3
-    gone = 1.0 - (1.0 - removed[f1]) * (1.0 - jnp.where(model.interior, removed[f2], 0.0))
-    cut = jnp.where(model.interior, 1.0 - (1.0 - torn) * (1.0 - gone), 1.0)
+    cut = free_edges(model, torn, removed)
     a, b = model.edge_v[0], model.edge_v[1]
     V = model.n_mesh_vertices
-    count = jnp.zeros(V, cut.dtype).at[a].add(cut).at[b].add(cut)
+    count = free_count(model, cut)
     tip = jnp.clip(count, 0.0, 1.0) * jnp.clip(2.0 - count, 0.0, 1.0)
     on = jnp.clip(count, 0.0, 1.0)
     around = jnp.zeros(V, cut.dtype).at[a].add(on[b]).at[b].add(on[a])
@@ -169,7 +183,7 @@ def load(model, stress, torn, removed, faces, t, hard: bool = False):
 def tip_chunk(n_edges: int) -> int:
     """Edges at a tip :func:`load` computes at once in the hard model: a multiple of 64 about
     1 / 64 of the edges (the built-in scenes have under 1 % at a tip), at least 64."""
-    return max(64, -(-n_edges // 64 // 64) * 64)
+    return chunks.chunk_size(n_edges, 64)
 
 
 def _tip_edges(model, terms, base, t):
@@ -179,18 +193,15 @@ def _tip_edges(model, terms, base, t):
     a, b = model.edge_v[0], model.edge_v[1]
     E = a.shape[0]
     at_tip = jnp.maximum(tip[a], tip[b]) > 0
-    rank = jnp.cumsum(at_tip.astype(jnp.int32)) - 1
-    n = rank[-1] + 1
+    rank, n = chunks.ranks(at_tip)
     C = tip_chunk(E)
-    e = jnp.arange(E, dtype=jnp.int32)
     # where no tip is at an end the tip terms are multiplied by 0 (and join is 0): these are
     # the same numbers as _at_tips gives there
     s = far_field(model.forces, t) * sigma_nn
 
     def chunk(c):
         k, s, bond = c
-        j = jnp.where(at_tip, rank - k * C, C)
-        idx = jnp.full((C,), E, jnp.int32).at[jnp.where(j >= 0, j, C)].set(e, mode="drop")
+        idx = chunks.chunk(at_tip, rank, k, C, E)
         s_k, bond_k = _at_tips(model, jnp.minimum(idx, E - 1), terms, base[idx], t)
         return k + 1, s.at[idx].set(s_k, mode="drop"), bond.at[idx].set(bond_k, mode="drop")
 

@@ -100,7 +100,7 @@ def test_the_kept_piece_labels_are_the_labels_of_every_step(monkeypatch):
 
 
 def test_a_run_starts_with_the_pieces_labelled_as_fragments_labels_them():
-    """The intact film's labels, computed on the host (``fracture.intact_fragments``), are
+    """The intact film's labels, computed on the host (``core.observables.piece_labels``), are
     ``fragments``' labels: on two plates in one mesh, numbered so that the second plate's faces
     come first and last, each face gets the lowest face number of its own plate."""
     import jax

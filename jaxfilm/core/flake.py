@@ -9,6 +9,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from .. import tearing as tearlaw
 from .types import NEVER, FilmModel, FilmState
 
 __all__ = ["fragments", "flake", "may_cut_in_two", "fall"]
@@ -79,12 +80,10 @@ def may_cut_in_two(model: FilmModel, state: FilmState, fresh):
     have another free edge (torn, boundary, or beside a flaked face). An edge with an end whose
     only free edge it is leaves its two faces joined around that end, so tears that all have
     such an end (a tip that runs on, a crack that starts) keep every piece whole."""
-    he = model.edge_he
-    across = jnp.maximum(model.twin0[he], 0) // 3
-    free = ~model.interior | state.torn | state.removed[he // 3] | state.removed[across]
+    dt = state.x.dtype
+    free = tearlaw.free_edges(model, state.torn.astype(dt), state.removed.astype(dt))
+    n = tearlaw.free_count(model, free)
     a, b = model.edge_v[0], model.edge_v[1]
-    n = jnp.zeros(model.n_mesh_vertices, jnp.int32)
-    n = n.at[a].add(free.astype(jnp.int32)).at[b].add(free.astype(jnp.int32))
     return jnp.any(fresh & (n[a] > 1) & (n[b] > 1))
 
 

@@ -9,7 +9,7 @@ from ..observables import film_measures, fragment_labels
 from .tear import twin_now
 from .types import FilmModel, FilmState
 
-__all__ = ["observables", "fragment_count"]
+__all__ = ["observables", "fragment_count", "piece_labels"]
 
 
 def observables(model: FilmModel, state: FilmState) -> dict:
@@ -19,10 +19,26 @@ def observables(model: FilmModel, state: FilmState) -> dict:
                          state.torn, state.separated[state.faces].all(axis=1), state.removed)
 
 
-def fragment_count(model: FilmModel, state: FilmState) -> int:
-    """Number of pieces of remaining film (host side, :func:`jaxfilm.observables.fragment_labels`)."""
+def _pieces(model: FilmModel, state: FilmState):
     twin = np.asarray(twin_now(model, state))
     h = np.flatnonzero(twin >= 0)
     removed = np.asarray(state.removed)
     return fragment_labels(removed.shape[0], h // 3, twin[h] // 3, np.ones(h.size, bool),
-                           removed)[0]
+                           removed), removed
+
+
+def fragment_count(model: FilmModel, state: FilmState) -> int:
+    """Number of pieces of remaining film (host side, :func:`jaxfilm.observables.fragment_labels`)."""
+    return _pieces(model, state)[0][0]
+
+
+def piece_labels(model: FilmModel, state: FilmState) -> np.ndarray:
+    """(F,) int32 each face's piece as :func:`jaxfilm.core.flake.fragments` labels it (its
+    lowest face number, the int32 maximum on removed faces), on the host with SciPy: what a
+    run starts or resumes from, with no program to compile for it."""
+    (count, piece), removed = _pieces(model, state)
+    lowest = np.full(count, removed.shape[0])
+    np.minimum.at(lowest, piece[~removed], np.flatnonzero(~removed))
+    label = np.full(removed.shape[0], np.iinfo(np.int32).max, np.int32)
+    label[~removed] = lowest[piece[~removed]]
+    return label

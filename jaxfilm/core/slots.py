@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import chunks
 from ..errors import JaxfilmError
 from .types import NEVER, FilmState
 
@@ -86,7 +87,7 @@ def split_chunk(n_half_edges: int) -> int:
     """New slots a split copies per chunk (:func:`jaxfilm.core.split.split`): a few hundredths
     of the corners, so that a step with few copies costs little and one with many takes few
     chunks."""
-    return max(64, -(-n_half_edges // 64 // 64) * 64)
+    return chunks.chunk_size(n_half_edges, 64)
 
 
 def copy_slots(state: FilmState, dst, src) -> FilmState:

@@ -10,6 +10,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from .. import chunks
 from ..topology import next_half_edge, prev_half_edge
 from . import slots
 from .types import FilmModel, FilmState
@@ -42,9 +43,9 @@ def corner_groups(model: FilmModel, state: FilmState):
 
 
 def vertex_chunk(n_mesh_vertices: int) -> int:
-    """Mesh vertices :func:`fresh_groups` labels at once: about 1 / 128 of them, a multiple of
-    32, at least 32 (a step's new tears reach a few)."""
-    return max(32, -(-n_mesh_vertices // 128 // 32) * 32)
+    """Mesh vertices :func:`fresh_groups` labels at once: a multiple of 32 near 1 / 64 of them,
+    at least 32 (a step's new tears reach a few)."""
+    return chunks.chunk_size(n_mesh_vertices, 32)
 
 
 def fresh_groups(model: FilmModel, state: FilmState, fresh):
@@ -61,10 +62,8 @@ def fresh_groups(model: FilmModel, state: FilmState, fresh):
     a, b = model.edge_v[0], model.edge_v[1]
     touched = jnp.zeros(V, bool).at[jnp.where(fresh, a, V)].set(True, mode="drop").at[
         jnp.where(fresh, b, V)].set(True, mode="drop")
-    rank = jnp.cumsum(touched.astype(jnp.int32)) - 1
-    n = rank[-1] + 1
+    rank, n = chunks.ranks(touched)
     C = vertex_chunk(V)
-    ids = jnp.arange(V, dtype=jnp.int32)
     alive = ~state.removed[jnp.arange(H) // 3]
 
     def cut(h):
@@ -72,8 +71,7 @@ def fresh_groups(model: FilmModel, state: FilmState, fresh):
 
     def chunk(c):
         k, label = c
-        j = jnp.where(touched, rank - k * C, C)
-        vs = jnp.full((C,), V, jnp.int32).at[jnp.where(j >= 0, j, C)].set(ids, mode="drop")
+        vs = chunks.chunk(touched, rank, k, C, V)
         corner = jnp.where((vs < V)[:, None], model.vertex_corners[jnp.minimum(vs, V - 1)], H)
         corner = corner.reshape(-1)                                       # (C K,)
         live = (corner < H) & ~state.removed[jnp.minimum(corner, H - 1) // 3]
@@ -118,8 +116,7 @@ def split(model: FilmModel, state: FilmState, fresh=None) -> FilmState:
     main = jax.ops.segment_min(jnp.where(alive, label, H), slot, S)
     keeps = ~alive | (label == main[slot])
     leader = alive & (label == h) & ~keeps
-    rank = jnp.cumsum(leader.astype(jnp.int32)) - 1
-    n_new = rank[-1] + 1
+    rank, n_new = chunks.ranks(leader)
     new_id = jnp.where(leader, state.n_live + rank, S)        # S: dropped by scatters
     overflow = state.overflow | (state.n_live + n_new > S)
     new_slot = jnp.where(keeps, slot, new_id[jnp.minimum(label, H - 1)])
@@ -129,8 +126,7 @@ def split(model: FilmModel, state: FilmState, fresh=None) -> FilmState:
     def copy_chunk(c):
         # the copies of ranks [k C, (k + 1) C): their leaders in rank order, one scatter
         k, state = c
-        j = jnp.where(leader, rank - k * C, C)
-        first = jnp.full((C,), H, jnp.int32).at[jnp.where(j >= 0, j, C)].set(h, mode="drop")
+        first = chunks.chunk(leader, rank, k, C, H)
         ok = first < H
         src = jnp.where(ok, slot[jnp.minimum(first, H - 1)], 0)
         dst = jnp.where(ok, state.n_live + k * C + jnp.arange(C, dtype=jnp.int32), S)

@@ -316,11 +316,12 @@ class TrajectoryWriter:
         for k, v in a.items():
             if k in held and held[k].shape == v.shape and np.array_equal(held[k], v):
                 continue
-            if k not in self.f["jaxfilm/checkpoint"]:
+            path = f"jaxfilm/checkpoint/{k}"
+            if path not in self._ds and k not in self.f["jaxfilm/checkpoint"]:
                 # a field that a resumed run's state has and an older file lacks (per face,
                 # such as FilmState.fragment): both copies start as this state's
                 _checkpoint_field(self.f["jaxfilm/checkpoint"], k, v, False)
-            d = self._get(f"jaxfilm/checkpoint/{k}")
+            d = self._get(path)
             if k in self.slotted and d.id.shape[1] < S:
                 d.resize(S, axis=1)
             block = np.ascontiguousarray(v, dtype=d.dtype).reshape((1,) + v.shape)
