@@ -7,7 +7,15 @@ are faster here than one worker on two threads, whose small operations pay for t
 
 The session shares one persistent XLA compilation cache between its workers (a temporary folder
 the controller makes and removes): the same program compiled by two workers, or by two tests
-through different closures, is compiled once."""
+through different closures, is compiled once.
+
+Most of the suite's time is XLA compiling (about 85 % of the slowest tests), and XLA's older CPU
+emitters compile these programs about twice as fast as the default MLIR fusion emitters, so the
+session runs on them (``--xla_cpu_use_fusion_emitters=false``, added to ``XLA_FLAGS`` for the
+workers and every process a test starts), where this XLA knows the flag. They compile the same
+HLO to code that rounds alike but for a few float sums (the golden run: one array 3e-16 apart,
+every discrete decision the same); tests/test_golden.py runs the golden run on the default
+emitters, bit for bit. ``JAXFILM_TEST_XLA_EMITTERS=default`` runs the whole suite on them."""
 
 import os
 import shutil
@@ -18,6 +26,11 @@ if _worker.startswith("gw") and hasattr(os, "sched_setaffinity"):
     _cores = sorted(os.sched_getaffinity(0))
     if len(_cores) > 1:
         os.sched_setaffinity(0, [_cores[int(_worker[2:]) % len(_cores)]])
+
+
+import emitters  # noqa: E402
+
+emitters.select()
 
 import jax  # noqa: E402
 

@@ -13,6 +13,8 @@ import pytest
 from jaxfilm.fit import distributed
 from jaxfilm.cli import main
 
+import emitters
+
 # a tiny fit under the paper-literal law (its relaxed model compiles in a fraction of the
 # shear-lag one's time); 3 check seeds over 2 processes: one runs two, the other one
 _SCRIPT = r"""
@@ -63,6 +65,8 @@ def _env(**jaxfilm):
     env = {k: v for k, v in os.environ.items()
            if k not in distributed.ENV.values() and k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
+    if emitters.on_legacy():          # the session's emitters, and no host device count
+        env["XLA_FLAGS"] = emitters.LEGACY_EMITTERS
     env.update({distributed.ENV[k]: str(v) for k, v in jaxfilm.items()})
     return env
 

@@ -5,18 +5,50 @@ file (``python tests/golden.py``) and says so.
 On a CPU like the one that wrote the file, every array is compared bit for bit. On another CPU
 model XLA's code for its vector units adds some float sums in another order, so there the
 discrete arrays (torn, removed, faces, slots, steps) are still compared bit for bit and the
-floats within ``golden.ROUNDING`` of their scale."""
+floats within ``golden.ROUNDING`` of their scale.
+
+It runs on XLA's default CPU emitters, as a user's run does: when the session runs on the
+faster-compiling older ones (tests/conftest.py), in a process of its own with the session's
+original ``XLA_FLAGS``."""
+
+import os
+import pathlib
+import subprocess
+import sys
 
 import numpy as np
 
 import golden
+import emitters
+
+_CHILD = """
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import golden
+out, timings = golden.run()
+np.savez(sys.argv[1], regrowths=timings["regrowths"], **out)
+"""
 
 
-def test_golden_run_is_the_stored_one():
+def golden_run_on_default_emitters(tmp_path):
+    """``golden.run()``'s arrays and timings, compiled by XLA's default CPU emitters."""
+    if not emitters.on_legacy():
+        return golden.run()
+    path = tmp_path / "golden.npz"
+    env = dict(os.environ, XLA_FLAGS=emitters.user_flags())
+    subprocess.run([sys.executable, "-c", _CHILD, str(path)], env=env, check=True,
+                   cwd=pathlib.Path(__file__).resolve().parent)
+    got = dict(np.load(path))
+    return got, {"regrowths": int(got.pop("regrowths"))}
+
+
+def test_golden_run_is_the_stored_one(tmp_path):
     stored = dict(np.load(golden.PATH))
     written_on = str(stored.pop(golden.MACHINE_KEY))
     same_cpu = written_on == golden.machine()
-    got, timings = golden.run()
+    got, timings = golden_run_on_default_emitters(tmp_path)
     assert timings["regrowths"] >= 1                   # the run covers a capacity regrowth
     assert got["state.torn"].any() and got["state.removed"].any()
     # and a piece still holding on, its flake_delay timer running, at the end

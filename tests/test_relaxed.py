@@ -203,7 +203,8 @@ print(json.dumps({"devices": len(jax.devices()),
 
 
 def _run(devices, seeds):
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} "
+                                     f"--xla_force_host_platform_device_count={devices}")
     out = subprocess.run([sys.executable, "-c", _SHARDED, str(seeds)], env=env,
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
