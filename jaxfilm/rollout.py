@@ -40,7 +40,11 @@ class SaveAt:
     """What a run keeps (``simulate(..., save=SaveAt(...))``). Observables are recorded after
     every step; every ``every`` steps the run also counts the fragments, calls
     :attr:`Progress.on_chunk` and, with a ``trajectory`` path, writes an HDF5 frame there
-    (:mod:`jaxfilm.io`; an existing file is refused unless ``overwrite``)."""
+    (:mod:`jaxfilm.io`; an existing file is refused unless ``overwrite``).
+
+    ``every`` is 10 here, so a script's fragment counts and progress come often; ``jaxfilm run
+    --save-every`` is 50, since there each chunk also writes a frame to disk (a default run's
+    file then holds 20 frames, not 100)."""
 
     every: int = 10
     trajectory: Any = None

@@ -72,7 +72,8 @@ def _add_run(sub) -> None:
     r.add_argument("--seed", type=int, help="random seed, 0 .. 2**63 - 1 (default 0)")
     r.add_argument("--params", help="TOML file of parameters (see `jaxfilm params`)")
     r.add_argument("--save-every", type=int, help="steps per compiled chunk and saved frame "
-                   "(default 50)")
+                   "(default 50: 20 frames on disk for 1,000 steps; the library's SaveAt "
+                   "default is 10)")
     r.add_argument("--solver", choices=["jacobi", "gauss_seidel"], help="default gauss_seidel")
     r.add_argument("--iterations", type=int, help="PBD iterations per step (default: " + ", ".join(
         f"{n} for {solver}" for solver, n in SOLVER_ITERATIONS.items()) + ")")
