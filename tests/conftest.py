@@ -10,8 +10,9 @@ the controller makes and removes): the same program compiled by two workers, or 
 through different closures, is compiled once.
 
 Most of the suite's time is XLA compiling (about 85 % of the slowest tests), and XLA's older CPU
-emitters compile these programs about twice as fast as the default MLIR fusion emitters, so the
-session runs on them (``--xla_cpu_use_fusion_emitters=false``, added to ``XLA_FLAGS`` for the
+emitters compile most of these programs 1.5-2x as fast as the default MLIR fusion emitters (a
+few slower; their code runs slower on large meshes, so runs keep the default), so the session
+runs on them (``--xla_cpu_use_fusion_emitters=false``, added to ``XLA_FLAGS`` for the
 workers and every process a test starts), where this XLA knows the flag. They compile the same
 HLO to code that rounds alike but for a few float sums (the golden run: one array 3e-16 apart,
 every discrete decision the same); tests/test_golden.py runs the golden run on the default
