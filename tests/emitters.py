@@ -30,6 +30,12 @@ def on_legacy() -> bool:
     return LEGACY_EMITTERS in os.environ.get("XLA_FLAGS", "")
 
 
+def child_flags(*flags: str) -> str:
+    """``XLA_FLAGS`` for a child process that sets its own: ``flags`` on the session's
+    emitters, nothing else inherited."""
+    return " ".join(((LEGACY_EMITTERS,) if on_legacy() else ()) + flags)
+
+
 def select() -> None:
     """Put this process on the session's emitters, before JAX starts: the controller (or a
     plain run) decides once, and its workers and the processes tests start inherit it."""

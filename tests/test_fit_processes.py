@@ -65,8 +65,7 @@ def _env(**jaxfilm):
     env = {k: v for k, v in os.environ.items()
            if k not in distributed.ENV.values() and k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
-    if emitters.on_legacy():          # the session's emitters, and no host device count
-        env["XLA_FLAGS"] = emitters.LEGACY_EMITTERS
+    env["XLA_FLAGS"] = emitters.child_flags()   # the session's emitters, no host device count
     env.update({distributed.ENV[k]: str(v) for k, v in jaxfilm.items()})
     return env
 

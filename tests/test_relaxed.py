@@ -15,6 +15,8 @@ from jaxfilm import core, fit, fracture, relaxed
 from jaxfilm.fit import measures
 from jaxfilm import mesh as meshmod
 
+import emitters
+
 FAST = jaxfilm.Params(adhesion_decay=0.01, tension_growth=0.006, bond_decay=0.0012,
                       flake_delay=0.0)
 # the same fast film under the paper-literal law: its relaxed model is cheap (no stress field,
@@ -203,8 +205,8 @@ print(json.dumps({"devices": len(jax.devices()),
 
 
 def _run(devices, seeds):
-    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} "
-                                     f"--xla_force_host_platform_device_count={devices}")
+    env = dict(os.environ, XLA_FLAGS=emitters.child_flags(
+        f"--xla_force_host_platform_device_count={devices}"))
     out = subprocess.run([sys.executable, "-c", _SHARDED, str(seeds)], env=env,
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
