@@ -17,7 +17,8 @@ mean edge lengths. pypbd's dihedral constraint is not ours, but here both ask fo
 the rest shape", so its length residual and distance to rest are comparable. Times are medians
 over repeated steps (compile / first call reported apart); ratios are against jaxfilm Jacobi-10
 float32, and "equal residual" names, per peer run, the fastest jaxfilm run whose length
-residual is as low or lower.
+residual is as low or lower (jaxfilm runs at 1, 2, 3, 4, 5, 7, 10, 15 and 20 iterations, the
+peers at 1, 2, 5, 10 and 20, so that a match is not the next count only for want of one).
 
     python benchmarks/bench_peers.py [--quick] [--pypbd-python PYTHON]
 """
@@ -128,6 +129,9 @@ def run_pypbd(python, m, pinned, start, iterations, repeats, threads):
 def run(quick: bool, faces: int, pypbd_python: str):
     """Every peer on the scenario: (rows, versions, agreement of the Jacobi steps)."""
     iterations = [1, 10] if quick else [1, 2, 5, 10, 20]
+    # jaxfilm's own rows on a finer grid, so that a peer's equal-residual match is not the next
+    # tabulated count only because a residual a few per cent higher missed a coarse one
+    ours = [1, 10] if quick else [1, 2, 3, 4, 5, 7, 10, 15, 20]
     repeats = 3 if quick else 10
     m, pinned = bunny(faces)
     topo, free, _, start = bench_pbd.scenario(m, pinned)
@@ -155,7 +159,7 @@ def run(quick: bool, faces: int, pypbd_python: str):
 
     versions = {"jax": jax.__version__, "numpy": np.__version__}
     for solver in ("jacobi", "gauss_seidel"):
-        for it in iterations:
+        for it in ours:
             model, state = bench_pbd.make(topo, m, free, phi0, start, solver, it, jnp.float32)
             out, compile_s, t = bench_pbd.measure(pbd.step, model, state, repeats)
             add("jaxfilm", solver, "float32", it, compile_s, 1e3 * t, out.x)
@@ -260,7 +264,8 @@ def main(argv=None):
         "constraint (its bend rms is only indicative), but both return to the rest shape, so "
         "length rms and distance to rest (mean edge lengths) compare.",
         "- Median ms per step over repeats; first call (compile, kernel build, colouring) "
-        "apart. Equal residual: the fastest jaxfilm run with a length rms as low or lower.",
+        "apart. Equal residual: the fastest jaxfilm run with a length rms as low or lower "
+        "(jaxfilm's rows on a finer grid of iteration counts than the peers').",
         f"- The peers' Jacobi agrees with jaxfilm's here (max |dx| after 10 iterations, mean "
         f"edge lengths): {agreement}.", "", table(rows), ""])
     print("\n" + text)
