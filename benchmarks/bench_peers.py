@@ -11,14 +11,15 @@ the mean edge length), one quasi-static step of N iterations from that start, by
   over constraint colours with OpenMP (one thread, then every core), double precision, run in
   its own venv through a subprocess.
 
-Every run's final positions are scored with jaxfilm's metric: RMS relative length residual,
-RMS relative split-bending residual and RMS distance to the rest shape (the exact solution) in
-mean edge lengths. pypbd's dihedral constraint is not ours, but here both ask for "return to
-the rest shape", so its length residual and distance to rest are comparable. Times are medians
-over repeated steps (compile / first call reported apart); ratios are against jaxfilm Jacobi-10
-float32, and "equal residual" names, per peer run, the fastest jaxfilm run whose length
-residual is as low or lower (jaxfilm runs at 1, 2, 3, 4, 5, 7, 10, 15 and 20 iterations, the
-peers at 1, 2, 5, 10 and 20, so that a match is not the next count only for want of one).
+Every run's final positions are scored with jaxfilm's metric: RMS relative length residual, RMS
+relative split-bending residual and RMS distance to the rest shape (the exact solution) in mean
+edge lengths. pypbd's dihedral constraint is not ours, but here both ask for "return to the rest
+shape", so its length residual and distance to rest are comparable. Times are medians over
+rounds that take every peer in turn (``ROUNDS``; compile / first call reported apart); ratios
+are against jaxfilm Jacobi-10 float32, and "equal residual" names, per peer run, the fastest
+jaxfilm run whose length residual is as low or lower (jaxfilm runs at 1, 2, 3, 4, 5, 7, 10, 15
+and 20 iterations, the peers at 1, 2, 5, 10 and 20, so that a match is not the next count only
+for want of one).
 
     python benchmarks/bench_peers.py [--quick] [--pypbd-python PYTHON]
 """
@@ -50,6 +51,17 @@ from jaxfilm import pbd  # noqa: E402
 import numpy_bend  # noqa: E402
 
 ROOT = bench_pbd.ROOT
+# every step is timed in rounds that take each peer in turn (the pypbd processes too), so that a
+# slow spell of a shared machine falls on all of them alike; a row's time is the median over
+# the rounds of each round's median. (rounds, steps per round)
+ROUNDS, QUICK_ROUNDS = (5, 3), (2, 2)
+
+
+def grids(quick: bool):
+    """Iteration counts: (the peers', jaxfilm's). jaxfilm's grid is finer, so that a peer's
+    equal-residual match is not the next count only because a residual a few per cent higher
+    missed a coarse one."""
+    return ([1, 10], [1, 10]) if quick else ([1, 2, 5, 10, 20], [1, 2, 3, 4, 5, 7, 10, 15, 20])
 
 # runs inside the pypbd venv. Per iteration count: build, one scored step (its time includes
 # pypbd's constraint colouring), then timed steps each from the same start (positions reset,
@@ -94,16 +106,20 @@ def bunny(faces: int):
 
 
 def timed(fn, repeats):
-    """First-call seconds, median ms over ``repeats`` further calls, and the last result."""
-    t0 = time.perf_counter()
-    out = fn()
-    first = time.perf_counter() - t0
+    """Median ms over ``repeats`` calls of ``fn``."""
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = fn()
+        fn()
         times.append(time.perf_counter() - t0)
-    return first, 1e3 * float(np.median(times)), out
+    return 1e3 * float(np.median(times))
+
+
+def first_call(fn):
+    """Seconds of ``fn``'s first call (compile, kernel build) and its result."""
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
 
 
 def run_pypbd(python, m, pinned, start, iterations, repeats, threads):
@@ -128,11 +144,8 @@ def run_pypbd(python, m, pinned, start, iterations, repeats, threads):
 
 def run(quick: bool, faces: int, pypbd_python: str):
     """Every peer on the scenario: (rows, versions, agreement of the Jacobi steps)."""
-    iterations = [1, 10] if quick else [1, 2, 5, 10, 20]
-    # jaxfilm's own rows on a finer grid, so that a peer's equal-residual match is not the next
-    # tabulated count only because a residual a few per cent higher missed a coarse one
-    ours = [1, 10] if quick else [1, 2, 3, 4, 5, 7, 10, 15, 20]
-    repeats = 3 if quick else 10
+    iterations, ours = grids(quick)
+    rounds, per_round = QUICK_ROUNDS if quick else ROUNDS
     m, pinned = bunny(faces)
     topo, free, _, start = bench_pbd.scenario(m, pinned)
     assert np.array_equal(np.asarray(topo.faces), m.faces)  # same half-edge order everywhere
@@ -158,19 +171,25 @@ def run(quick: bool, faces: int, pypbd_python: str):
                                for k, v in rows[-1].items()), flush=True)
 
     versions = {"jax": jax.__version__, "numpy": np.__version__}
+    timed_here = []   # (peer, solver, dtype, iterations, first call s, result, call)
     for solver in ("jacobi", "gauss_seidel"):
         for it in ours:
             model, state = bench_pbd.make(topo, m, free, phi0, start, solver, it, jnp.float32)
-            out, compile_s, t = bench_pbd.measure(pbd.step, model, state, repeats)
-            add("jaxfilm", solver, "float32", it, compile_s, 1e3 * t, out.x)
-    # after the timings, whose compile times would otherwise hit jax's cache
+            t0 = time.perf_counter()
+            step = jax.jit(pbd.step).lower(model, state).compile()
+            compile_s = time.perf_counter() - t0
+            out = jax.block_until_ready(step(model, state))
+            timed_here.append(("jaxfilm", solver, "float32", it, compile_s, out.x,
+                               lambda f=step, a=model, s=state: jax.block_until_ready(f(a, s))))
+    # after the compiles, which would otherwise hit jax's cache
     agree = {f"numpy_vs_jaxfilm_{np.dtype(d).name}": numpy_bend.check(
         m.vertices, m.faces, free, start, phi0, iterations=10, dtype=d)
         for d in (np.float64, np.float32)}
     for it in iterations:
         peer = numpy_bend.JacobiBend(m.vertices, m.faces, free, phi0, iterations=it,
                                      dtype=np.float32)
-        add("numpy", "jacobi", "float32", it, *timed(lambda: peer.step(start), repeats))
+        timed_here.append(("numpy", "jacobi", "float32", it, *first_call(
+            lambda p=peer: p.step(start)), lambda p=peer: p.step(start)))
     try:
         import warp_bend
         versions["warp"] = metadata.version("warp-lang")
@@ -183,20 +202,40 @@ def run(quick: bool, faces: int, pypbd_python: str):
         for it in iterations:
             peer = warp_bend.WarpJacobiBend(m.vertices, m.faces, free, phi0, iterations=it,
                                             dtype=np.float32)
-            add("warp-cpu", "jacobi", "float32", it, *timed(lambda: peer.step(start), repeats))
+            timed_here.append(("warp-cpu", "jacobi", "float32", it, *first_call(
+                lambda p=peer: p.step(start)), lambda p=peer: p.step(start)))
+    pypbd_threads = []
     if pathlib.Path(pypbd_python).exists():
         versions["pypbd"] = subprocess.run(
             [pypbd_python, "-c", "from importlib.metadata import version; print(version('pypbd'))"],
             capture_output=True, text=True).stdout.strip()
         # one thread (per-core comparison with NumPy and Warp) and every core
-        for threads in sorted({1, len(_common.ALL_CORES or [1])}):
-            for r in run_pypbd(pypbd_python, m, pinned, start, iterations, repeats, threads) or []:
-                add(f"pypbd-{threads}t", "gauss_seidel", "float64", r["iterations"], r["first_s"],
-                    r["ms"], r["x"])
-                print(f"  (pypbd: a step from the reset start differs from the first by "
-                      f"{r['repeat_diff']:.1e})")
+        pypbd_threads = sorted({1, len(_common.ALL_CORES or [1])})
     else:
         print(f"note: pypbd skipped, no interpreter at {pypbd_python} (see peers/pypbd_bend.py)")
+    ms = {i: [] for i in range(len(timed_here))}
+    pypbd = {}        # (threads, iterations) -> (first call s, positions, [ms per round])
+    for r in range(rounds):
+        for i, entry in enumerate(timed_here):
+            ms[i].append(timed(entry[-1], per_round))
+        for threads in list(pypbd_threads):
+            got = run_pypbd(pypbd_python, m, pinned, start, iterations, per_round, threads)
+            if got is None:
+                pypbd_threads.remove(threads)
+                continue
+            for row in got:
+                if r == 0:
+                    print(f"  (pypbd: a step from the reset start differs from the first by "
+                          f"{row['repeat_diff']:.1e})")
+                key = (threads, row["iterations"])
+                pypbd.setdefault(key, (row["first_s"], row["x"], []))[2].append(row["ms"])
+        print(f"  round {r + 1} of {rounds} timed", flush=True)
+    for i, (peer, solver, dtype, it, first_s, x, _) in enumerate(timed_here):
+        add(peer, solver, dtype, it, first_s, float(np.median(ms[i])), x)
+    for (threads, it), (first_s, x, times) in sorted(pypbd.items()):
+        if threads in pypbd_threads:
+            add(f"pypbd-{threads}t", "gauss_seidel", "float64", it, first_s,
+                float(np.median(times)), x)
     print("agreement after one Jacobi-10 step (max |dx| in mean edge lengths): "
           + ", ".join(f"{k} {v:.1e}" for k, v in agree.items()))
     compare(rows)
@@ -247,6 +286,8 @@ def main(argv=None):
     threads = _common.apply_threads(args.threads)
     load = os.getloadavg()[0]
     rows, versions, agree = run(args.quick, args.faces, args.pypbd_python)
+    rounds, per_round = QUICK_ROUNDS if args.quick else ROUNDS
+    theirs, ours = grids(args.quick)
     machine = (f"{platform.platform()}, {platform.processor() or platform.machine()}, "
                f"{len(_common.ALL_CORES or [1])} cores (load average {load:.1f} at start), "
                f"python {sys.version.split()[0]}, "
@@ -263,9 +304,13 @@ def main(argv=None):
         "- Scored with jaxfilm's metric. pypbd's dihedral constraint is not the split bending "
         "constraint (its bend rms is only indicative), but both return to the rest shape, so "
         "length rms and distance to rest (mean edge lengths) compare.",
-        "- Median ms per step over repeats; first call (compile, kernel build, colouring) "
+        f"- ms per step: every step timed in {rounds} rounds that take each peer in turn "
+        f"(the pypbd processes too), {per_round} steps each per round, so that a slow spell "
+        "of a shared machine falls on all alike; a row's time is the median over the rounds "
+        "of each round's median. First call (compile, kernel build, colouring) "
         "apart. Equal residual: the fastest jaxfilm run with a length rms as low or lower "
-        "(jaxfilm's rows on a finer grid of iteration counts than the peers').",
+        f"(jaxfilm at {', '.join(map(str, ours))} iterations, the peers at "
+        f"{', '.join(map(str, theirs))}).",
         f"- The peers' Jacobi agrees with jaxfilm's here (max |dx| after 10 iterations, mean "
         f"edge lengths): {agreement}.", "", table(rows), ""])
     print("\n" + text)
