@@ -50,6 +50,20 @@ def every_core():
         os.sched_setaffinity(0, ALL_CORES)
 
 
+def cpu_name() -> str:
+    """The processor's model name (``/proc/cpuinfo`` on Linux) and the kernel release: virtual
+    machines of one name can sit on different hosts, and rows measured on two are not
+    comparable."""
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            name = next((ln.split(":", 1)[1].strip() for ln in f
+                         if ln.startswith("model name")), name)
+    except OSError:
+        pass
+    return f"{name}, {platform.machine()}, kernel {platform.release()}"
+
+
 def machine_line() -> str:
     """Processor, usable cores, JAX backend and version, and the current 1-minute load average
     (others may share the machine; wall times move with it)."""
@@ -65,7 +79,7 @@ def machine_line() -> str:
         load = ""
     if ALL_CORES and cores < len(ALL_CORES):
         cores = f"{cores} of {len(ALL_CORES)}"
-    return (f"{platform.processor() or platform.machine()} ({platform.system()}), {cores} cores, "
+    return (f"{cpu_name()} ({platform.system()}), {cores} cores, "
             f"{jax.default_backend()}, jax {jax.__version__}, Python "
             f"{platform.python_version()}{load}")
 

@@ -17,8 +17,8 @@ edge lengths. pypbd's dihedral constraint is not ours, but here both ask for "re
 shape", so its length residual and distance to rest are comparable. Times are medians over
 rounds that take every peer in turn (``ROUNDS``; compile / first call reported apart); ratios
 are against jaxfilm Jacobi-10 float32, and "equal residual" names, per peer run, the fastest
-jaxfilm run whose length residual is as low or lower (jaxfilm runs at 1, 2, 3, 4, 5, 7, 10, 15
-and 20 iterations, the peers at 1, 2, 5, 10 and 20, so that a match is not the next count only
+jaxfilm run whose length residual is as low or lower (jaxfilm runs at 1, 2, 3, 4, 5, 7, 10, 15,
+20 and 30 iterations, the peers at 1, 2, 5, 10 and 20, so that a match is not the next count only
 for want of one).
 
     python benchmarks/bench_peers.py [--quick] [--pypbd-python PYTHON]
@@ -54,14 +54,14 @@ ROOT = bench_pbd.ROOT
 # every step is timed in rounds that take each peer in turn (the pypbd processes too), so that a
 # slow spell of a shared machine falls on all of them alike; a row's time is the median over
 # the rounds of each round's median. (rounds, steps per round)
-ROUNDS, QUICK_ROUNDS = (5, 3), (2, 2)
+ROUNDS, QUICK_ROUNDS = (9, 3), (2, 2)
 
 
 def grids(quick: bool):
     """Iteration counts: (the peers', jaxfilm's). jaxfilm's grid is finer, so that a peer's
     equal-residual match is not the next count only because a residual a few per cent higher
     missed a coarse one."""
-    return ([1, 10], [1, 10]) if quick else ([1, 2, 5, 10, 20], [1, 2, 3, 4, 5, 7, 10, 15, 20])
+    return ([1, 10], [1, 10]) if quick else ([1, 2, 5, 10, 20], [1, 2, 3, 4, 5, 7, 10, 15, 20, 30])
 
 # runs inside the pypbd venv. Per iteration count: build, one scored step (its time includes
 # pypbd's constraint colouring), then timed steps each from the same start (positions reset,
@@ -143,7 +143,7 @@ def run_pypbd(python, m, pinned, start, iterations, repeats, threads):
 
 
 def run(quick: bool, faces: int, pypbd_python: str):
-    """Every peer on the scenario: (rows, versions, agreement of the Jacobi steps)."""
+    """Every peer on the scenario: (rows, versions, agreement of the Jacobi steps, faces)."""
     iterations, ours = grids(quick)
     rounds, per_round = QUICK_ROUNDS if quick else ROUNDS
     m, pinned = bunny(faces)
@@ -239,7 +239,7 @@ def run(quick: bool, faces: int, pypbd_python: str):
     print("agreement after one Jacobi-10 step (max |dx| in mean edge lengths): "
           + ", ".join(f"{k} {v:.1e}" for k, v in agree.items()))
     compare(rows)
-    return rows, versions, agree
+    return rows, versions, agree, m.n_faces
 
 
 def compare(rows):
@@ -285,16 +285,17 @@ def main(argv=None):
     args = ap.parse_args(argv)
     threads = _common.apply_threads(args.threads)
     load = os.getloadavg()[0]
-    rows, versions, agree = run(args.quick, args.faces, args.pypbd_python)
+    rows, versions, agree, n_faces = run(args.quick, args.faces, args.pypbd_python)
     rounds, per_round = QUICK_ROUNDS if args.quick else ROUNDS
     theirs, ours = grids(args.quick)
-    machine = (f"{platform.platform()}, {platform.processor() or platform.machine()}, "
+    machine = (f"{platform.platform()}, {_common.cpu_name()}, "
                f"{len(_common.ALL_CORES or [1])} cores (load average {load:.1f} at start), "
                f"python {sys.version.split()[0]}, "
                + ", ".join(f"{k} {v}" for k, v in versions.items()))
     agreement = ", ".join(f"{k.replace('_', ' ')} {v:.1e}" for k, v in agree.items())
     text = "\n".join([
-        "# Bend simulation against its peers", "", f"Machine: {machine}.", "",
+        f"# Bend simulation against its peers: the bunny at {n_faces:,} faces", "",
+        f"Machine: {machine}.", "",
         "- One quasi-static step from the rest shape plus 5 % noise (bench_pbd.py's bunny "
         "scenario; phi0 the rest dihedral on every interior half-edge).",
         f"- Threads: jaxfilm (XLA) {threads} (`--threads`; what `jaxfilm run` takes for this "

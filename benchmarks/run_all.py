@@ -37,6 +37,8 @@ BENCHMARKS = {
     "colours": ("bench_colours.py", "colours.md", [], ["--steps", "100", "200", "--repeats",
                                                        "5", "--scene", "plate"]),
     "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),
+    "peers_20k": ("bench_peers.py", "peers_20k.md", ["--faces", "20000"],
+                  ["--quick", "--faces", "20000"]),
     "threads": ("bench_threads.py", "threads.md", [], ["--quick"]),
     "threads_pool": ("bench_threads.py", "threads_pool.md", ["--pool-vs-process"],
                      ["--pool-vs-process", "--quick"]),
