@@ -3,7 +3,7 @@ options, and peak memory must not carry over), writes its table under the result
 rewrites the result blocks of the documentation's benchmarks page (docs/benchmarks.md) from
 those files, so every number there comes from this run.
 
-    python benchmarks/run_all.py                  # everything, full sizes (about 35 minutes)
+    python benchmarks/run_all.py                  # everything, full sizes (about an hour)
     python benchmarks/run_all.py --only table1 dt # some of them
     python benchmarks/run_all.py --quick          # small sizes into the temp folder; docs kept
     python benchmarks/run_all.py --no-docs        # full sizes, docs untouched
@@ -39,6 +39,8 @@ BENCHMARKS = {
     "peers": ("bench_peers.py", "peers.md", [], ["--quick"]),
     "peers_20k": ("bench_peers.py", "peers_20k.md", ["--faces", "20000"],
                   ["--quick", "--faces", "20000"]),
+    "peers_50k": ("bench_peers.py", "peers_50k.md", ["--faces", "50000"],
+                  ["--quick", "--faces", "50000"]),
     "threads": ("bench_threads.py", "threads.md", [], ["--quick"]),
     "threads_pool": ("bench_threads.py", "threads_pool.md", ["--pool-vs-process"],
                      ["--pool-vs-process", "--quick"]),
