@@ -68,12 +68,16 @@ def make(topo, m, free, phi0, start, solver, iterations, dtype, rho=0.0):
     return model, dataclasses.replace(state, x=jnp.asarray(start, dtype))
 
 
-def measure(fn, model, state, repeats):
+def compile_step(fn, model, state):
+    """``fn`` compiled for ``(model, state)``, the seconds compiling took, and its first result."""
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(model, state).compile()
     compile_s = time.perf_counter() - t0
-    out = compiled(model, state)
-    jax.block_until_ready(out)
+    return compiled, compile_s, jax.block_until_ready(compiled(model, state))
+
+
+def measure(fn, model, state, repeats):
+    compiled, compile_s, out = compile_step(fn, model, state)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()

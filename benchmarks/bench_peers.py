@@ -175,10 +175,7 @@ def run(quick: bool, faces: int, pypbd_python: str):
     for solver in ("jacobi", "gauss_seidel"):
         for it in ours:
             model, state = bench_pbd.make(topo, m, free, phi0, start, solver, it, jnp.float32)
-            t0 = time.perf_counter()
-            step = jax.jit(pbd.step).lower(model, state).compile()
-            compile_s = time.perf_counter() - t0
-            out = jax.block_until_ready(step(model, state))
+            step, compile_s, out = bench_pbd.compile_step(pbd.step, model, state)
             timed_here.append(("jaxfilm", solver, "float32", it, compile_s, out.x,
                                lambda f=step, a=model, s=state: jax.block_until_ready(f(a, s))))
     # after the compiles, which would otherwise hit jax's cache
@@ -188,8 +185,8 @@ def run(quick: bool, faces: int, pypbd_python: str):
     for it in iterations:
         peer = numpy_bend.JacobiBend(m.vertices, m.faces, free, phi0, iterations=it,
                                      dtype=np.float32)
-        timed_here.append(("numpy", "jacobi", "float32", it, *first_call(
-            lambda p=peer: p.step(start)), lambda p=peer: p.step(start)))
+        call = lambda p=peer: p.step(start)  # noqa: E731
+        timed_here.append(("numpy", "jacobi", "float32", it, *first_call(call), call))
     try:
         import warp_bend
         versions["warp"] = metadata.version("warp-lang")
@@ -202,8 +199,8 @@ def run(quick: bool, faces: int, pypbd_python: str):
         for it in iterations:
             peer = warp_bend.WarpJacobiBend(m.vertices, m.faces, free, phi0, iterations=it,
                                             dtype=np.float32)
-            timed_here.append(("warp-cpu", "jacobi", "float32", it, *first_call(
-                lambda p=peer: p.step(start)), lambda p=peer: p.step(start)))
+            call = lambda p=peer: p.step(start)  # noqa: E731
+            timed_here.append(("warp-cpu", "jacobi", "float32", it, *first_call(call), call))
     pypbd_threads = []
     if pathlib.Path(pypbd_python).exists():
         versions["pypbd"] = subprocess.run(

@@ -73,6 +73,13 @@ def docs_block(name: str, text: str) -> str:
     return f"### {title}\n" + "\n".join(body).rstrip() + "\n"
 
 
+def shown(path: pathlib.Path) -> str:
+    """``path`` as the summary names it: relative to the repository when inside it, so that the
+    committed summary holds no machine's absolute path."""
+    path = path.resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def update_docs(page: pathlib.Path, results: pathlib.Path, names) -> list[str]:
     """Replace the blocks of ``names`` on ``page`` by their result files; returns the names
     done."""
@@ -114,7 +121,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         rc = subprocess.call(cmd, cwd=ROOT)
         rows.append([name, script, f"{time.perf_counter() - t0:.0f}",
-                     "ok" if rc == 0 else f"failed ({rc})", str(results / out)])
+                     "ok" if rc == 0 else f"failed ({rc})", shown(results / out)])
     text = (f"# Benchmark run\n\nMachine: {machine_line()}.\n\n"
             + markdown_table(["benchmark", "script", "wall s", "status", "results"], rows) + "\n")
     (results / "summary.md").write_text(text)
