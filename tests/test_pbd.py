@@ -9,11 +9,11 @@ import pytest
 
 from jaxfilm import mesh as meshmod
 from jaxfilm import pbd
-from jaxfilm.pbd import cpu, gauss_seidel, jacobi
+from jaxfilm.pbd import constraints, cpu, gauss_seidel, jacobi
 from jaxfilm.pbd.activity import Activity, activity
 from jaxfilm.topology import build_topology, next_half_edge, prev_half_edge
 
-from meshes import hinge, strip
+from meshes import creased_plate, hinge, strip
 
 # the Jacobi solver's own settings, where a test is about Jacobi (compaction, Chebyshev): the
 # run's defaults are Gauss-Seidel with the substrate on
@@ -346,6 +346,7 @@ def _reference_corrections(x, kind, h, faces, twin, w, rest, phi0, k_len, k_bend
     nf2, _, h2, s2 = frame(t, o, r)
     axis = (nf + nf2) / np.linalg.norm(nf + nf2)
     c = np.arctan2(axis @ nf, axis @ d) - 0.5 * phi0[h]
+    c = (c + 0.5 * PI) % PI - 0.5 * PI  # phi is defined modulo pi: the short way round
     ih, ih2 = 0.5 / h1, 0.5 / h2
     g = [(1 - s1) * ih * nf + s2 * ih2 * nf2, s1 * ih * nf + (1 - s2) * ih2 * nf2, -ih * nf,
          -ih2 * nf2]
@@ -450,6 +451,76 @@ def test_bend_angle_is_half_the_dihedral(dtype, tol):
         np.testing.assert_allclose(phi, 0.5 * (PI - beta), rtol=0, atol=tol)
         assert on.all()
     assert not measure(PI - 1e-4)[1].any()   # |nf + nf2| = 2 sin(1e-4 / 2) = 1e-4
+
+
+def test_bend_error_takes_the_short_way_round():
+    """phi is half the fold angle, so it is defined modulo pi: the error is congruent to
+    phi - phi0 / 2 modulo pi, lies in (-pi / 2, pi / 2], and is the plain difference, bit for
+    bit, wherever that is within a quarter turn."""
+    rng = np.random.default_rng(3)
+    phi, phi0 = rng.uniform(0, PI, 10_000), rng.uniform(0, 2 * PI, 10_000)
+    plain = phi - 0.5 * phi0
+    got = np.asarray(constraints.bend_error(jnp.asarray(phi), jnp.asarray(phi0)))
+    assert (np.abs(got) <= 0.5 * PI).all()
+    turns = (plain - got) / PI
+    np.testing.assert_allclose(turns, np.round(turns), rtol=0, atol=1e-12)
+    near = np.abs(plain) <= 0.5 * PI
+    assert near.mean() > 0.5 and (np.round(turns)[~near] != 0).all()
+    np.testing.assert_array_equal(got[near], plain[near])
+
+
+def _hinge_tip(beta):
+    """Hinge vertices with the tip turned by beta about the shared edge (dihedral pi - beta on
+    the normal side)."""
+    v, _ = hinge()
+    v[3] = [0.5, -0.8 * np.cos(beta), 0.8 * np.sin(beta)]
+    return v
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
+def test_a_pair_pushed_through_its_closed_fold_comes_back_the_short_way(solver):
+    """A hinge whose rest fold is nearly shut (dihedral 0.06), its tip pushed 0.04 rad through
+    the closed fold (the other face): phi reads pi - 0.02 against a target of 0.03, but the
+    pair is 0.05 from its target through the fold. The solver turns the tip back that way,
+    one iteration per step: it never leaves the short arc between start and target (radius
+    0.8, 0.1 rad: chord 0.08) and ends on the target fold."""
+    v, f = hinge()
+    topo = build_topology(v, f, split_budget=0)
+    model, state = pbd.make_bend(topo, v, phi0=0.06, free=np.array([0, 0, 0, 1], bool),
+                                 dtype=jnp.float64,
+                                 settings=_free_space(iterations=1, solver=solver))
+    start = _hinge_tip(PI + 0.04)
+    state = dataclasses.replace(state, x=jnp.asarray(start))
+    r = pbd.residuals(model, state)
+    np.testing.assert_allclose(r["bend_max"], 0.05 / 0.03, rtol=1e-9)  # the short way's error
+    _, frames = _rollout(model, state, 200, 1)
+    tip = np.asarray(frames)[:, 3]
+    assert np.linalg.norm(tip - start[3], axis=1).max() < 0.09
+    np.testing.assert_allclose(tip[-1], _hinge_tip(PI - 0.06)[3], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
+def test_a_nearly_shut_crease_pushed_through_converges_steadily(solver):
+    """The 47,887-face bunny's failure in small: a crease folded nearly shut at rest, its
+    free side's first row pushed through the lower half (the gap there is 0.01). Both solvers'
+    residuals fall steadily, every 10 iterations, to under a fifth of the start's within 60,
+    and no vertex strays beyond twice the gap."""
+    v, f, attached, start = creased_plate()
+    topo = build_topology(v, f, split_budget=0)
+    base, st = pbd.make_bend(topo, v, dtype=jnp.float64)
+    r = pbd.residuals(base, st)
+    phi0 = np.where(np.asarray(r["bend_active"]), 2 * np.asarray(r["phi"]), PI)
+    assert np.isclose(phi0.min(), 0.06)
+    model, state = pbd.make_bend(topo, v, phi0=phi0, free=~attached, dtype=jnp.float64,
+                                 settings=_free_space(iterations=1, solver=solver))
+    state = dataclasses.replace(state, x=jnp.asarray(start))
+    _, frames = _rollout(model, state, 60, 1)
+    xs = np.r_[start[None], np.asarray(frames)]
+    res = [float(np.hypot(*(pbd.residuals(model, state, jnp.asarray(x))[k]
+                            for k in ("length_rms", "bend_rms")))) for x in xs[::10]]
+    assert (np.diff(res) < 0).all(), res
+    assert res[-1] < 0.2 * res[0], res
+    assert np.abs(xs - start).max() < 0.02
 
 
 def _positions_and_phi0_gradient(model, state, weights, phi=0.7 * PI, steps=3):

@@ -11,7 +11,10 @@ Every constraint is indexed by a half-edge ``h`` of face ``f = h // 3``:
   ``phi - phi0 / 2 = 0`` moves ``origin``, ``target`` and ``opp(h)`` with ``n`` held fixed for
   the projection; the twin's constraint does the same for the other face. A flat pair has
   ``phi = pi / 2``; ``phi0 < pi`` folds toward the normal side (a valley: film curls away from
-  the metal), ``phi0 > pi`` the other way.
+  the metal), ``phi0 > pi`` the other way. ``phi`` is defined modulo pi (0 and pi are the
+  same pair folded shut), so the error ``phi - phi0 / 2`` is taken the short way round
+  (:func:`jaxfilm.pbd.constraints.bend_error`): a pair pushed through its shut fold turns back
+  through it rather than almost a full turn the other way.
 
 Projection follows Müller et al. 2007 (``dx_i = -k w_i s grad_i C``, ``s = C / sum_j w_j
 |grad_j C|^2``) with analytic gradients. Jacobi accumulates every correction per face corner and

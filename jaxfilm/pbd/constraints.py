@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from .cpu import atan2
 
 __all__ = ["dot", "add", "sub", "cross", "components", "safe_norm", "FOLDED", "tip_component",
-           "bend_angle", "gradient_weights", "bend_weight_sum", "bend_multiplier",
+           "bend_angle", "gradient_weights", "bend_weight_sum", "bend_error", "bend_multiplier",
            "length_multiplier", "length_correction", "face_frame", "bend_lambda"]
 
 
@@ -98,11 +98,24 @@ def bend_weight_sum(go, gt, ih, ih2, wo, wt, wq, wr):
     return wo * dot(go, go) + wt * dot(gt, gt) + wq * ih * ih + wr * ih2 * ih2
 
 
+def bend_error(phi, phi0):
+    """``C = phi - phi0 / 2`` (N,) the short way round: in (-pi / 2, pi / 2].
+
+    ``phi`` (in [0, pi]) is half the fold angle, so it is defined modulo pi: 0 and pi are the
+    same fully folded pair, the faces lying on each other. A pair pushed through that fold
+    (a rest angle near it, noise) reads ``phi`` near pi against a target near 0; the plain
+    difference would then turn it almost a full turn the long way, and its linearised
+    projection throw the tip across the mesh. Where ``|C| <= pi / 2`` (every pair not past a
+    quarter turn of its target) the result is the plain difference, bit for bit."""
+    c = phi - 0.5 * phi0
+    return jnp.where(c > 0.5 * jnp.pi, c - jnp.pi, jnp.where(c < -0.5 * jnp.pi, c + jnp.pi, c))
+
+
 def bend_multiplier(phi, phi0, wsum, k, ok):
-    """Müller's ``s = k C / sum_j w_j |grad_j C|^2`` (N,) of ``C = phi - phi0 / 2``; 0 where
-    not ``ok`` or ``wsum`` is 0."""
+    """Müller's ``s = k C / sum_j w_j |grad_j C|^2`` (N,) of ``C`` = :func:`bend_error`; 0
+    where not ``ok`` or ``wsum`` is 0."""
     ok = ok & (wsum > 0)
-    return jnp.where(ok, k * (phi - 0.5 * phi0) / jnp.where(ok, wsum, 1.0), 0.0)
+    return jnp.where(ok, k * bend_error(phi, phi0) / jnp.where(ok, wsum, 1.0), 0.0)
 
 
 def length_multiplier(length, rest, wsum, k, ok):

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import gauss_seidel, jacobi
 from .activity import Activity, activity, corner_vertices
-from .constraints import bend_angle, dot, face_frame, safe_norm
+from .constraints import bend_angle, bend_error, dot, face_frame, safe_norm
 from .cpu import staged
 from ..core.types import SOLVER_NAMES, BendModel, BendState
 
@@ -112,8 +112,9 @@ def residuals(model: BendModel, state: BendState, x=None):
     default the state's).
 
     Returns ``length_rms``, ``length_max`` (of |l - l0| / l0), ``bend_rms``, ``bend_max`` (of
-    |phi - phi0/2| / (phi0/2)), and per half-edge ``phi`` (H,) (the solvers' angle,
-    :func:`jaxfilm.pbd.constraints.bend_angle`) and ``bend_active`` (H,).
+    |C| / (phi0/2), ``C`` = :func:`jaxfilm.pbd.constraints.bend_error`), and per half-edge
+    ``phi`` (H,) (the solvers' angle, :func:`jaxfilm.pbd.constraints.bend_angle`) and
+    ``bend_active`` (H,).
     """
     x = (state.x if x is None else x).T
     on_len, on_bend, origin, target, opp = activity(model, state)
@@ -125,7 +126,7 @@ def residuals(model: BendModel, state: BendState, x=None):
     tw = jnp.maximum(state.twin, 0)
     nf_twin = nf[:, tw]
     phi, okb = bend_angle(nf + nf_twin, dot(nf_twin, d), ok & ok[tw])
-    rb = jnp.abs(phi - 0.5 * model.phi0) / (0.5 * model.phi0)
+    rb = jnp.abs(bend_error(phi, model.phi0)) / (0.5 * model.phi0)
     ml = (on_len > 0) & okl
     mb = (on_bend > 0) & okb
 
