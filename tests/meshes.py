@@ -158,3 +158,26 @@ def cut_plate(columns: int = 2, size: float = 0.5, n_faces: int = 1500, seed: in
     inner = (np.abs(a - np.round(a)) < 1e-9) & (np.abs(b - np.round(b)) < 1e-9)
     on_line = (twin >= 0) & inner & (np.round(a) == np.round(b))
     return m, on_line
+
+
+def creased_plate(n=7, shut=0.06):
+    """A regular n x n plate on [0, 1]^2 (n odd) folded about y = 1/2 until nearly shut
+    (dihedral ``shut``): the upper half lies just above the lower, which is attached.
+
+    Returns rest vertices, faces, the attached mask and positions with the free side's first
+    row (``sin(shut) / (n - 1)`` above the lower half) pushed halfway through it, to the
+    other side of the shut fold."""
+    j, i = np.divmod(np.arange(n * n), n)
+    x, y = i / (n - 1), j / (n - 1)
+    turn = np.pi - shut
+    up = y > 0.5
+    v = np.c_[x, np.where(up, 0.5 + (y - 0.5) * np.cos(turn), y),
+              np.where(up, (y - 0.5) * np.sin(turn), 0.0)]
+    f = []
+    for b in range(n - 1):
+        for a in range(n - 1):
+            k = b * n + a
+            f += [[k, k + 1, k + n + 1], [k, k + n + 1, k + n]]
+    through = v.copy()
+    through[j == n // 2 + 1, 2] *= -0.5
+    return v, np.array(f), y < 0.5 - 1e-9, through

@@ -9,6 +9,8 @@ import pytest
 
 from jaxfilm import mesh as meshmod
 
+from meshes import creased_plate
+
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "peers"))
 import numpy_bend  # noqa: E402
 
@@ -25,17 +27,27 @@ def plate():
     return v, f, free, numpy_bend.rest_phi0(v, f) - 0.3, start
 
 
-def test_numpy_peer_matches_jaxfilm_jacobi(plate):
+@pytest.fixture(scope="module")
+def creased():
+    """A plate creased nearly shut at rest (dihedral 0.06), a row pushed through the fold: the
+    bending error is taken the short way round there (jaxfilm.pbd.constraints.bend_error)."""
+    v, f, attached, start = creased_plate()
+    return v, f, ~attached, numpy_bend.rest_phi0(v, f), start
+
+
+@pytest.mark.parametrize("scene", ["plate", "creased"])
+def test_numpy_peer_matches_jaxfilm_jacobi(scene, request):
     # float64 only: one compile of jaxfilm's step is most of this test's time (bench_peers.py
     # reports the float32 agreement on the bunny)
-    v, f, free, phi0, start = plate
+    v, f, free, phi0, start = request.getfixturevalue(scene)
     assert numpy_bend.check(v, f, free, start, phi0, iterations=3, relaxation=1.5) < 1e-10
 
 
-def test_warp_peer_matches_numpy(plate):
+@pytest.mark.parametrize("scene", ["plate", "creased"])
+def test_warp_peer_matches_numpy(scene, request):
     pytest.importorskip("warp", reason="warp-lang is not installed (optional benchmark "
                         "dependency, extra 'bench'): the Warp peer is not checked")
     import warp_bend
-    v, f, free, phi0, start = plate
+    v, f, free, phi0, start = request.getfixturevalue(scene)
     assert warp_bend.check(v, f, free, start, phi0, iterations=3, relaxation=1.5,
                            dtype=np.float64) < 1e-10

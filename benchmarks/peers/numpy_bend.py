@@ -10,7 +10,8 @@ real cross-check and timing it is a fair "same algorithm, no JAX" baseline:
   interior half-edge, active when its tip is free: ``phi - phi0 / 2 = 0`` with ``phi`` the
   angle between the neutral axis ``normalize(n1 + n2)`` and the in-plane direction from the
   edge to the tip, and the exact gradient over the hinge's four vertices (half the dihedral
-  gradient: ``-n / h`` at a tip, ``(1 - s) n / h`` and ``s n / h`` at the edge ends);
+  gradient: ``-n / h`` at a tip, ``(1 - s) n / h`` and ``s n / h`` at the edge ends); ``phi``
+  is defined modulo pi, so the error is taken the short way round;
 * a sweep sums every constraint's correction ``-k w_i C grad_i C / sum_j w_j |grad_j C|^2``
   per vertex, divides by the number of active constraints at the vertex and multiplies by the
   relaxation factor; attached vertices (weight 0) stay at rest.
@@ -131,8 +132,11 @@ class JacobiBend:
              -n1 / h1, -n2 / h2]  # gradient of 2 phi (the dihedral angle) at o, t, q, r
         wsum = sum(wk * _dot(gk, gk) for wk, gk in zip(self.bw, g))
         ok &= wsum > 0
-        # C = phi - phi0 / 2 with gradient g / 2: lam = k C / (wsum / 4), dx = -w lam g / 2
-        lam = np.where(ok, 2 * self.k_bend * (phi - self.half_phi0) / np.where(ok, wsum, 1), 0)
+        # C = phi - phi0 / 2 with gradient g / 2: lam = k C / (wsum / 4), dx = -w lam g / 2;
+        # phi is defined modulo pi, so C is taken the short way round, in (-pi / 2, pi / 2]
+        c = phi - self.half_phi0
+        c = np.where(c > np.pi / 2, c - np.pi, np.where(c < -np.pi / 2, c + np.pi, c))
+        lam = np.where(ok, 2 * self.k_bend * c / np.where(ok, wsum, 1), 0)
         d = [self.wi * s * e, -self.wj * s * e] + [-wk * lam * gk for wk, gk in zip(self.bw, g)]
         return np.nan_to_num(np.concatenate(d, axis=1))
 

@@ -71,7 +71,13 @@ def _bend(x: wp.array(dtype=Any), v: wp.array2d(dtype=wp.int32), half_phi0: wp.a
             wsum = (w[o] * wp.dot(go, go) + w[t] * wp.dot(gt, gt) + w[q] * wp.dot(gq, gq)
                     + w[r] * wp.dot(gr, gr))
             if wsum > type(k)(0.0):
-                lam = type(k)(2.0) * k * (phi - half_phi0[c]) / wsum
+                err = phi - half_phi0[c]  # the short way round: phi is defined modulo pi
+                turn = type(k)(wp.pi)  # 0.5 * wp.pi would be a float32 constant
+                if err > type(k)(0.5) * turn:
+                    err = err - turn
+                elif err < type(k)(-0.5) * turn:
+                    err = err + turn
+                lam = type(k)(2.0) * k * err / wsum
                 wp.atomic_add(dx, o, -(w[o] * lam) * go)
                 wp.atomic_add(dx, t, -(w[t] * lam) * gt)
                 wp.atomic_add(dx, q, -(w[q] * lam) * gq)
