@@ -14,7 +14,21 @@ from .mesh import Mesh, listed
 from .units import DEFAULT_UNIT
 from .topology import TopologyError, boundary_loop_labels, build_topology
 
-__all__ = ["MeshReport", "check", "homogeneity"]
+__all__ = ["MeshReport", "check", "homogeneity", "FOLDED_DEG", "folded_edges"]
+
+FOLDED_DEG = 10.0
+"""An interior edge whose two faces meet at less than this angle (degrees) at rest, lying
+nearly on each other, counts as folded (:func:`folded_edges`)."""
+
+
+def folded_edges(mesh: Mesh) -> np.ndarray:
+    """Vertex pairs (K, 2) of the interior edges whose two faces fold onto each other at rest:
+    their unit normals are within :data:`FOLDED_DEG` of opposite (trimesh's face adjacency
+    angles). A remeshing spike or a crease pressed shut; the bend solvers take such a pair
+    back through its fold when noise pushes it past
+    (:func:`jaxfilm.pbd.constraints.bend_error`), but curl and cracks there come out wrong."""
+    tm = mesh.to_trimesh()
+    return tm.face_adjacency_edges[tm.face_adjacency_angles > np.pi - np.radians(FOLDED_DEG)]
 
 
 def homogeneity(vertices: np.ndarray, faces: np.ndarray) -> dict:
@@ -151,6 +165,13 @@ def check(mesh: Mesh) -> MeshReport:
         problems.append(f"{n_comp} separate components (each tears and flakes on its own, "
                         f"but lengths that are fractions of the extent - noise, relief - use "
                         f"the whole mesh's)")
+    folded = folded_edges(mesh)
+    if len(folded):
+        pairs = (f"{a}-{b}" for a, b in folded)
+        problems.append(
+            f"{len(folded)} folded edges (faces lying on each other, under {FOLDED_DEG:g} deg "
+            f"apart), between vertices {listed(pairs)} (curl and cracks there come out wrong; "
+            "try remeshing)")
     zero = np.flatnonzero(topo.rest_face_area <= 1e-12 * max(hom["mean_edge_length"], 1e-300) ** 2)
     if zero.size:
         problems.append(f"{zero.size} near-zero-area faces: {listed(zero)}")

@@ -7,7 +7,7 @@ import trimesh
 from jaxfilm import mesh as meshmod
 from jaxfilm import quality
 from jaxfilm.errors import MeshError, SceneError
-from meshes import delaunay_disk, hinge, mobius, reference_counts
+from meshes import creased_plate, delaunay_disk, hinge, mobius, reference_counts
 
 
 def _write_obj(path, v, f):
@@ -170,6 +170,25 @@ def test_check_report_counts_and_flags_a_grid():
     rep = quality.check(two)
     assert rep.n_components == 2 and rep.n_boundary_loops == 2
     assert any("2 separate components" in p for p in rep.problems)
+
+
+def test_check_names_the_edges_folded_shut_at_rest():
+    """A plate creased until its halves nearly touch (the crease's faces 0.06 rad apart) has
+    its six crease edges named, by their vertices; creased to 0.3 rad (17 deg) or flat, none;
+    the same crease shut in a scaled copy of the mesh, the same six."""
+    v, f, _, _ = creased_plate(shut=0.06)
+    rep = quality.check(meshmod.prepare(v, f, name="creased", repair=False))
+    folded = [p for p in rep.problems if "folded edges" in p]
+    assert len(folded) == 1 and folded[0].startswith("6 folded edges"), rep.problems
+    crease = {f"{21 + i}-{22 + i}" for i in range(6)} | {f"{22 + i}-{21 + i}" for i in range(6)}
+    named = set(folded[0].split("between vertices ")[1].split(" (")[0].split(", "))
+    assert len(named) == 6 and named <= crease, named
+    scaled = quality.check(meshmod.prepare(v * 1e4, f, name="creased", repair=False))
+    assert [p for p in scaled.problems if "folded" in p] == folded
+    for shut in (0.3, np.pi):
+        v, f, _, _ = creased_plate(shut=shut)
+        rep = quality.check(meshmod.prepare(v, f, name="creased", repair=False))
+        assert not any("folded" in p for p in rep.problems), (shut, rep.problems)
 
 
 def test_reorder_keeps_the_surface_and_brings_neighbours_close():
