@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..chunks import running_count
 from .activity import pairs
 from .constraints import bend_lambda, components, length_correction
 from .cpu import colour_block, when
@@ -63,7 +64,7 @@ def active_first(ids, key):
     its order (a stable partition: a running count places each entry; XLA's CPU sort costs
     about ten times as much here)."""
     M = ids.shape[1]
-    count = jnp.cumsum(key, axis=1, dtype=jnp.int32)
+    count = running_count(key)
     slot = jnp.where(key, count - 1, count[:, -1:] + jnp.arange(M, dtype=jnp.int32) - count)
     rows = jnp.broadcast_to(jnp.arange(ids.shape[0], dtype=jnp.int32)[:, None], ids.shape)
     return jnp.zeros_like(ids).at[rows, slot].set(ids, unique_indices=True)
