@@ -8,6 +8,8 @@ the 3,000-face plate 1.64x and the 9,745-face bunny 1.12x faster than two, while
 30,000 and 100,000 faces, whose stress sweeps and tearing rounds pass over large arrays, every
 core was 1.22x and 1.67x faster. So ``jaxfilm run --threads auto`` (its default) takes one
 thread below :data:`ALL_CORES_FACES` faces and every core from there (:func:`threads_for`).
+(On a later host, 2026-12-25, one thread was still 1.11x faster at 30,000 faces and every core
+1.25x faster at 100,000: the crossover depends on the machine.)
 
 XLA sizes its compute pool when its runtime starts (at the first JAX computation), so the
 choice has to be made before that: :func:`cpu_threads`. It sizes that pool alone (through
