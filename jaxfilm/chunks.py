@@ -22,8 +22,8 @@ def running_count(mask):
 
     XLA computes a cumsum as an associative scan, many small passes (on one CPU thread about
     10 ns an entry at 15,000 entries, at 150,000 too). Here each 32 entries are packed into a
-    word, counted within it by popcount, and only the words' counts are summed by cumsum: 2-3.5x
-    faster on CPU (15,000 to 150,000 entries, and rows of 768 to 1,536)."""
+    word, counted within it by popcount, and only the words' counts are summed by cumsum:
+    1.8-3.4x faster on CPU (15,000 and 150,000 entries, rows of 768 and 1,536)."""
     lead, n = mask.shape[:-1], mask.shape[-1]
     m = jnp.pad(mask.astype(bool), [(0, 0)] * len(lead) + [(0, -n % 32)])
     m = m.reshape(*lead, -1, 32)
