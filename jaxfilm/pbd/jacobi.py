@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import chunks
 from .activity import pairs
 from .constraints import (bend_angle, bend_multiplier, bend_weight_sum, cross, dot,
                           gradient_weights, length_multiplier, tip_component)
@@ -213,7 +214,8 @@ def solve(model, state, act, x, tiny, body):
         return full(x)
 
     def compacted(x):
-        sel = jnp.nonzero(swept, size=fb, fill_value=F)[0].astype(jnp.int32)
+        # the first fb swept faces, F past them: jnp.nonzero's, without XLA's slow cumsum
+        sel = chunks.chunk(swept, chunks.ranks(swept)[0], 0, fb, F)
         return iterate(model, plan(model, state, act, sel), x, tiny, body)
 
     return jax.lax.cond(few, compacted, full, x)
