@@ -19,8 +19,6 @@ import argparse
 import dataclasses
 import json
 import pathlib
-import platform
-import sys
 import time
 
 import jax
@@ -197,9 +195,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     threads = _common.apply_threads(args.threads)
     rows = run(args.quick)
-    machine = (f"{platform.processor() or platform.machine()}, {jax.local_device_count()} "
-               f"{jax.default_backend()} device(s), {len(_common.ALL_CORES or [1])} "
-               f"cores, jaxfilm on {threads} thread(s), jax {jax.__version__}, python {sys.version.split()[0]}")
+    machine = f"{_common.machine_line()}, jaxfilm on {threads} thread(s)"
     text = (f"# Bend simulation: speed against error\n\nMachine: {machine}. Median of repeated "
             f"single steps (compile excluded); the start is the rest shape plus 5 % noise, the "
             f"reference is float64 Gauss-Seidel at 4,000 iterations. jacobi_chebyshev: Jacobi "
