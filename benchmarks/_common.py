@@ -1,5 +1,5 @@
-"""Small helpers shared by benchmark scripts: the machine header line and writing a result
-table as markdown (``path``) plus JSON (``path`` with suffix ``.json``)."""
+"""Small helpers shared by benchmark scripts: the machine header line, interleaved timing, and
+writing a result table as markdown (``path``) plus JSON (``path`` with suffix ``.json``)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,9 @@ import json
 import os
 import pathlib
 import platform
+import time
+
+import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -82,6 +85,23 @@ def machine_line() -> str:
     return (f"{cpu_name()} ({platform.system()}), {cores} cores, "
             f"{jax.default_backend()}, jax {jax.__version__}, Python "
             f"{platform.python_version()}{load}")
+
+
+def interleaved_ms(calls, rounds: int, per_round: int) -> list[float]:
+    """ms per call of each of ``calls`` (functions that block until their work is done), timed
+    in ``rounds`` rounds that take every call in turn, ``per_round`` times each: per call, the
+    median over the rounds of each round's median, so that a slow spell of a shared machine
+    falls on all calls alike rather than on whichever row ran then."""
+    ms = [[] for _ in calls]
+    for _ in range(rounds):
+        for i, call in enumerate(calls):
+            times = []
+            for _ in range(per_round):
+                t0 = time.perf_counter()
+                call()
+                times.append(time.perf_counter() - t0)
+            ms[i].append(1e3 * float(np.median(times)))
+    return [float(np.median(m)) for m in ms]
 
 
 def markdown_table(header, rows) -> str:

@@ -3,8 +3,8 @@
 Scenario (well-posed, so the exact answer is known): targets are the rest mesh's own edge lengths
 and dihedral angles, a patch of vertices is pinned, and every free vertex starts displaced by
 random noise of 5 % of the mean edge length. One step with N iterations should pull the film
-back to its rest shape. Reported per configuration: compile time, median time per step over
-several runs, RMS and max relative residual of the active constraints, and the RMS distance (in
+back to its rest shape. Reported per configuration: compile time, time per step (every row of
+a mesh timed in rounds that take each row in turn: ``ROUNDS``), RMS and max relative residual of the active constraints, and the RMS distance (in
 mean edge lengths) to a float64 Gauss-Seidel reference solved to convergence. Solvers: plain
 Jacobi, Jacobi with Chebyshev acceleration (``jacobi_chebyshev``: ``chebyshev_rho`` measured per
 mesh with ``pbd.estimate_spectral_radius`` over 120 plain sweeps of the float64 start, the last 40
@@ -50,6 +50,8 @@ def scenario(m: meshmod.Mesh, pinned: np.ndarray, seed: int = 0):
 
 
 CHEBYSHEV_DELAY = 2
+# every row of a mesh is timed in rounds that take each row in turn: (rounds, steps per round)
+ROUNDS, QUICK_ROUNDS = (9, 3), (2, 3)
 RHO_SWEEPS, RHO_TAIL = 120, 40
 
 
@@ -74,17 +76,6 @@ def compile_step(fn, model, state):
     return compiled, compile_s, jax.block_until_ready(compiled(model, state))
 
 
-def measure(fn, model, state, repeats):
-    compiled, compile_s, out = compile_step(fn, model, state)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = compiled(model, state)
-        jax.block_until_ready(out)
-        times.append(time.perf_counter() - t0)
-    return out, compile_s, float(np.median(times))
-
-
 def run(quick: bool):
     scenes = []
     plate = meshmod.scene("plate")
@@ -107,32 +98,36 @@ def run(quick: bool):
         rho = pbd.estimate_spectral_radius(*make(topo, m, free, phi0, start, "jacobi", 1,
                                                  jnp.float64), RHO_SWEEPS, RHO_TAIL)
         print(f"  chebyshev_rho {rho:.4f} (measured), delay {CHEBYSHEV_DELAY}", flush=True)
+        here, calls = [], []
         for solver in ("jacobi", "jacobi_chebyshev", "gauss_seidel"):
             for dtype in (jnp.float32, jnp.float64):
                 for it in iterations:
                     if solver == "jacobi_chebyshev" and it <= CHEBYSHEV_DELAY:
                         continue  # plain Jacobi
                     model, state = make(topo, m, free, phi0, start, solver, it, dtype, rho)
-                    out, c_s, t_s = measure(pbd.step, model, state, 5 if quick else 10)
+                    step, c_s, out = compile_step(pbd.step, model, state)
                     r = pbd.residuals(model, out)
                     x = np.asarray(out.x, np.float64)
                     dist = np.sqrt(((x - ref) ** 2).sum(1)[free].mean()) / ell
-                    rows.append({
+                    here.append({
                         "mesh": name, "faces": m.n_faces, "solver": solver,
                         "dtype": np.dtype(dtype).name, "iterations": it,
                         "rho": rho if solver == "jacobi_chebyshev" else 0.0,
-                        "compile_s": c_s, "ms_per_step": 1e3 * t_s,
-                        "length_rms": float(r["length_rms"]),
+                        "compile_s": c_s, "length_rms": float(r["length_rms"]),
                         "length_max": float(r["length_max"]),
                         "bend_rms": float(r["bend_rms"]), "bend_max": float(r["bend_max"]),
                         "dist_to_ref": float(dist),
                     })
-                    row = rows[-1]
-                    print(f"  {solver:16s} {row['dtype']:7s} it={it:3d}  compile "
-                          f"{c_s:5.2f} s  {row['ms_per_step']:8.2f} ms/step  length rms "
-                          f"{row['length_rms']:.1e} max {row['length_max']:.1e}  bend rms "
-                          f"{row['bend_rms']:.1e} max {row['bend_max']:.1e}  dist "
-                          f"{row['dist_to_ref']:.1e}", flush=True)
+                    calls.append(lambda f=step, a=model, s=state: jax.block_until_ready(f(a, s)))
+        for row, ms in zip(here, _common.interleaved_ms(calls, *(QUICK_ROUNDS if quick
+                                                                 else ROUNDS))):
+            row["ms_per_step"] = ms
+            print(f"  {row['solver']:16s} {row['dtype']:7s} it={row['iterations']:3d}  compile "
+                  f"{row['compile_s']:5.2f} s  {ms:8.2f} ms/step  length rms "
+                  f"{row['length_rms']:.1e} max {row['length_max']:.1e}  bend rms "
+                  f"{row['bend_rms']:.1e} max {row['bend_max']:.1e}  dist "
+                  f"{row['dist_to_ref']:.1e}", flush=True)
+        rows += here
     return rows
 
 
@@ -195,9 +190,12 @@ def main(argv=None):
     args = ap.parse_args(argv)
     threads = _common.apply_threads(args.threads)
     rows = run(args.quick)
+    rounds, per_round = QUICK_ROUNDS if args.quick else ROUNDS
     machine = f"{_common.machine_line()}, jaxfilm on {threads} thread(s)"
-    text = (f"# Bend simulation: speed against error\n\nMachine: {machine}. Median of repeated "
-            f"single steps (compile excluded); the start is the rest shape plus 5 % noise, the "
+    text = (f"# Bend simulation: speed against error\n\nMachine: {machine}. Every row of a mesh "
+            f"timed in {rounds} rounds that take each row in turn, {per_round} steps each; a "
+            f"row's time is the median over the rounds of each round's median (compile "
+            f"excluded); the start is the rest shape plus 5 % noise, the "
             f"reference is float64 Gauss-Seidel at 4,000 iterations. jacobi_chebyshev: Jacobi "
             f"with Chebyshev acceleration, chebyshev_rho (column rho) measured by "
             f"pbd.estimate_spectral_radius ({RHO_SWEEPS} plain float64 sweeps, the last "
