@@ -95,13 +95,18 @@ def interleaved_ms(calls, rounds: int, per_round: int) -> list[float]:
     ms = [[] for _ in calls]
     for _ in range(rounds):
         for i, call in enumerate(calls):
-            times = []
-            for _ in range(per_round):
-                t0 = time.perf_counter()
-                call()
-                times.append(time.perf_counter() - t0)
-            ms[i].append(1e3 * float(np.median(times)))
+            ms[i].append(median_ms(call, per_round))
     return [float(np.median(m)) for m in ms]
+
+
+def median_ms(call, repeats: int) -> float:
+    """Median ms over ``repeats`` calls of ``call`` (a function that blocks until done)."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
 
 
 def markdown_table(header, rows) -> str:

@@ -105,16 +105,6 @@ def bunny(faces: int):
     return m, _common.bunny_pinned(m)
 
 
-def timed(fn, repeats):
-    """Median ms over ``repeats`` calls of ``fn``."""
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
-
-
 def first_call(fn):
     """Seconds of ``fn``'s first call (compile, kernel build) and its result."""
     t0 = time.perf_counter()
@@ -214,7 +204,7 @@ def run(quick: bool, faces: int, pypbd_python: str):
     pypbd = {}        # (threads, iterations) -> (first call s, positions, [ms per round])
     for r in range(rounds):
         for i, entry in enumerate(timed_here):
-            ms[i].append(timed(entry[-1], per_round))
+            ms[i].append(_common.median_ms(entry[-1], per_round))
         for threads in list(pypbd_threads):
             got = run_pypbd(pypbd_python, m, pinned, start, iterations, per_round, threads)
             if got is None:
