@@ -13,13 +13,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import gauss_seidel, jacobi
+from . import gauss_seidel, jacobi, native
 from .activity import Activity, activity, corner_vertices
 from .constraints import bend_angle, bend_error, dot, face_frame, safe_norm
 from .cpu import staged
 from ..core.types import SOLVER_NAMES, BendModel, BendState
 
-__all__ = ["Solver", "SOLVERS", "project", "step", "rollout", "residuals",
+__all__ = ["Solver", "SOLVERS", "substrate_body", "project", "step", "rollout", "residuals",
            "estimate_spectral_radius"]
 
 
@@ -46,24 +46,35 @@ SOLVERS: dict[str, Solver] = {"jacobi": jacobi, "gauss_seidel": gauss_seidel}
 assert tuple(SOLVERS) == SOLVER_NAMES  # SolverSettings validates against SOLVER_NAMES
 
 
+def substrate_body(model: BendModel, w):
+    """What follows each iteration, positions (3, S) to (3, S): with ``settings.substrate``,
+    the free vertices (inverse masses ``w`` (S,)) below the substrate are put back on it along
+    its rest normal; otherwise nothing."""
+    if not model.settings.substrate:
+        return lambda xs: xs
+    rest, normal = model.rest_x.T, model.rest_normal.T
+
+    def body(xs):
+        depth = dot(xs - rest, normal)
+        return xs - (jnp.minimum(depth, 0.0) * w) * normal
+    return body
+
+
 def project(model: BendModel, state: BendState, x):
-    """Run the constraint iterations on predicted positions ``x`` (S, 3); returns (S, 3)."""
+    """Run the constraint iterations on predicted positions ``x`` (S, 3); returns (S, 3).
+
+    Gauss–Seidel runs compiled (:mod:`jaxfilm.pbd.native`) where :func:`native.enabled`, with
+    the XLA sweep's derivatives; otherwise, and for Jacobi, the XLA solver."""
     origin, target, opp = corner_vertices(state.faces)
     on_len, on_bend = staged(jnp.any(state.face_alive), lambda m, s: activity(m, s)[:2], model,
                              state)
     w = state.free.astype(x.dtype)
     act = Activity(w, on_len, on_bend, origin, target, opp)
     tiny = model.eps * model.mean_edge_length
-    rest, normal = model.rest_x.T, model.rest_normal.T
-    substrate = model.settings.substrate
-
-    def body(xs):
-        if substrate:
-            depth = dot(xs - rest, normal)
-            xs = xs - (jnp.minimum(depth, 0.0) * w) * normal
-        return xs
-
-    return SOLVERS[model.settings.solver].solve(model, state, act, x.T, tiny, body).T
+    if model.settings.solver == "gauss_seidel" and native.enabled(x.dtype):
+        return native.solve(model, state, act, x.T, tiny, substrate_body).T
+    return SOLVERS[model.settings.solver].solve(model, state, act, x.T, tiny,
+                                                substrate_body(model, w)).T
 
 
 def step(model: BendModel, state: BendState) -> BendState:

@@ -1,0 +1,351 @@
+// The Gauss-Seidel bend solver compiled for the CPU, called from XLA through its FFI
+// (jaxfilm.pbd.native builds and loads it).
+//
+// One call runs a substep's iterations, as jaxfilm.pbd.gauss_seidel and
+// jaxfilm.pbd.solve.project do: it finds the active constraints (jaxfilm.pbd.activity) and
+// packs each colour's in sweep order (the plan), then per iteration sweeps the length colours,
+// the bend colours and the substrate projection. The arithmetic is jaxfilm.pbd.constraints',
+// in its order; XLA contracts multiply-adds and approximates 1 / sqrt, so the two agree to
+// rounding, not bit for bit. Constraints of one colour share no vertex, so a colour runs in
+// batches of L: gathered, computed lane by lane (vectorised) and scattered, which gives what
+// one after another would.
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+constexpr int L = 8;  // constraints per batch
+
+template <typename T> struct Vec { T x, y, z; };
+
+// jaxfilm.pbd.cpu.atan2: the float32 polynomial; float64 uses std::atan2 as jnp.arctan2 does.
+inline float atan2_(float y, float x) {
+  constexpr float c[9] = {0.9999998807907104f, -0.33332598209381104f, 0.19985906779766083f,
+                          -0.14161229133605957f, 0.10498946160078049f, -0.07234857231378555f,
+                          0.03978122025728226f, -0.014401355758309364f, 0.0024567239452153444f};
+  float ax = std::fabs(x), ay = std::fabs(y);
+  bool swap = ay > ax;
+  float num = swap ? ax : ay, den = swap ? ay : ax;
+  bool ok = den > 0.0f;
+  float a = num / (ok ? den : 1.0f);
+  a = ok ? a : 0.0f;
+  float s = a * a;
+  float p = c[8];
+  for (int i = 7; i >= 0; --i) p = p * s + c[i];
+  float r = a * p;
+  r = swap ? static_cast<float>(M_PI / 2) - r : r;
+  r = std::signbit(x) ? static_cast<float>(M_PI) - r : r;
+  return std::signbit(y) ? -r : r;
+}
+inline double atan2_(double y, double x) { return std::atan2(y, x); }
+
+// A length constraint (origin, target) with its rest length and activity (the user mask).
+template <typename T> struct Length { int32_t o, t; T rest, on; };
+// A bending pair: h's edge (o, t), tips q (h's face) and r (the twin's), the pair's phi0 and
+// its stiffness factor (k for one active half, 1 - (1 - k)^2 for two).
+template <typename T> struct Pair { int32_t o, t, q, r; T phi0, gain; };
+
+// Each colour's active constraints in a region of its own, then padded to whole batches with
+// inert entries (the scratch vertex S, weight 0). Kept between calls (per thread): fresh
+// buffers of this size come from mmap and cost more to touch than to fill.
+template <typename T> struct Plan {
+  std::vector<T> w;                       // (S + 1,) inverse masses
+  std::vector<int32_t> length_colour, bend_colour;  // (H,) colour of each half-edge, or -1
+  std::vector<Length<T>> lengths;         // C_l regions of M_l + L
+  std::vector<Pair<T>> pairs;             // C_b regions of M_b + L
+  std::vector<size_t> length_end, pair_end;  // one past each region's last entry
+};
+
+template <typename T>
+void length_batch(Vec<T>* x, const T* w, const Length<T>* c, T k, T tiny2) {
+  T ex[L], ey[L], ez[L], wo[L], wt[L], s[L];
+  for (int l = 0; l < L; ++l) {
+    const Vec<T>& po = x[c[l].o];
+    const Vec<T>& pt = x[c[l].t];
+    ex[l] = pt.x - po.x; ey[l] = pt.y - po.y; ez[l] = pt.z - po.z;
+    wo[l] = w[c[l].o]; wt[l] = w[c[l].t];
+  }
+#pragma omp simd
+  for (int l = 0; l < L; ++l) {
+    T n2 = ex[l] * ex[l] + ey[l] * ey[l] + ez[l] * ez[l];
+    T wsum = wo[l] + wt[l];
+    bool ok = (n2 > tiny2) & (wsum > T(0));
+    T length = std::sqrt(n2 > tiny2 ? n2 : T(1));
+    T q = k * (length - c[l].rest) / (ok ? wsum * length : T(1));
+    s[l] = ok ? q : T(0);
+  }
+  for (int l = 0; l < L; ++l) {
+    T a = s[l] * wo[l] * c[l].on, b = -(s[l] * wt[l]) * c[l].on;
+    Vec<T>& po = x[c[l].o];
+    po.x += ex[l] * a; po.y += ey[l] * a; po.z += ez[l] * a;
+    Vec<T>& pt = x[c[l].t];
+    pt.x += ex[l] * b; pt.y += ey[l] * b; pt.z += ez[l] * b;
+  }
+}
+
+template <typename T>
+void pair_batch(Vec<T>* x, const T* w, const Pair<T>* c, T tiny2) {
+  const T folded = static_cast<T>(5e-7);  // jaxfilm.pbd.constraints.FOLDED
+  const T half_pi = static_cast<T>(0.5 * M_PI), pi = static_cast<T>(M_PI);
+  T P[9][L], W[4][L], ph[L], gn[L];  // e, q, r by component; weights; phi0; gain
+  for (int l = 0; l < L; ++l) {
+    const Vec<T>& po = x[c[l].o];
+    const Vec<T>& pt = x[c[l].t];
+    const Vec<T>& pq = x[c[l].q];
+    const Vec<T>& pr = x[c[l].r];
+    P[0][l] = pt.x - po.x; P[1][l] = pt.y - po.y; P[2][l] = pt.z - po.z;
+    P[3][l] = pq.x - po.x; P[4][l] = pq.y - po.y; P[5][l] = pq.z - po.z;
+    P[6][l] = pr.x - pt.x; P[7][l] = pr.y - pt.y; P[8][l] = pr.z - pt.z;
+    W[0][l] = w[c[l].o]; W[1][l] = w[c[l].t]; W[2][l] = w[c[l].q]; W[3][l] = w[c[l].r];
+    ph[l] = c[l].phi0; gn[l] = c[l].gain;
+  }
+  T N[6][L], G[6][L];  // nf, nf2 by component; the corrections' scalars along them
+#pragma omp simd
+  for (int l = 0; l < L; ++l) {
+    T e0 = P[0][l], e1 = P[1][l], e2 = P[2][l];
+    T q0 = P[3][l], q1 = P[4][l], q2 = P[5][l];
+    T r0 = P[6][l], r1 = P[7][l], r2 = P[8][l];
+    T l2 = e0 * e0 + e1 * e1 + e2 * e2;
+    T m0 = e1 * q2 - e2 * q1, m1 = e2 * q0 - e0 * q2, m2 = e0 * q1 - e1 * q0;  // e x q
+    T k0 = r1 * e2 - r2 * e1, k1 = r2 * e0 - r0 * e2, k2 = r0 * e1 - r1 * e0;  // r x e
+    T nn1 = m0 * m0 + m1 * m1 + m2 * m2, nn2 = k0 * k0 + k1 * k1 + k2 * k2;
+    bool okl = l2 > tiny2;
+    bool ok = okl & (nn1 > tiny2 * l2) & (nn2 > tiny2 * l2);  // both heights exceed tiny
+    T le = std::sqrt(okl ? l2 : T(1));
+    T inv1 = T(1) / std::sqrt(ok ? nn1 : T(1));
+    T inv2 = T(1) / std::sqrt(ok ? nn2 : T(1));
+    T f0 = m0 * inv1, f1 = m1 * inv1, f2 = m2 * inv1;  // nf
+    T g0 = k0 * inv2, g1 = k1 * inv2, g2 = k2 * inv2;  // nf2
+    T ih = ok ? T(0.5) * le * inv1 : T(0);             // 0.5 / height
+    T ih2 = ok ? T(0.5) * le * inv2 : T(0);
+    T inv_l2 = T(1) / (okl ? l2 : T(1));
+    inv_l2 = okl ? inv_l2 : T(0);
+    T s = (q0 * e0 + q1 * e1 + q2 * e2) * inv_l2;      // feet of q along o -> t, r along t -> o
+    T s2 = -(r0 * e0 + r1 * e1 + r2 * e2) * inv_l2;
+    T a0 = f0 + g0, a1 = f1 + g1, a2 = f2 + g2;        // the neutral axis, unnormalised
+    T tip = (T(2) * ih) * ((g0 * q0 + g1 * q1 + g2 * q2) - s * (g0 * e0 + g1 * e1 + g2 * e2));
+    T y = T(0.5) * (a0 * a0 + a1 * a1 + a2 * a2);
+    ok = ok & (y > folded);
+    T phi = atan2_(ok ? y : T(1), ok ? tip : T(0));
+    T a = (T(1) - s) * ih, b = s2 * ih2, at = s * ih, bt = (T(1) - s2) * ih2;
+    T go0 = a * f0 + b * g0, go1 = a * f1 + b * g1, go2 = a * f2 + b * g2;
+    T gt0 = at * f0 + bt * g0, gt1 = at * f1 + bt * g1, gt2 = at * f2 + bt * g2;
+    T wsum = W[0][l] * (go0 * go0 + go1 * go1 + go2 * go2) +
+             W[1][l] * (gt0 * gt0 + gt1 * gt1 + gt2 * gt2) + W[2][l] * ih * ih +
+             W[3][l] * ih2 * ih2;
+    ok = ok & (wsum > T(0));
+    T cc = phi - T(0.5) * ph[l];  // bend_error: the short way round
+    cc = cc > half_pi ? cc - pi : (cc < -half_pi ? cc + pi : cc);
+    T lam = cc / (ok ? wsum : T(1));
+    lam = (ok ? lam : T(0)) * gn[l];
+    T lo = lam * W[0][l], lt = lam * W[1][l];
+    N[0][l] = f0; N[1][l] = f1; N[2][l] = f2;
+    N[3][l] = g0; N[4][l] = g1; N[5][l] = g2;
+    G[0][l] = -(lo * a); G[1][l] = -(lo * b); G[2][l] = -(lt * at); G[3][l] = -(lt * bt);
+    G[4][l] = lam * W[2][l] * ih; G[5][l] = lam * W[3][l] * ih2;
+  }
+  for (int l = 0; l < L; ++l) {
+    Vec<T>& po = x[c[l].o];
+    po.x += G[0][l] * N[0][l] + G[1][l] * N[3][l];
+    po.y += G[0][l] * N[1][l] + G[1][l] * N[4][l];
+    po.z += G[0][l] * N[2][l] + G[1][l] * N[5][l];
+    Vec<T>& pt = x[c[l].t];
+    pt.x += G[2][l] * N[0][l] + G[3][l] * N[3][l];
+    pt.y += G[2][l] * N[1][l] + G[3][l] * N[4][l];
+    pt.z += G[2][l] * N[2][l] + G[3][l] * N[5][l];
+    Vec<T>& pq = x[c[l].q];
+    pq.x += G[4][l] * N[0][l]; pq.y += G[4][l] * N[1][l]; pq.z += G[4][l] * N[2][l];
+    Vec<T>& pr = x[c[l].r];
+    pr.x += G[5][l] * N[3][l]; pr.y += G[5][l] * N[4][l]; pr.z += G[5][l] * N[5][l];
+  }
+}
+
+// The plan of a state. One pass over the half-edges in order computes each one's activity
+// (jaxfilm.pbd.activity: a length constraint on a live face's canonical half-edge with a free
+// end; a bending half on a live face whose twin's face lives and whose tip is free) and appends
+// it to its colour's region. Activity is as good as random, so nothing branches on it: every
+// entry is written, and the region's end moves on only for an active one.
+template <typename T>
+void plan(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
+          const T* length_mask, const T* bend_mask, const T* rest, const T* phi0,
+          const int32_t* length_ids, int64_t lc, int64_t lm, const int32_t* bend_ids,
+          int64_t bc, int64_t bm, int64_t S, int64_t H, T k_bend, Plan<T>& p) {
+  const int32_t pad = static_cast<int32_t>(S);
+  p.w.resize(S + 1);
+  for (int64_t v = 0; v < S; ++v) p.w[v] = free[v] ? T(1) : T(0);
+  p.w[S] = T(0);
+  // colour of each half-edge; colour lc (bc) is a scratch region for the uncoloured
+  p.length_colour.assign(H, static_cast<int32_t>(lc));
+  p.bend_colour.assign(H, static_cast<int32_t>(bc));
+  auto colour_of = [H](const int32_t* ids, int64_t C, int64_t M, std::vector<int32_t>& out) {
+    for (int64_t c = 0; c < C; ++c)
+      for (const int32_t* h = ids + c * M; h < ids + (c + 1) * M; ++h)
+        if (*h >= 0 && *h < H) out[*h] = static_cast<int32_t>(c);
+  };
+  colour_of(length_ids, lc, lm, p.length_colour);
+  colour_of(bend_ids, bc, bm, p.bend_colour);
+  const int64_t lr = lm + L, br = bm + L;  // region sizes
+  p.lengths.resize((lc + 1) * lr);
+  p.pairs.resize((bc + 1) * br);
+  p.length_end.resize(lc + 1);
+  p.pair_end.resize(bc + 1);
+  for (int64_t c = 0; c <= lc; ++c) p.length_end[c] = c * lr;
+  for (int64_t c = 0; c <= bc; ++c) p.pair_end[c] = c * br;
+  // after a split that overflowed the slots, faces may name slots past S until the host grows
+  // the capacity and reruns the step (jaxfilm.core.slots): such constraints are inactive here
+  // (the XLA sweep's gathers clamp and its scatters drop them; the step is discarded anyway)
+  auto in_range = [S](int32_t v) { return (v >= 0) & (v < S); };
+  // face and corner of a half-edge without a division (it would not be strength-reduced here)
+  auto face = [](int32_t h) { return static_cast<int32_t>((uint64_t(h) * 0xAAAAAAABull) >> 33); };
+  auto opp = [&](int32_t h) {
+    int32_t f = face(h), k = h - 3 * f;
+    return faces[3 * f + (k == 0 ? 2 : k - 1)];
+  };
+  Length<T>* lengths = p.lengths.data();
+  size_t* length_end = p.length_end.data();
+  const int32_t* length_colour = p.length_colour.data();
+  for (int32_t f = 0; f < H / 3; ++f) {
+    const int32_t* v = faces + 3 * f;
+    const bool live = alive[f];
+    for (int k = 0; k < 3; ++k) {
+      const int32_t h = 3 * f + k, t = twin[h] < H ? twin[h] : -1;
+      int32_t o = v[k], g = v[k == 2 ? 0 : k + 1];
+      const bool in = in_range(o) & in_range(g);
+      o = in ? o : pad;
+      g = in ? g : pad;
+      bool on = in & live & ((t < 0) | (h < t)) & ((p.w[o] > T(0)) | (p.w[g] > T(0)));
+      T m = on ? length_mask[h] : T(0);
+      int32_t c = length_colour[h];
+      lengths[length_end[c]] = {o, g, rest[h], m};
+      length_end[c] += (m != T(0)) & (c < lc);
+    }
+  }
+  // bending pairs: a half and its twin's (whose own twin is h on a whole edge)
+  Pair<T>* pairs = p.pairs.data();
+  size_t* pair_end = p.pair_end.data();
+  const int32_t* bend_colour = p.bend_colour.data();
+  for (int32_t f = 0; f < H / 3; ++f) {
+    const int32_t* v = faces + 3 * f;
+    const bool live = alive[f];
+    for (int k = 0; k < 3; ++k) {
+      const int32_t h = 3 * f + k, t = twin[h] < H ? twin[h] : -1, u = t >= 0 ? t : h;
+      int32_t o = v[k], g = v[k == 2 ? 0 : k + 1], q = v[k == 0 ? 2 : k - 1], r = opp(u);
+      const bool in = in_range(o) & in_range(g) & in_range(q) & in_range(r);
+      o = in ? o : pad;
+      g = in ? g : pad;
+      q = in ? q : pad;
+      r = in ? r : pad;
+      const bool both = in & live & (t >= 0) & alive[face(u)];
+      T own = both & (p.w[q] > T(0)) ? bend_mask[h] : T(0);
+      T other = both & (p.w[r] > T(0)) ? bend_mask[u] : T(0);
+      T sum = own + other;
+      T target = (own * phi0[h] + other * phi0[u]) / (sum > T(0) ? sum : T(1));
+      T gain = k_bend * (sum - std::max(sum - T(1), T(0)) * k_bend);
+      int32_t c = bend_colour[h];
+      pairs[pair_end[c]] = {o, g, q, r, sum > T(0) ? target : phi0[h], gain};
+      pair_end[c] += (sum > T(0)) & (c < bc);
+    }
+  }
+  for (int64_t c = 0; c < lc; ++c)
+    for (; (p.length_end[c] - c * lr) % L; ++p.length_end[c])
+      p.lengths[p.length_end[c]] = {pad, pad, T(0), T(0)};
+  for (int64_t c = 0; c < bc; ++c)
+    for (; (p.pair_end[c] - c * br) % L; ++p.pair_end[c])
+      p.pairs[p.pair_end[c]] = {pad, pad, pad, pad, T(0), T(0)};
+}
+
+template <ffi::DataType D>
+ffi::Error solve(ffi::Buffer<D> x_in, ffi::Buffer<D> rest_x, ffi::Buffer<D> rest_normal,
+                 ffi::Buffer<ffi::PRED> free, ffi::Buffer<ffi::S32> faces,
+                 ffi::Buffer<ffi::S32> twin, ffi::Buffer<ffi::PRED> face_alive,
+                 ffi::Buffer<D> length_mask, ffi::Buffer<D> bend_mask, ffi::Buffer<D> rest,
+                 ffi::Buffer<D> phi0, ffi::Buffer<ffi::S32> length_ids,
+                 ffi::Buffer<ffi::S32> bend_ids, ffi::Buffer<D> scalars, int64_t iterations,
+                 bool substrate, ffi::ResultBuffer<D> out) {
+  using T = ffi::NativeType<D>;
+  auto dims = x_in.dimensions();
+  auto ld = length_ids.dimensions(), bd = bend_ids.dimensions();
+  const int64_t S = dims.size() == 2 ? dims[0] : 0;
+  const size_t H = twin.element_count();
+  if (dims.size() != 2 || dims[1] != 3 || rest_x.element_count() != size_t(3 * S) ||
+      rest_normal.element_count() != size_t(3 * S) || free.element_count() != size_t(S))
+    return ffi::Error::InvalidArgument("positions must be (S, 3), free (S,)");
+  if (H % 3 || faces.element_count() != H || face_alive.element_count() != H / 3 ||
+      length_mask.element_count() != H || bend_mask.element_count() != H ||
+      rest.element_count() != H || phi0.element_count() != H)
+    return ffi::Error::InvalidArgument("faces must be (F, 3), per-half-edge arrays (3 F,)");
+  if (ld.size() != 2 || bd.size() != 2 || scalars.element_count() != 3)
+    return ffi::Error::InvalidArgument("colours must be (C, M), scalars (3,)");
+  const T k_len = scalars.typed_data()[0], k_bend = scalars.typed_data()[1];
+  const T tiny = scalars.typed_data()[2];
+  const T tiny2 = tiny * tiny;
+
+  static thread_local Plan<T> p;
+  static thread_local std::vector<Vec<T>> xs;
+  plan<T>(faces.typed_data(), twin.typed_data(), free.typed_data(), face_alive.typed_data(),
+          length_mask.typed_data(), bend_mask.typed_data(), rest.typed_data(),
+          phi0.typed_data(), length_ids.typed_data(), ld[0], ld[1], bend_ids.typed_data(),
+          bd[0], bd[1], S, static_cast<int64_t>(H), k_bend, p);
+
+  const T* X = x_in.typed_data();
+  xs.resize(S + 1);
+  Vec<T>* x = xs.data();
+  for (int64_t i = 0; i < S; ++i) x[i] = {X[3 * i], X[3 * i + 1], X[3 * i + 2]};
+  x[S] = {T(0), T(0), T(0)};
+  const T *RX = rest_x.typed_data(), *RN = rest_normal.typed_data();
+  const bool* F = free.typed_data();
+  const T* w = p.w.data();
+  const int64_t lr = ld[1] + L, br = bd[1] + L;
+  for (int64_t it = 0; it < iterations; ++it) {
+    for (int64_t c = 0; c < ld[0]; ++c)
+      for (size_t b = c * lr; b < p.length_end[c]; b += L)
+        length_batch(x, w, p.lengths.data() + b, k_len, tiny2);
+    for (int64_t c = 0; c < bd[0]; ++c)
+      for (size_t b = c * br; b < p.pair_end[c]; b += L)
+        pair_batch(x, w, p.pairs.data() + b, tiny2);
+    if (substrate) {  // jaxfilm.pbd.solve.substrate_body
+      for (int64_t i = 0; i < S; ++i) {
+        if (!F[i]) continue;
+        const T* r = RX + 3 * i;
+        const T* n = RN + 3 * i;
+        T depth = (x[i].x - r[0]) * n[0] + (x[i].y - r[1]) * n[1] + (x[i].z - r[2]) * n[2];
+        T m = std::min(depth, T(0));
+        x[i].x -= m * n[0]; x[i].y -= m * n[1]; x[i].z -= m * n[2];
+      }
+    }
+  }
+  T* o = out->typed_data();
+  for (int64_t i = 0; i < S; ++i) {
+    o[3 * i] = x[i].x; o[3 * i + 1] = x[i].y; o[3 * i + 2] = x[i].z;
+  }
+  return ffi::Error::Success();
+}
+
+template <ffi::DataType D>
+auto binding() {
+  using F = ffi::Buffer<D>;
+  using I = ffi::Buffer<ffi::S32>;
+  using B = ffi::Buffer<ffi::PRED>;
+  return ffi::Ffi::Bind()
+      .template Arg<F>().template Arg<F>().template Arg<F>()   // x, rest_x, rest_normal (S, 3)
+      .template Arg<B>()                                       // free (S,)
+      .template Arg<I>().template Arg<I>().template Arg<B>()   // faces (F, 3), twin, face_alive
+      .template Arg<F>().template Arg<F>()                     // length_mask, bend_mask (H,)
+      .template Arg<F>().template Arg<F>()                     // rest_length, phi0 (H,)
+      .template Arg<I>().template Arg<I>()                     // length, bend colours (C, M)
+      .template Arg<F>()                                       // k_len, k_bend, tiny
+      .template Attr<int64_t>("iterations")
+      .template Attr<bool>("substrate")
+      .template Ret<F>();
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxfilm_solve_f32, solve<ffi::F32>, binding<ffi::F32>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxfilm_solve_f64, solve<ffi::F64>, binding<ffi::F64>());
