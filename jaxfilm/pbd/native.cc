@@ -55,11 +55,12 @@ template <typename T> struct Pair { int32_t o, t, q, r; T phi0, gain; };
 // inert entries (the scratch vertex S, weight 0). Kept between calls (per thread): fresh
 // buffers of this size come from mmap and cost more to touch than to fill.
 template <typename T> struct Plan {
-  std::vector<T> w;                       // (S + 1,) inverse masses
-  std::vector<int32_t> length_colour, bend_colour;  // (H,) colour of each half-edge, or -1
-  std::vector<Length<T>> lengths;         // C_l regions of M_l + L
-  std::vector<Pair<T>> pairs;             // C_b regions of M_b + L
-  std::vector<size_t> length_end, pair_end;  // one past each region's last entry
+  std::vector<T> w;                             // (S + 1,) inverse masses
+  std::vector<Length<T>> all_lengths;           // (H + 1,) by half-edge, then an inert one
+  std::vector<Pair<T>> all_pairs;               // (H + 1,)
+  std::vector<Length<T>> lengths;               // the active, colour after colour
+  std::vector<Pair<T>> pairs;
+  std::vector<size_t> length_end, pair_end;     // one past each colour's last batch
 };
 
 template <typename T>
@@ -166,11 +167,12 @@ void pair_batch(Vec<T>* x, const T* w, const Pair<T>* c, T tiny2) {
   }
 }
 
-// The plan of a state. One pass over the half-edges in order computes each one's activity
-// (jaxfilm.pbd.activity: a length constraint on a live face's canonical half-edge with a free
-// end; a bending half on a live face whose twin's face lives and whose tip is free) and appends
-// it to its colour's region. Activity is as good as random, so nothing branches on it: every
-// entry is written, and the region's end moves on only for an active one.
+// The plan of a state. A pass over the half-edges in order computes each one's constraint and
+// activity (jaxfilm.pbd.activity: a length constraint on a live face's canonical half-edge with
+// a free end; a bending half on a live face whose twin's face lives and whose tip is free); then
+// each colour's row gathers its own, in its order, keeping the active ones. Activity is as good
+// as random, so nothing branches on it: every entry is written, and the end moves on only for
+// an active one.
 template <typename T>
 void plan(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
           const T* length_mask, const T* bend_mask, const T* rest, const T* phi0,
@@ -180,26 +182,10 @@ void plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
   p.w.resize(S + 1);
   for (int64_t v = 0; v < S; ++v) p.w[v] = free[v] ? T(1) : T(0);
   p.w[S] = T(0);
-  // colour of each half-edge; colour lc (bc) is a scratch region for the uncoloured
-  p.length_colour.assign(H, static_cast<int32_t>(lc));
-  p.bend_colour.assign(H, static_cast<int32_t>(bc));
-  auto colour_of = [H](const int32_t* ids, int64_t C, int64_t M, std::vector<int32_t>& out) {
-    for (int64_t c = 0; c < C; ++c)
-      for (const int32_t* h = ids + c * M; h < ids + (c + 1) * M; ++h)
-        if (*h >= 0 && *h < H) out[*h] = static_cast<int32_t>(c);
-  };
-  colour_of(length_ids, lc, lm, p.length_colour);
-  colour_of(bend_ids, bc, bm, p.bend_colour);
-  const int64_t lr = lm + L, br = bm + L;  // region sizes
-  p.lengths.resize((lc + 1) * lr);
-  p.pairs.resize((bc + 1) * br);
-  p.length_end.resize(lc + 1);
-  p.pair_end.resize(bc + 1);
-  for (int64_t c = 0; c <= lc; ++c) p.length_end[c] = c * lr;
-  for (int64_t c = 0; c <= bc; ++c) p.pair_end[c] = c * br;
-  // after a split that overflowed the slots, faces may name slots past S until the host grows
-  // the capacity and reruns the step (jaxfilm.core.slots): such constraints are inactive here
-  // (the XLA sweep's gathers clamp and its scatters drop them; the step is discarded anyway)
+  const T* w = p.w.data();
+  // after a split that overflowed the vertex slots, faces name slots past S until the host
+  // grows the capacity and reruns the step (jaxfilm.core.slots): such constraints are inactive
+  // here (the XLA sweep's gathers clamp and its scatters drop them; the step is discarded)
   auto in_range = [S](int32_t v) { return (v >= 0) & (v < S); };
   // face and corner of a half-edge without a division (it would not be strength-reduced here)
   auto face = [](int32_t h) { return static_cast<int32_t>((uint64_t(h) * 0xAAAAAAABull) >> 33); };
@@ -207,57 +193,55 @@ void plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
     int32_t f = face(h), k = h - 3 * f;
     return faces[3 * f + (k == 0 ? 2 : k - 1)];
   };
-  Length<T>* lengths = p.lengths.data();
-  size_t* length_end = p.length_end.data();
-  const int32_t* length_colour = p.length_colour.data();
-  for (int32_t f = 0; f < H / 3; ++f) {
-    const int32_t* v = faces + 3 * f;
-    const bool live = alive[f];
-    for (int k = 0; k < 3; ++k) {
-      const int32_t h = 3 * f + k, t = twin[h] < H ? twin[h] : -1;
-      int32_t o = v[k], g = v[k == 2 ? 0 : k + 1];
-      const bool in = in_range(o) & in_range(g);
-      o = in ? o : pad;
-      g = in ? g : pad;
-      bool on = in & live & ((t < 0) | (h < t)) & ((p.w[o] > T(0)) | (p.w[g] > T(0)));
-      T m = on ? length_mask[h] : T(0);
-      int32_t c = length_colour[h];
-      lengths[length_end[c]] = {o, g, rest[h], m};
-      length_end[c] += (m != T(0)) & (c < lc);
-    }
-  }
-  // bending pairs: a half and its twin's (whose own twin is h on a whole edge)
-  Pair<T>* pairs = p.pairs.data();
-  size_t* pair_end = p.pair_end.data();
-  const int32_t* bend_colour = p.bend_colour.data();
+  p.all_lengths.resize(H + 1);
+  p.all_pairs.resize(H + 1);
+  Length<T>* al = p.all_lengths.data();
+  Pair<T>* ap = p.all_pairs.data();
   for (int32_t f = 0; f < H / 3; ++f) {
     const int32_t* v = faces + 3 * f;
     const bool live = alive[f];
     for (int k = 0; k < 3; ++k) {
       const int32_t h = 3 * f + k, t = twin[h] < H ? twin[h] : -1, u = t >= 0 ? t : h;
       int32_t o = v[k], g = v[k == 2 ? 0 : k + 1], q = v[k == 0 ? 2 : k - 1], r = opp(u);
-      const bool in = in_range(o) & in_range(g) & in_range(q) & in_range(r);
+      bool in = in_range(o) & in_range(g);
       o = in ? o : pad;
       g = in ? g : pad;
+      bool on = in & live & ((t < 0) | (h < t)) & ((w[o] > T(0)) | (w[g] > T(0)));
+      al[h] = {o, g, rest[h], on ? length_mask[h] : T(0)};
+      // the pair: this half and its twin's (whose own twin is h on a whole edge)
+      in = in & in_range(q) & in_range(r);
       q = in ? q : pad;
       r = in ? r : pad;
       const bool both = in & live & (t >= 0) & alive[face(u)];
-      T own = both & (p.w[q] > T(0)) ? bend_mask[h] : T(0);
-      T other = both & (p.w[r] > T(0)) ? bend_mask[u] : T(0);
+      T own = both & (w[q] > T(0)) ? bend_mask[h] : T(0);
+      T other = both & (w[r] > T(0)) ? bend_mask[u] : T(0);
       T sum = own + other;
       T target = (own * phi0[h] + other * phi0[u]) / (sum > T(0) ? sum : T(1));
       T gain = k_bend * (sum - std::max(sum - T(1), T(0)) * k_bend);
-      int32_t c = bend_colour[h];
-      pairs[pair_end[c]] = {o, g, q, r, sum > T(0) ? target : phi0[h], gain};
-      pair_end[c] += (sum > T(0)) & (c < bc);
+      ap[h] = {o, g, q, r, sum > T(0) ? target : phi0[h], sum > T(0) ? gain : T(0)};
     }
   }
-  for (int64_t c = 0; c < lc; ++c)
-    for (; (p.length_end[c] - c * lr) % L; ++p.length_end[c])
-      p.lengths[p.length_end[c]] = {pad, pad, T(0), T(0)};
-  for (int64_t c = 0; c < bc; ++c)
-    for (; (p.pair_end[c] - c * br) % L; ++p.pair_end[c])
-      p.pairs[p.pair_end[c]] = {pad, pad, pad, pad, T(0), T(0)};
+  al[H] = {pad, pad, T(0), T(0)};  // what the colours' padding (id H) reads
+  ap[H] = {pad, pad, pad, pad, T(0), T(0)};
+  auto keep = [H](const int32_t* ids, int64_t C, int64_t M, auto* all, auto& out,
+                  std::vector<size_t>& end, auto active) {
+    out.resize(C * (M + L));
+    end.resize(C);
+    size_t n = 0;
+    for (int64_t c = 0; c < C; ++c) {
+      for (const int32_t* id = ids + c * M; id < ids + (c + 1) * M; ++id) {
+        int32_t h = (*id >= 0) & (*id < H) ? *id : static_cast<int32_t>(H);
+        out[n] = all[h];
+        n += active(all[h]);
+      }
+      for (; n % L; ++n) out[n] = all[H];
+      end[c] = n;
+    }
+  };
+  keep(length_ids, lc, lm, al, p.lengths, p.length_end,
+       [](const Length<T>& e) { return e.on != T(0); });
+  keep(bend_ids, bc, bm, ap, p.pairs, p.pair_end,
+       [](const Pair<T>& e) { return e.gain != T(0); });
 }
 
 template <ffi::DataType D>
@@ -301,14 +285,11 @@ ffi::Error solve(ffi::Buffer<D> x_in, ffi::Buffer<D> rest_x, ffi::Buffer<D> rest
   const T *RX = rest_x.typed_data(), *RN = rest_normal.typed_data();
   const bool* F = free.typed_data();
   const T* w = p.w.data();
-  const int64_t lr = ld[1] + L, br = bd[1] + L;
+  const size_t nl = ld[0] ? p.length_end.back() : 0, np = bd[0] ? p.pair_end.back() : 0;
   for (int64_t it = 0; it < iterations; ++it) {
-    for (int64_t c = 0; c < ld[0]; ++c)
-      for (size_t b = c * lr; b < p.length_end[c]; b += L)
-        length_batch(x, w, p.lengths.data() + b, k_len, tiny2);
-    for (int64_t c = 0; c < bd[0]; ++c)
-      for (size_t b = c * br; b < p.pair_end[c]; b += L)
-        pair_batch(x, w, p.pairs.data() + b, tiny2);
+    // colours one after another; a batch never spans two (each colour is padded to whole ones)
+    for (size_t b = 0; b < nl; b += L) length_batch(x, w, p.lengths.data() + b, k_len, tiny2);
+    for (size_t b = 0; b < np; b += L) pair_batch(x, w, p.pairs.data() + b, tiny2);
     if (substrate) {  // jaxfilm.pbd.solve.substrate_body
       for (int64_t i = 0; i < S; ++i) {
         if (!F[i]) continue;
