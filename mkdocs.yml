@@ -110,6 +110,7 @@ nav:
       - jaxfilm.pbd.solve: api/pbd-solve.md
       - jaxfilm.pbd.jacobi: api/pbd-jacobi.md
       - jaxfilm.pbd.gauss_seidel: api/pbd-gauss-seidel.md
+      - jaxfilm.pbd.native: api/pbd-native.md
       - jaxfilm.pbd.constraints: api/pbd-constraints.md
       - jaxfilm.pbd.activity: api/pbd-activity.md
       - jaxfilm.pbd.cpu: api/pbd-cpu.md

@@ -26,7 +26,9 @@ solvers, since with the bisecting axis its two halves measure the same angle. De
 constraints (zero-length edge, zero-height face, fully folded pair with ``n1 + n2 = 0``) are
 skipped for that iteration, never turned into NaN.
 
-Both solvers are shaped for XLA's CPU backend: work shared by many outputs runs as a stage of
+On the CPU, Gauss–Seidel runs compiled (:mod:`jaxfilm.pbd.native`) where a C++ compiler
+built it, agreeing with the XLA sweep to rounding. Both XLA solvers are shaped for XLA's CPU
+backend: work shared by many outputs runs as a stage of
 its own (see :func:`jaxfilm.pbd.cpu.staged`), face and colour axes are padded to multiples of
 64 so that loops vectorise, divisions are replaced by reciprocals where one serves several,
 and float32 uses a polynomial arctan2.
@@ -43,6 +45,8 @@ The package, one concern per module (lower layers first):
 * :mod:`jaxfilm.pbd.activity`: which constraints are on;
 * :mod:`jaxfilm.pbd.jacobi` and :mod:`jaxfilm.pbd.gauss_seidel`: the two solvers, behind one
   interface (``plan``, ``iterate``, ``solve``: :class:`jaxfilm.pbd.solve.Solver`);
+* :mod:`jaxfilm.pbd.native`: Gauss–Seidel compiled for the CPU (``native.cc``, built on first
+  use, called through XLA's FFI), with the XLA sweep's derivatives;
 * :mod:`jaxfilm.pbd.solve`: :func:`step`, :func:`rollout`, :func:`residuals` and
   :func:`estimate_spectral_radius`; :func:`jaxfilm.pbd.solve.project` there is the one
   place the solver is chosen.
