@@ -104,20 +104,11 @@ def _load(cxx: str | None, folder: pathlib.Path) -> tuple[str | None, str]:
                                      " ".join(FLAGS).encode(), _cpu().encode()])).hexdigest()[:16]
     path = folder / f"gauss_seidel-{key}.so"
     if not path.exists():
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            tmp = folder / f".gauss_seidel-{key}-{os.getpid()}.so"
-            _log.info("jaxfilm: compiling the native Gauss-Seidel solver into %s", path)
-            done = subprocess.run([cxx, *FLAGS, "-I", jax.ffi.include_dir(), str(SOURCE), "-o",
-                                   str(tmp)], capture_output=True, text=True, timeout=600)
-            if done.returncode:
-                tmp.unlink(missing_ok=True)
-                lines = done.stderr.strip().splitlines() or [f"exit status {done.returncode}"]
-                first = next((ln for ln in lines if "error" in ln), lines[0]).strip()
-                return None, f"unavailable: {cxx} failed: {first}"
-            os.replace(tmp, path)  # atomic: a process beside this one loads a whole file
-        except (OSError, subprocess.SubprocessError) as e:
-            return None, f"unavailable: could not build in {folder}: {e}"
+        # -march=native where the compiler takes it (not every clang does), else without
+        why = _compile(cxx, FLAGS, path) and _compile(
+            cxx, tuple(f for f in FLAGS if f != "-march=native"), path)
+        if why:
+            return None, f"unavailable: {why}"
     try:
         lib = ctypes.CDLL(str(path))
         prefix = f"jaxfilm_gauss_seidel_{key}"
@@ -128,6 +119,25 @@ def _load(cxx: str | None, folder: pathlib.Path) -> tuple[str | None, str]:
     except (OSError, AttributeError) as e:
         return None, f"unavailable: could not load {path}: {e}"
     return prefix, f"on: {path}"
+
+
+def _compile(cxx: str, flags: tuple[str, ...], path: pathlib.Path) -> str | None:
+    """Build ``SOURCE`` into ``path`` (written whole or not at all); None, or why it failed."""
+    tmp = path.with_name(f".{path.stem}-{os.getpid()}.so")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _log.info("jaxfilm: compiling the native Gauss-Seidel solver into %s", path)
+        done = subprocess.run([cxx, *flags, "-I", jax.ffi.include_dir(), str(SOURCE), "-o",
+                               str(tmp)], capture_output=True, text=True, timeout=600)
+        if done.returncode:
+            lines = done.stderr.strip().splitlines() or [f"exit status {done.returncode}"]
+            return f"{cxx} failed: " + next((ln for ln in lines if "error" in ln), lines[0]).strip()
+        os.replace(tmp, path)  # atomic: a process beside this one loads a whole file
+        return None
+    except (OSError, subprocess.SubprocessError) as e:
+        return f"could not build in {path.parent}: {e}"
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def status() -> str:
