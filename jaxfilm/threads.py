@@ -9,7 +9,9 @@ the 3,000-face plate 1.64x and the 9,745-face bunny 1.12x faster than two, while
 core was 1.22x and 1.67x faster. So ``jaxfilm run --threads auto`` (its default) takes one
 thread below :data:`ALL_CORES_FACES` faces and every core from there (:func:`threads_for`).
 (On a later host, 2026-12-25, one thread was still 1.11x faster at 30,000 faces and every core
-1.25x faster at 100,000: the crossover depends on the machine.)
+1.25x faster at 100,000: the crossover depends on the machine. With the compiled Gauss-Seidel
+solver, :mod:`jaxfilm.pbd.native`, which runs on one thread whatever the count, every core was
+1.22x faster at 30,000 faces there and one thread 1.07x faster on the bunny.)
 
 XLA sizes its compute pool when its runtime starts (at the first JAX computation), so the
 choice has to be made before that: :func:`cpu_threads`. It sizes that pool alone (through
