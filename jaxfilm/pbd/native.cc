@@ -51,16 +51,16 @@ template <typename T> struct Length { int32_t o, t; T rest, on; };
 // its stiffness factor (k for one active half, 1 - (1 - k)^2 for two).
 template <typename T> struct Pair { int32_t o, t, q, r; T phi0, gain; };
 
-// Each colour's active constraints in a region of its own, then padded to whole batches with
-// inert entries (the scratch vertex S, weight 0). Kept between calls (per thread): fresh
-// buffers of this size come from mmap and cost more to touch than to fill.
+// The active constraints colour after colour, each colour padded to whole batches with inert
+// entries (the scratch vertex S, weight 0), so that no batch spans two colours. Kept between
+// calls (per thread), so that a step allocates nothing once the mesh's size has been seen.
 template <typename T> struct Plan {
   std::vector<T> w;                             // (S + 1,) inverse masses
   std::vector<Length<T>> all_lengths;           // (H + 1,) by half-edge, then an inert one
   std::vector<Pair<T>> all_pairs;               // (H + 1,)
   std::vector<Length<T>> lengths;               // the active, colour after colour
   std::vector<Pair<T>> pairs;
-  std::vector<size_t> length_end, pair_end;     // one past each colour's last batch
+  size_t n_lengths = 0, n_pairs = 0;            // entries in use (multiples of L)
 };
 
 template <typename T>
@@ -224,10 +224,9 @@ void plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
   al[H] = {pad, pad, T(0), T(0)};  // what the colours' padding (id H) reads
   ap[H] = {pad, pad, pad, pad, T(0), T(0)};
   auto keep = [H](const int32_t* ids, int64_t C, int64_t M, auto* all, auto& out,
-                  std::vector<size_t>& end, auto active) {
+                  size_t& n, auto active) {
     out.resize(C * (M + L));
-    end.resize(C);
-    size_t n = 0;
+    n = 0;
     for (int64_t c = 0; c < C; ++c) {
       for (const int32_t* id = ids + c * M; id < ids + (c + 1) * M; ++id) {
         int32_t h = (*id >= 0) & (*id < H) ? *id : static_cast<int32_t>(H);
@@ -235,12 +234,11 @@ void plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
         n += active(all[h]);
       }
       for (; n % L; ++n) out[n] = all[H];
-      end[c] = n;
     }
   };
-  keep(length_ids, lc, lm, al, p.lengths, p.length_end,
+  keep(length_ids, lc, lm, al, p.lengths, p.n_lengths,
        [](const Length<T>& e) { return e.on != T(0); });
-  keep(bend_ids, bc, bm, ap, p.pairs, p.pair_end,
+  keep(bend_ids, bc, bm, ap, p.pairs, p.n_pairs,
        [](const Pair<T>& e) { return e.gain != T(0); });
 }
 
@@ -285,7 +283,7 @@ ffi::Error solve(ffi::Buffer<D> x_in, ffi::Buffer<D> rest_x, ffi::Buffer<D> rest
   const T *RX = rest_x.typed_data(), *RN = rest_normal.typed_data();
   const bool* F = free.typed_data();
   const T* w = p.w.data();
-  const size_t nl = ld[0] ? p.length_end.back() : 0, np = bd[0] ? p.pair_end.back() : 0;
+  const size_t nl = p.n_lengths, np = p.n_pairs;
   for (int64_t it = 0; it < iterations; ++it) {
     // colours one after another; a batch never spans two (each colour is padded to whole ones)
     for (size_t b = 0; b < nl; b += L) length_batch(x, w, p.lengths.data() + b, k_len, tiny2);
