@@ -1,16 +1,17 @@
 """The Gauss–Seidel bend solver compiled for the CPU (``native.cc``), called through XLA's FFI.
 
 On XLA's CPU backend the coloured sweep of :mod:`jaxfilm.pbd.gauss_seidel` is bound by what a
-vectorised array program costs per constraint (gathers, materialised stages, the per-step
-plan); the same sweep written as one loop over each colour's active constraints runs 3-4x
-faster per iteration (``benchmarks/results/pbd.md``). :func:`solve` runs a substep's
-iterations in one call: same algorithm, same colour order, same arithmetic, agreeing with the
-XLA sweep to rounding (XLA contracts multiply-adds and approximates ``1 / sqrt``).
+vectorised array program costs per constraint (gathers, materialised stages); the same sweep
+written as one loop over each colour's active constraints costs about a third as much per
+iteration (0.3 against 1.0 ms in the 9,745-face bunny's state after 600 steps, one thread).
+:func:`solve` runs a substep's iterations in one call: same algorithm, same colour order,
+same arithmetic, agreeing with the XLA sweep to rounding (XLA contracts multiply-adds and
+approximates ``1 / sqrt``).
 
 Derivatives go through the XLA sweep: :func:`solve` is a ``custom_jvp`` whose rule is the
-JVP of :func:`jaxfilm.pbd.gauss_seidel.solve`, so forward and reverse mode, ``vmap`` and the
-gradient tests see the differentiable program they always did; only a plain evaluation takes
-the compiled loop.
+JVP of :func:`jaxfilm.pbd.gauss_seidel.solve`, so forward and reverse mode see the
+differentiable program they always did; a plain evaluation, batched or not, takes the
+compiled loop (``vmap`` runs it once per state).
 
 The library is compiled on first use with the C++ compiler (``$CXX``, else ``c++``, ``g++``
 or ``clang++``) against the FFI headers jaxlib ships, for this CPU (``-march=native``), into
@@ -43,8 +44,8 @@ __all__ = ["ENV", "DIR_ENV", "SOURCE", "FLAGS", "status", "enabled", "solve"]
 ENV = "JAXFILM_NATIVE"
 DIR_ENV = "JAXFILM_NATIVE_DIR"
 SOURCE = pathlib.Path(__file__).with_name("native.cc")
-FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=fast",
-         "-std=c++17", "-shared", "-fPIC")
+FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math",
+         "-ffp-contract=fast", "-std=c++17", "-shared", "-fPIC")
 """Compiler flags: vectorised lanes need ``sqrt`` and selects free of errno and traps."""
 _OFF = {"off", "0", "false", "no", "none"}
 _log = logging.getLogger(__name__)
