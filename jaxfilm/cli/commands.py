@@ -147,8 +147,8 @@ def _new_run(args):
     if not args.no_pbd and settings.solver == "gauss_seidel":
         from ..pbd import native
 
-        state = native.status()  # builds the compiled solver on a machine's first run
-        pbd += " (compiled)" if state.startswith("on") else f" (XLA; compiled solver {state})"
+        how = native.status()  # builds the compiled solver on a machine's first run
+        pbd += " (compiled)" if how.startswith("on") else f" (XLA; compiled solver {how})"
     print(f"jaxfilm run: {film.name}, {film.n_faces} faces (lengths in {film.unit}), "
           f"{args.steps} steps, seed {seed}, PBD {pbd}, {n_threads} CPU "
           f"thread{'s' if n_threads > 1 else ''}")

@@ -20,15 +20,14 @@ namespace ffi = xla::ffi;
 
 namespace {
 
-constexpr int L = 8;  // constraints per batch
+constexpr int L = 8;     // constraints per batch
+constexpr int ATAN = 9;  // coefficients of the float32 arctan polynomial (cpu.ATAN)
 
 template <typename T> struct Vec { T x, y, z; };
 
-// jaxfilm.pbd.cpu.atan2: the float32 polynomial; float64 uses std::atan2 as jnp.arctan2 does.
-inline float atan2_(float y, float x) {
-  constexpr float c[9] = {0.9999998807907104f, -0.33332598209381104f, 0.19985906779766083f,
-                          -0.14161229133605957f, 0.10498946160078049f, -0.07234857231378555f,
-                          0.03978122025728226f, -0.014401355758309364f, 0.0024567239452153444f};
+// jaxfilm.pbd.cpu.atan2: the float32 polynomial in a^2 with its coefficients c (cpu.ATAN,
+// passed in by the caller); float64 uses std::atan2 as jnp.arctan2 does.
+inline float atan2_(float y, float x, const float* c) {
   float ax = std::fabs(x), ay = std::fabs(y);
   bool swap = ay > ax;
   float num = swap ? ax : ay, den = swap ? ay : ax;
@@ -36,14 +35,14 @@ inline float atan2_(float y, float x) {
   float a = num / (ok ? den : 1.0f);
   a = ok ? a : 0.0f;
   float s = a * a;
-  float p = c[8];
-  for (int i = 7; i >= 0; --i) p = p * s + c[i];
+  float p = c[ATAN - 1];
+  for (int i = ATAN - 2; i >= 0; --i) p = p * s + c[i];
   float r = a * p;
   r = swap ? static_cast<float>(M_PI / 2) - r : r;
   r = std::signbit(x) ? static_cast<float>(M_PI) - r : r;
   return std::signbit(y) ? -r : r;
 }
-inline double atan2_(double y, double x) { return std::atan2(y, x); }
+inline double atan2_(double y, double x, const double*) { return std::atan2(y, x); }
 
 // A length constraint (origin, target) with its rest length and activity (the user mask).
 template <typename T> struct Length { int32_t o, t; T rest, on; };
@@ -91,8 +90,9 @@ void length_batch(Vec<T>* x, const T* w, const Length<T>* c, T k, T tiny2) {
 }
 
 template <typename T>
-void pair_batch(Vec<T>* x, const T* w, const Pair<T>* c, T tiny2) {
-  const T folded = static_cast<T>(5e-7);  // jaxfilm.pbd.constraints.FOLDED
+void pair_batch(Vec<T>* x, const T* w, const Pair<T>* c, T tiny2, T folded, const T* atan) {
+  T coef[ATAN];  // a local copy: the lanes' loop then reads nothing it might write
+  for (int i = 0; i < ATAN; ++i) coef[i] = atan[i];
   const T half_pi = static_cast<T>(0.5 * M_PI), pi = static_cast<T>(M_PI);
   T P[9][L], W[4][L], ph[L], gn[L];  // e, q, r by component; weights; phi0; gain
   for (int l = 0; l < L; ++l) {
@@ -133,7 +133,7 @@ void pair_batch(Vec<T>* x, const T* w, const Pair<T>* c, T tiny2) {
     T tip = (T(2) * ih) * ((g0 * q0 + g1 * q1 + g2 * q2) - s * (g0 * e0 + g1 * e1 + g2 * e2));
     T y = T(0.5) * (a0 * a0 + a1 * a1 + a2 * a2);
     ok = ok & (y > folded);
-    T phi = atan2_(ok ? y : T(1), ok ? tip : T(0));
+    T phi = atan2_(ok ? y : T(1), ok ? tip : T(0), coef);
     T a = (T(1) - s) * ih, b = s2 * ih2, at = s * ih, bt = (T(1) - s2) * ih2;
     T go0 = a * f0 + b * g0, go1 = a * f1 + b * g1, go2 = a * f2 + b * g2;
     T gt0 = at * f0 + bt * g0, gt1 = at * f1 + bt * g1, gt2 = at * f2 + bt * g2;
@@ -262,10 +262,12 @@ ffi::Error solve(ffi::Buffer<D> x_in, ffi::Buffer<D> rest_x, ffi::Buffer<D> rest
       length_mask.element_count() != H || bend_mask.element_count() != H ||
       rest.element_count() != H || phi0.element_count() != H)
     return ffi::Error::InvalidArgument("faces must be (F, 3), per-half-edge arrays (3 F,)");
-  if (ld.size() != 2 || bd.size() != 2 || scalars.element_count() != 3)
-    return ffi::Error::InvalidArgument("colours must be (C, M), scalars (3,)");
+  if (ld.size() != 2 || bd.size() != 2 || scalars.element_count() != 4 + ATAN)
+    return ffi::Error::InvalidArgument("colours must be (C, M), scalars (4 + ATAN,)");
+  // k_len, k_bend, tiny, folded (constraints.FOLDED), then cpu.ATAN
   const T k_len = scalars.typed_data()[0], k_bend = scalars.typed_data()[1];
-  const T tiny = scalars.typed_data()[2];
+  const T tiny = scalars.typed_data()[2], folded = scalars.typed_data()[3];
+  const T* atan = scalars.typed_data() + 4;
   const T tiny2 = tiny * tiny;
 
   static thread_local Plan<T> p;
@@ -287,7 +289,7 @@ ffi::Error solve(ffi::Buffer<D> x_in, ffi::Buffer<D> rest_x, ffi::Buffer<D> rest
   for (int64_t it = 0; it < iterations; ++it) {
     // colours one after another; a batch never spans two (each colour is padded to whole ones)
     for (size_t b = 0; b < nl; b += L) length_batch(x, w, p.lengths.data() + b, k_len, tiny2);
-    for (size_t b = 0; b < np; b += L) pair_batch(x, w, p.pairs.data() + b, tiny2);
+    for (size_t b = 0; b < np; b += L) pair_batch(x, w, p.pairs.data() + b, tiny2, folded, atan);
     if (substrate) {  // jaxfilm.pbd.solve.substrate_body
       for (int64_t i = 0; i < S; ++i) {
         if (!F[i]) continue;
@@ -318,7 +320,7 @@ auto binding() {
       .template Arg<F>().template Arg<F>()                     // length_mask, bend_mask (H,)
       .template Arg<F>().template Arg<F>()                     // rest_length, phi0 (H,)
       .template Arg<I>().template Arg<I>()                     // length, bend colours (C, M)
-      .template Arg<F>()                                       // k_len, k_bend, tiny
+      .template Arg<F>()                                       // k_len, k_bend, tiny, ...
       .template Attr<int64_t>("iterations")
       .template Attr<bool>("substrate")
       .template Ret<F>();

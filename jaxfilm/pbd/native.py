@@ -38,6 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import gauss_seidel
+from .constraints import FOLDED
+from .cpu import ATAN
 
 __all__ = ["ENV", "DIR_ENV", "SOURCE", "FLAGS", "status", "enabled", "solve"]
 
@@ -164,8 +166,11 @@ def _call(model, state, x, tiny):
     projection after each where the settings ask for it; the activity of
     :func:`jaxfilm.pbd.activity.activity` is computed in the call."""
     dt = x.dtype
-    scalars = jnp.stack([jnp.asarray(model.stiffness_length, dt),
-                         jnp.asarray(model.stiffness_bend, dt), jnp.asarray(tiny, dt)])
+    # the constants the arithmetic shares with the XLA sweep come from its modules
+    scalars = jnp.concatenate([
+        jnp.stack([jnp.asarray(model.stiffness_length, dt), jnp.asarray(model.stiffness_bend, dt),
+                   jnp.asarray(tiny, dt)]),
+        jnp.asarray((FOLDED, *ATAN), dt)])
     i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
     f = lambda a: jnp.broadcast_to(jnp.asarray(a, dt), state.twin.shape)  # noqa: E731
     kind = "f32" if dt == jnp.float32 else "f64"
