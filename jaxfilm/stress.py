@@ -24,10 +24,13 @@ in [0, 1] mix the two, so the relaxed model uses the same sweep. The update is a
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import native
 from .core.types import StressModel
 
 __all__ = ["StressModel", "make", "identity", "sweep", "relax", "residual", "normal_stress",
@@ -170,17 +173,29 @@ def spectral_radius(sm: StressModel, relief):
 
 def relax(sm: StressModel, stress, free, relief, sweeps: int, chebyshev: bool = True,
           count=None):
-    """``sweeps`` Jacobi sweeps (a ``lax.fori_loop``; sweeps is static), by default with
-    Chebyshev semi-iterative acceleration (Golub & Varga 1961; as in Wang 2015 for PBD): the
-    sweep matrix is symmetric in the faces' weights, so its eigenvalues are real and within
-    (-1, 1), and ``x_k+1 = w_k+1 (J x_k - x_k-1) + x_k-1`` with the classical weights for
+    """``sweeps`` Jacobi sweeps (sweeps is static), by default with Chebyshev semi-iterative
+    acceleration (Golub & Varga 1961; as in Wang 2015 for PBD): the sweep matrix is symmetric
+    in the faces' weights, so its eigenvalues are real and within (-1, 1), and
+    ``x_k+1 = w_k+1 (J x_k - x_k-1) + x_k-1`` with the classical weights for
     :func:`spectral_radius` damps the modes within it much faster than plain sweeps.
 
     count: () int, traced, in [1, sweeps]: run only the first ``count`` sweeps (a fit whose
-    relief length moves the count); the later ones are ``lax.cond`` branches that keep the
-    field, skipped where ``count`` is not batched. Default: all ``sweeps``."""
+    relief length moves the count); the later ones keep the field. Default: all ``sweeps``.
+
+    On the CPU the sweeps run compiled (``jaxfilm/native/stress.cc``) where
+    :func:`jaxfilm.native.enabled`: the same arithmetic in the same order, agreeing to
+    rounding, with this XLA program's derivatives (a ``custom_jvp``)."""
     if sweeps <= 0:
         return stress
+    if native.enabled(stress.dtype):
+        n = jnp.asarray(sweeps if count is None else count, jnp.int32)
+        return _relax_native(sweeps, chebyshev, count is not None, sm, stress, free, relief, n)
+    return _relax(sm, stress, free, relief, sweeps, chebyshev, count)
+
+
+def _relax(sm: StressModel, stress, free, relief, sweeps, chebyshev, count):
+    """:func:`relax` in XLA: a ``lax.fori_loop``, the sweeps past ``count`` ``lax.cond``
+    branches that keep the field (skipped where ``count`` is not batched)."""
     fr = _free(sm, free)
     x0 = _to_pq(stress)
 
@@ -203,6 +218,28 @@ def relax(sm: StressModel, stress, free, relief, sweeps: int, chebyshev: bool = 
     x1 = _sweep(sm, x0, fr, relief)
     _, x, _ = jax.lax.fori_loop(1, sweeps, upto(body), (x0, x1, jnp.ones((), stress.dtype)))
     return _from_pq(x)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
+def _relax_native(sweeps, chebyshev, counted, sm, stress, free, relief, count):
+    """:func:`relax` compiled: one FFI call runs ``count`` of the ``sweeps``."""
+    dt = stress.dtype
+    cast = lambda a: jnp.asarray(a, dt)  # noqa: E731
+    rho2 = spectral_radius(sm, relief) ** 2
+    call = jax.ffi.ffi_call(native.target("stress", dt), jax.ShapeDtypeStruct(stress.shape, dt),
+                            vmap_method="sequential")
+    return call(stress, jnp.asarray(sm.neighbour, jnp.int32), cast(sm.turn), cast(sm.edge),
+                cast(sm.coupling), cast(sm.area), cast(_free(sm, free)),
+                jnp.stack([cast(relief), cast(rho2)]), count, sweeps=np.int64(sweeps),
+                chebyshev=bool(chebyshev))
+
+
+@_relax_native.defjvp
+def _relax_native_jvp(sweeps, chebyshev, counted, primals, tangents):
+    def xla(sm, stress, free, relief, count):
+        return _relax(sm, stress, free, relief, sweeps, chebyshev, count if counted else None)
+
+    return jax.jvp(xla, primals, tangents)
 
 
 def residual(sm: StressModel, stress, free, relief):

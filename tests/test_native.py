@@ -16,7 +16,7 @@ import pytest
 
 from jaxfilm import mesh as meshmod
 from jaxfilm import pbd
-from jaxfilm.pbd import native
+from jaxfilm import native
 from jaxfilm.topology import build_topology
 
 PI = np.pi

@@ -145,9 +145,9 @@ def _new_run(args):
     seed = args.seed
     pbd = "off" if args.no_pbd else f"{settings.solver} x {settings.iterations}"
     if not args.no_pbd and settings.solver == "gauss_seidel":
-        from ..pbd import native
+        from .. import native
 
-        how = native.status()  # builds the compiled solver on a machine's first run
+        how = native.status()  # builds the compiled kernels on a machine's first run
         pbd += " (compiled)" if how.startswith("on") else f" (XLA; compiled solver {how})"
     print(f"jaxfilm run: {film.name}, {film.n_faces} faces (lengths in {film.unit}), "
           f"{args.steps} steps, seed {seed}, PBD {pbd}, {n_threads} CPU "

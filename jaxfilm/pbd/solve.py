@@ -13,7 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import gauss_seidel, jacobi, native
+from .. import native
+from . import gauss_seidel, jacobi
+from .native import solve as native_solve
 from .activity import Activity, activity, corner_vertices
 from .constraints import bend_angle, bend_error, dot, face_frame, safe_norm
 from .cpu import staged
@@ -63,7 +65,8 @@ def substrate_body(model: BendModel, w):
 def project(model: BendModel, state: BendState, x):
     """Run the constraint iterations on predicted positions ``x`` (S, 3); returns (S, 3).
 
-    Gauss–Seidel runs compiled (:mod:`jaxfilm.pbd.native`) where :func:`native.enabled`, with
+    Gauss–Seidel runs compiled (:mod:`jaxfilm.pbd.native`) where
+    :func:`jaxfilm.native.enabled`, with
     the XLA sweep's derivatives; otherwise, and for Jacobi, the XLA solver."""
     origin, target, opp = corner_vertices(state.faces)
     on_len, on_bend = staged(jnp.any(state.face_alive), lambda m, s: activity(m, s)[:2], model,
@@ -72,7 +75,7 @@ def project(model: BendModel, state: BendState, x):
     act = Activity(w, on_len, on_bend, origin, target, opp)
     tiny = model.eps * model.mean_edge_length
     if model.settings.solver == "gauss_seidel" and native.enabled(x.dtype):
-        return native.solve(model, state, act, x.T, tiny, substrate_body).T
+        return native_solve(model, state, act, x.T, tiny, substrate_body).T
     return SOLVERS[model.settings.solver].solve(model, state, act, x.T, tiny,
                                                 substrate_body(model, w)).T
 

@@ -1,5 +1,5 @@
 // The Gauss-Seidel bend solver compiled for the CPU, called from XLA through its FFI
-// (jaxfilm.pbd.native builds and loads it).
+// (jaxfilm.native builds and loads it; jaxfilm.pbd.native calls it).
 //
 // One call runs a substep's iterations, as jaxfilm.pbd.gauss_seidel and
 // jaxfilm.pbd.solve.project do: it finds the active constraints (jaxfilm.pbd.activity) and
@@ -328,5 +328,5 @@ auto binding() {
 
 }  // namespace
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxfilm_solve_f32, solve<ffi::F32>, binding<ffi::F32>());
-XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxfilm_solve_f64, solve<ffi::F64>, binding<ffi::F64>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxfilm_gauss_seidel_f32, solve<ffi::F32>, binding<ffi::F32>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxfilm_gauss_seidel_f64, solve<ffi::F64>, binding<ffi::F64>());
