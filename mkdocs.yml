@@ -151,4 +151,5 @@ nav:
       - jaxfilm.fit.distributed: api/fit-distributed.md
       - jaxfilm.threads: api/threads.md
       - jaxfilm.cache: api/cache.md
+      - jaxfilm.native: api/native.md
       - jaxfilm.errors: api/errors.md

@@ -1,4 +1,5 @@
-"""The compiled Gauss–Seidel solver (jaxfilm.pbd.native) against the XLA sweep it replaces.
+"""The compiled Gauss–Seidel solver (jaxfilm.pbd.native, built by jaxfilm.native) against the XLA
+sweep it replaces.
 
 The two run the same algorithm in the same colour order, so they must agree to rounding on a
 state with everything a run has (torn edges, flaked faces, attached vertices, user masks,

@@ -45,8 +45,9 @@ The package, one concern per module (lower layers first):
 * :mod:`jaxfilm.pbd.activity`: which constraints are on;
 * :mod:`jaxfilm.pbd.jacobi` and :mod:`jaxfilm.pbd.gauss_seidel`: the two solvers, behind one
   interface (``plan``, ``iterate``, ``solve``: :class:`jaxfilm.pbd.solve.Solver`);
-* :mod:`jaxfilm.pbd.native`: Gauss–Seidel compiled for the CPU (``native.cc``, built on first
-  use, called through XLA's FFI), with the XLA sweep's derivatives;
+* :mod:`jaxfilm.pbd.native`: Gauss–Seidel compiled for the CPU (``gauss_seidel.cc``, built on
+  first use by :mod:`jaxfilm.native`, called through XLA's FFI), with the XLA sweep's
+  derivatives;
 * :mod:`jaxfilm.pbd.solve`: :func:`step`, :func:`rollout`, :func:`residuals` and
   :func:`estimate_spectral_radius`; :func:`jaxfilm.pbd.solve.project` there is the one
   place the solver is chosen.
