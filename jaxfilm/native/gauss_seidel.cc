@@ -50,16 +50,17 @@ template <typename T> struct Length { int32_t o, t; T rest, on; };
 // its stiffness factor (k for one active half, 1 - (1 - k)^2 for two).
 template <typename T> struct Pair { int32_t o, t, q, r; T phi0, gain; };
 
-// The active constraints colour after colour, each colour padded to whole batches with inert
-// entries (the scratch vertex S, weight 0), so that no batch spans two colours. Kept between
-// calls (per thread), so that a step allocates nothing once the mesh's size has been seen.
+// The active constraints of each colour, in a region of its own padded to whole batches with
+// inert entries (the scratch vertex S, weight 0), so that no batch spans two colours. Kept
+// between calls (per thread), so that a step allocates nothing once the mesh's size has been
+// seen.
 template <typename T> struct Plan {
   std::vector<T> w;                             // (S + 1,) inverse masses
   std::vector<Length<T>> all_lengths;           // (H + 1,) by half-edge, then an inert one
   std::vector<Pair<T>> all_pairs;               // (H + 1,)
-  std::vector<Length<T>> lengths;               // the active, colour after colour
+  std::vector<Length<T>> lengths;               // the active, colour by colour
   std::vector<Pair<T>> pairs;
-  size_t n_lengths = 0, n_pairs = 0;            // entries in use (multiples of L)
+  std::vector<size_t> length_spans, pair_spans;  // (2 C,) each colour's start and end
 };
 
 template <typename T>
@@ -167,22 +168,16 @@ void pair_batch(Vec<T>* x, const T* w, const Pair<T>* c, T tiny2, T folded, cons
   }
 }
 
-// The plan of a state. A pass over the half-edges in order computes each one's constraint and
-// activity (jaxfilm.pbd.activity: a length constraint on a live face's canonical half-edge with
-// a free end; a bending half on a live face whose twin's face lives and whose tip is free); then
-// each colour's row gathers its own, in its order, keeping the active ones. Activity is as good
-// as random, so nothing branches on it: every entry is written, and the end moves on only for
-// an active one.
+// A constraint and its activity for every half-edge, in order (jaxfilm.pbd.activity: a length
+// constraint on a live face's canonical half-edge with a free end; a bending half on a live face
+// whose twin's face lives and whose tip is free). Activity is as good as random, so nothing
+// branches on it. A function of its own: inlined into the plan, the same loop ran 1.2x slower.
 template <typename T>
-void plan(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
-          const T* length_mask, const T* bend_mask, const T* rest, const T* phi0,
-          const int32_t* length_ids, int64_t lc, int64_t lm, const int32_t* bend_ids,
-          int64_t bc, int64_t bm, int64_t S, int64_t H, T k_bend, Plan<T>& p) {
+__attribute__((noinline)) void constraints(
+    const int32_t* faces, const int32_t* twin, const bool* alive, const T* length_mask,
+    const T* bend_mask, const T* rest, const T* phi0, const T* w, int64_t S, int64_t H,
+    T k_bend, Length<T>* al, Pair<T>* ap) {
   const int32_t pad = static_cast<int32_t>(S);
-  p.w.resize(S + 1);
-  for (int64_t v = 0; v < S; ++v) p.w[v] = free[v] ? T(1) : T(0);
-  p.w[S] = T(0);
-  const T* w = p.w.data();
   // after a split that overflowed the vertex slots, faces name slots past S until the host
   // grows the capacity and reruns the step (jaxfilm.core.slots): such constraints are inactive
   // here (the XLA sweep's gathers clamp and its scatters drop them; the step is discarded)
@@ -193,10 +188,6 @@ void plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
     int32_t f = face(h), k = h - 3 * f;
     return faces[3 * f + (k == 0 ? 2 : k - 1)];
   };
-  p.all_lengths.resize(H + 1);
-  p.all_pairs.resize(H + 1);
-  Length<T>* al = p.all_lengths.data();
-  Pair<T>* ap = p.all_pairs.data();
   for (int32_t f = 0; f < H / 3; ++f) {
     const int32_t* v = faces + 3 * f;
     const bool live = alive[f];
@@ -223,22 +214,46 @@ void plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
   }
   al[H] = {pad, pad, T(0), T(0)};  // what the colours' padding (id H) reads
   ap[H] = {pad, pad, pad, pad, T(0), T(0)};
-  auto keep = [H](const int32_t* ids, int64_t C, int64_t M, auto* all, auto& out,
-                  size_t& n, auto active) {
-    out.resize(C * (M + L));
-    n = 0;
-    for (int64_t c = 0; c < C; ++c) {
-      for (const int32_t* id = ids + c * M; id < ids + (c + 1) * M; ++id) {
-        int32_t h = (*id >= 0) & (*id < H) ? *id : static_cast<int32_t>(H);
-        out[n] = all[h];
-        n += active(all[h]);
-      }
-      for (; n % L; ++n) out[n] = all[H];
+}
+
+// Each colour's active constraints, in its order, into its own region (the end moves on only
+// for an active one): spans[2 c] and spans[2 c + 1] are colour c's start and end.
+template <typename E, typename Active>
+void keep(const int32_t* ids, int64_t C, int64_t M, int64_t H, const E* all,
+          std::vector<E>& out, std::vector<size_t>& spans, Active active) {
+  const int64_t R = (M + L - 1) / L * L;  // a colour's region, whole batches
+  out.resize(C * R);
+  spans.resize(2 * C);
+  for (int64_t c = 0; c < C; ++c) {
+    size_t n = c * R;
+    for (const int32_t* id = ids + c * M; id < ids + (c + 1) * M; ++id) {
+      int32_t h = (*id >= 0) & (*id < H) ? *id : static_cast<int32_t>(H);
+      out[n] = all[h];
+      n += active(all[h]);
     }
-  };
-  keep(length_ids, lc, lm, al, p.lengths, p.n_lengths,
+    spans[2 * c] = c * R;
+    for (; n % L; ++n) out[n] = all[H];
+    spans[2 * c + 1] = n;
+  }
+}
+
+// The plan of a state: every half-edge's constraints (constraints), then each colour's active
+// ones (keep).
+template <typename T>
+void plan(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
+          const T* length_mask, const T* bend_mask, const T* rest, const T* phi0,
+          const int32_t* length_ids, int64_t lc, int64_t lm, const int32_t* bend_ids,
+          int64_t bc, int64_t bm, int64_t S, int64_t H, T k_bend, Plan<T>& p) {
+  p.w.resize(S + 1);
+  for (int64_t v = 0; v < S; ++v) p.w[v] = free[v] ? T(1) : T(0);
+  p.w[S] = T(0);
+  p.all_lengths.resize(H + 1);
+  p.all_pairs.resize(H + 1);
+  constraints<T>(faces, twin, alive, length_mask, bend_mask, rest, phi0, p.w.data(), S, H,
+                 k_bend, p.all_lengths.data(), p.all_pairs.data());
+  keep(length_ids, lc, lm, H, p.all_lengths.data(), p.lengths, p.length_spans,
        [](const Length<T>& e) { return e.on != T(0); });
-  keep(bend_ids, bc, bm, ap, p.pairs, p.n_pairs,
+  keep(bend_ids, bc, bm, H, p.all_pairs.data(), p.pairs, p.pair_spans,
        [](const Pair<T>& e) { return e.gain != T(0); });
 }
 
@@ -285,11 +300,16 @@ ffi::Error solve(ffi::Buffer<D> x_in, ffi::Buffer<D> rest_x, ffi::Buffer<D> rest
   const T *RX = rest_x.typed_data(), *RN = rest_normal.typed_data();
   const bool* F = free.typed_data();
   const T* w = p.w.data();
-  const size_t nl = p.n_lengths, np = p.n_pairs;
+  const Length<T>* lengths = p.lengths.data();
+  const Pair<T>* pairs = p.pairs.data();
   for (int64_t it = 0; it < iterations; ++it) {
     // colours one after another; a batch never spans two (each colour is padded to whole ones)
-    for (size_t b = 0; b < nl; b += L) length_batch(x, w, p.lengths.data() + b, k_len, tiny2);
-    for (size_t b = 0; b < np; b += L) pair_batch(x, w, p.pairs.data() + b, tiny2, folded, atan);
+    for (size_t c = 0; c < p.length_spans.size(); c += 2)
+      for (size_t b = p.length_spans[c]; b < p.length_spans[c + 1]; b += L)
+        length_batch(x, w, lengths + b, k_len, tiny2);
+    for (size_t c = 0; c < p.pair_spans.size(); c += 2)
+      for (size_t b = p.pair_spans[c]; b < p.pair_spans[c + 1]; b += L)
+        pair_batch(x, w, pairs + b, tiny2, folded, atan);
     if (substrate) {  // jaxfilm.pbd.solve.substrate_body
       for (int64_t i = 0; i < S; ++i) {
         if (!F[i]) continue;
