@@ -229,7 +229,8 @@ def _relax_native(sweeps, chebyshev, counted, sm, stress, free, relief, count):
     call = jax.ffi.ffi_call(native.target("stress", dt), jax.ShapeDtypeStruct(stress.shape, dt),
                             vmap_method="sequential")
     return call(stress, jnp.asarray(sm.neighbour, jnp.int32), cast(sm.turn), cast(sm.edge),
-                cast(sm.coupling), cast(sm.area), cast(_free(sm, free)),
+                cast(sm.coupling), cast(sm.area), jnp.broadcast_to(cast(free), sm.neighbour.size),
+                jnp.asarray(sm.boundary, bool),
                 jnp.stack([cast(relief), cast(rho2)]), count, sweeps=np.int64(sweeps),
                 chebyshev=bool(chebyshev))
 

@@ -61,7 +61,8 @@ void sweep(int64_t F, const T* __restrict p, const T* __restrict q1, const T* __
 template <ffi::DataType D>
 ffi::Error relax(ffi::Buffer<D> stress, ffi::Buffer<ffi::S32> neighbour, ffi::Buffer<D> turn,
                  ffi::Buffer<D> edge, ffi::Buffer<D> coupling, ffi::Buffer<D> area,
-                 ffi::Buffer<D> free, ffi::Buffer<D> scalars, ffi::Buffer<ffi::S32> count,
+                 ffi::Buffer<D> free, ffi::Buffer<ffi::PRED> boundary, ffi::Buffer<D> scalars,
+                 ffi::Buffer<ffi::S32> count,
                  int64_t sweeps, bool chebyshev, ffi::ResultBuffer<D> out) {
   using T = ffi::NativeType<D>;
   auto dims = stress.dimensions();
@@ -69,7 +70,8 @@ ffi::Error relax(ffi::Buffer<D> stress, ffi::Buffer<ffi::S32> neighbour, ffi::Bu
   const size_t H = 3 * static_cast<size_t>(F);
   if (F < 0 || dims[1] != 3 || neighbour.element_count() != H || turn.element_count() != 2 * H ||
       edge.element_count() != 2 * H || coupling.element_count() != H ||
-      area.element_count() != size_t(F) || free.element_count() != H)
+      area.element_count() != size_t(F) || free.element_count() != H ||
+      boundary.element_count() != H)
     return ffi::Error::InvalidArgument("stress must be (F, 3), the model's arrays (.., 3, F)");
   if (scalars.element_count() != 2 || count.element_count() != 1)
     return ffi::Error::InvalidArgument("scalars must be (relief, rho^2), count ()");
@@ -80,7 +82,14 @@ ffi::Error relax(ffi::Buffer<D> stress, ffi::Buffer<ffi::S32> neighbour, ffi::Bu
       sweeps, std::max<int64_t>(count.typed_data()[0], chebyshev ? 1 : 0));
 
   static thread_local std::vector<int32_t> nb;
-  static thread_local std::vector<T> buf;
+  static thread_local std::vector<T> buf, fr;
+  // the free degrees (H,), face after face, into the (3, F) layout of the model's arrays, 1 on
+  // the boundary whatever was passed (jaxfilm.stress._free)
+  fr.resize(H);
+  const T* FR = free.typed_data();
+  const bool* B = boundary.typed_data();
+  for (int k = 0; k < 3; ++k)
+    for (int64_t f = 0; f < F; ++f) fr[k * F + f] = B[k * F + f] ? T(1) : FR[3 * f + k];
   // XLA's gathers clamp an index out of range; so does this copy
   nb.resize(H);
   const int32_t* N = neighbour.typed_data();
@@ -95,7 +104,7 @@ ffi::Error relax(ffi::Buffer<D> stress, ffi::Buffer<ffi::S32> neighbour, ffi::Bu
   auto run = [&](const T* x, T* y, T omega, bool blend) {
     auto go = blend ? sweep<true, T> : sweep<false, T>;
     go(F, x, x + F, x + 2 * F, nb.data(), turn.typed_data(), edge.typed_data(),
-       coupling.typed_data(), area.typed_data(), free.typed_data(), relief2, omega, y, y + F,
+       coupling.typed_data(), area.typed_data(), fr.data(), relief2, omega, y, y + F,
        y + 2 * F);
   };
   const T* x = a;
@@ -136,7 +145,8 @@ auto binding() {
       .template Arg<I>()                                       // neighbour (3, F)
       .template Arg<F>().template Arg<F>()                     // turn, edge (2, 3, F)
       .template Arg<F>().template Arg<F>()                     // coupling (3, F), area (F,)
-      .template Arg<F>()                                       // free (3, F), 1 on the boundary
+      .template Arg<F>()                                       // free (H,)
+      .template Arg<ffi::Buffer<ffi::PRED>>()                  // boundary (3, F)
       .template Arg<F>()                                       // relief, rho^2
       .template Arg<I>()                                       // count ()
       .template Attr<int64_t>("sweeps")
