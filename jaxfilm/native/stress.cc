@@ -1,5 +1,5 @@
-// The shear-lag stress field's relaxation (jaxfilm.stress.relax) compiled for the CPU, called
-// from XLA through its FFI (jaxfilm.native builds and loads it; jaxfilm.stress.relax calls it).
+// The shear-lag stress field's relaxation compiled for the CPU, called from XLA through its FFI
+// (jaxfilm.native builds and loads it; jaxfilm.stress.relax calls it).
 //
 // One call runs a step's Jacobi sweeps, with or without the Chebyshev weights, in the
 // arithmetic and order of jaxfilm.stress._sweep and relax: the field as (p, q1, q2), three
@@ -110,11 +110,12 @@ ffi::Error relax(ffi::Buffer<D> stress, ffi::Buffer<ffi::S32> neighbour, ffi::Bu
   const T* x = a;
   if (sweeps > 0) {
     if (!chebyshev) {
-      T* y = b;
+      T *cur = a, *next = b;
       for (int64_t k = 0; k < n; ++k) {
-        run(x, y, T(1), false);
-        std::swap(const_cast<T*&>(x), y);
+        run(cur, next, T(1), false);
+        std::swap(cur, next);
       }
+      x = cur;
     } else {
       // x1 = sweep(x0); then x_k+1 = x_k-1 + omega (sweep(x_k) - x_k-1)
       run(a, b, T(1), false);   // a: x0 (prev), b: x1
