@@ -115,12 +115,29 @@ def test_vmap_relaxes_each_field_as_alone(monkeypatch):
 def test_switched_off_it_runs_the_xla_sweeps(monkeypatch):
     sm, field, free = _field(jnp.float32)
     monkeypatch.setenv(native.ENV, "off")
-    assert not native.enabled(jnp.float32)
+    assert not native.enabled(jnp.float32) and native.status().startswith("off")
     hlo = jax.jit(lambda f: stress.relax(sm, f, free, 2.5, 4)).lower(field).as_text()
     assert "custom_call" not in hlo
-    if native.enabled(jnp.float32) or not native.status().startswith("off"):
-        pytest.fail(native.status())
     monkeypatch.setenv(native.ENV, "on")
     if native.enabled(jnp.float32):
         hlo = jax.jit(lambda f: stress.relax(sm, f, free, 2.5, 4)).lower(field).as_text()
         assert "custom_call" in hlo
+
+
+def test_a_neighbour_out_of_range_is_clamped_as_xla_clamps_it(monkeypatch):
+    """The kernel reads the neighbours' field through indices it is handed; one out of range
+    must read what ``p[nb]`` reads in JAX (a negative index counts from the end, then the index
+    is clamped), never memory outside the field."""
+    if not native.enabled(jnp.float64):
+        pytest.skip(native.status())
+    import dataclasses
+
+    sm, field, free = _field(jnp.float64)
+    nb = np.asarray(sm.neighbour).copy()
+    nb[0, :5], nb[1, 5:10], nb[2, 10:15] = -7, field.shape[0] + 3, -5 * field.shape[0]
+    bad = dataclasses.replace(sm, neighbour=jnp.asarray(nb))
+    args = (bad, field, free, jnp.asarray(2.5), 3)
+    got = _relax(True, monkeypatch, *args)
+    want = _relax(False, monkeypatch, *args)
+    assert np.isfinite(got).all()
+    assert np.abs(got - want).max() < AGREE[jnp.float64] * 3

@@ -134,10 +134,10 @@ def _compile(cxx: str, flags: tuple[str, ...], kernels, paths) -> str | None:
     if not kernels:
         return None
     tmp = {k: paths[k][1].with_name(f".{paths[k][1].stem}-{os.getpid()}.so") for k in kernels}
+    folder = paths[kernels[0]][1].parent
     try:
-        next(iter(tmp.values())).parent.mkdir(parents=True, exist_ok=True)
-        _log.info("jaxfilm: compiling the native kernels %s into %s", ", ".join(kernels),
-                  next(iter(tmp.values())).parent)
+        folder.mkdir(parents=True, exist_ok=True)
+        _log.info("jaxfilm: compiling the native kernels %s into %s", ", ".join(kernels), folder)
         jobs = {k: subprocess.Popen([cxx, *flags, "-I", jax.ffi.include_dir(), str(source(k)),
                                      "-o", str(tmp[k])], stdout=subprocess.DEVNULL,
                                     stderr=subprocess.PIPE, text=True) for k in kernels}
@@ -157,7 +157,7 @@ def _compile(cxx: str, flags: tuple[str, ...], kernels, paths) -> str | None:
                 #                                  whole file
         return why
     except (OSError, subprocess.SubprocessError) as e:
-        return f"could not build in {next(iter(tmp.values())).parent}: {e}"
+        return f"could not build in {folder}: {e}"
     finally:
         for t in tmp.values():
             t.unlink(missing_ok=True)

@@ -170,8 +170,9 @@ void pair_batch(Vec<T>* x, const T* w, const Pair<T>* c, T tiny2, T folded, cons
 
 // A constraint and its activity for every half-edge, in order (jaxfilm.pbd.activity: a length
 // constraint on a live face's canonical half-edge with a free end; a bending half on a live face
-// whose twin's face lives and whose tip is free). Activity is as good as random, so nothing
-// branches on it. A function of its own: inlined into the plan, the same loop ran 1.2x slower.
+// whose twin's face lives and whose tip is free). Every entry is written whatever its
+// activity, which is as good as random. A function of its own: inlined into the plan, the same
+// loop ran 1.2x slower.
 template <typename T>
 __attribute__((noinline)) void constraints(
     const int32_t* faces, const int32_t* twin, const bool* alive, const T* length_mask,

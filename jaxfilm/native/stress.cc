@@ -23,6 +23,7 @@ void sweep(int64_t F, const T* __restrict p, const T* __restrict q1, const T* __
            const T* __restrict coupling, const T* __restrict area, const T* __restrict fr,
            T relief2, T omega, T* __restrict yp, T* __restrict yq1, T* __restrict yq2) {
   const T *tc = turn, *ts = turn + 3 * F, *ec = edge, *es = edge + 3 * F;
+  const int32_t last = static_cast<int32_t>(F - 1);
 #pragma omp simd
   for (int64_t f = 0; f < F; ++f) {
     const T pf = p[f], q1f = q1[f], q2f = q2[f];
@@ -30,7 +31,8 @@ void sweep(int64_t F, const T* __restrict p, const T* __restrict q1, const T* __
     // the face's three half-edges (entries f, F + f, 2 F + f of the (3, F) arrays)
     for (int k = 0; k < 3; ++k) {
       const int64_t i = f + k * F;
-      const int32_t n = nb[i];
+      // as jnp indexing reads p[nb]: a negative index counts from the end, then it is clamped
+      const int32_t n = std::min(std::max(nb[i] < 0 ? nb[i] + last + 1 : nb[i], 0), last);
       const T c = tc[i], s = ts[i];
       const T nq1 = q1[n], nq2 = q2[n];
       const T ia = p[n], ib = c * nq1 - s * nq2, ic = s * nq1 + c * nq2;
@@ -81,7 +83,6 @@ ffi::Error relax(ffi::Buffer<D> stress, ffi::Buffer<ffi::S32> neighbour, ffi::Bu
   const int64_t n = std::min<int64_t>(
       sweeps, std::max<int64_t>(count.typed_data()[0], chebyshev ? 1 : 0));
 
-  static thread_local std::vector<int32_t> nb;
   static thread_local std::vector<T> buf, fr;
   // the free degrees (H,), face after face, into the (3, F) layout of the model's arrays, 1 on
   // the boundary whatever was passed (jaxfilm.stress._free)
@@ -90,10 +91,6 @@ ffi::Error relax(ffi::Buffer<D> stress, ffi::Buffer<ffi::S32> neighbour, ffi::Bu
   const bool* B = boundary.typed_data();
   for (int k = 0; k < 3; ++k)
     for (int64_t f = 0; f < F; ++f) fr[k * F + f] = B[k * F + f] ? T(1) : FR[3 * f + k];
-  // XLA's gathers clamp an index out of range; so does this copy
-  nb.resize(H);
-  const int32_t* N = neighbour.typed_data();
-  for (size_t i = 0; i < H; ++i) nb[i] = std::min<int32_t>(std::max<int32_t>(N[i], 0), F - 1);
   buf.resize(6 * F);
   T *a = buf.data(), *b = a + 3 * F;  // two copies of (p, q1, q2)
   const T* S = stress.typed_data();
@@ -103,7 +100,7 @@ ffi::Error relax(ffi::Buffer<D> stress, ffi::Buffer<ffi::S32> neighbour, ffi::Bu
   }
   auto run = [&](const T* x, T* y, T omega, bool blend) {
     auto go = blend ? sweep<true, T> : sweep<false, T>;
-    go(F, x, x + F, x + 2 * F, nb.data(), turn.typed_data(), edge.typed_data(),
+    go(F, x, x + F, x + 2 * F, neighbour.typed_data(), turn.typed_data(), edge.typed_data(),
        coupling.typed_data(), area.typed_data(), fr.data(), relief2, omega, y, y + F,
        y + 2 * F);
   };
