@@ -29,13 +29,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import chunks, noise, stress as stressmod
+from . import chunks, native, noise, stress as stressmod
 from .pbd.cpu import dot3
 from .topology import next_half_edge, prev_half_edge
 
 __all__ = ["far_field", "bond_strength", "free_half_edges", "free_edges", "free_count",
            "running_direction", "hoop_factor",
-           "opening_stress", "load", "tip_chunk", "lead", "relief_edges", "rounds_per_step",
+           "opening_stress", "load", "tip_chunk", "lead", "advance", "relief_edges", "rounds_per_step",
            "sweeps_per_step", "sweep_count", "tip_walk", "seed_fields", "MIN_RELIEF_EDGES",
            "faces_to_resolve"]
 
@@ -270,6 +270,57 @@ def lead(model, drive):
     other_b = jnp.where(is_b, second[b], first[b])
     others = jnp.maximum(other_a, other_b)
     return jnp.where(drive == lo, lo, jnp.where(others == lo, jnp.inf, drive - others))
+
+
+def advance(model, stress, torn, removed, faces, separated, t):
+    """One tearing round of the hard model: ``(tears, tore)``, the (E,) edges that tear and
+    () whether any does. An interior edge tears when it is not torn, both its corner slots
+    are ``separated`` (S,), its :func:`load` beats its bond, and its drive leads every
+    touching edge's (:func:`lead`).
+
+    stress: (F, 3) in far-field units; torn: (E,) and removed: (F,) bool; faces: (F, 3) slots.
+    On the CPU the round runs compiled (``jaxfilm/native/tear.cc``) where
+    :func:`jaxfilm.native.enabled`: it computes the loads only of the edges that could tear,
+    in this program's arithmetic, agreeing to rounding. The decisions are discrete, so no
+    derivative flows through them (the relaxed model of :mod:`jaxfilm.relaxed` is the
+    differentiable one)."""
+    if native.enabled(stress.dtype):
+        return _advance_native(model, stress, torn, removed, faces, separated, t)
+    return _advance(model, stress, torn, removed, faces, separated, t)
+
+
+def _advance(model, stress, torn, removed, faces, separated, t):
+    """:func:`advance` as an XLA program."""
+    dt = stress.dtype
+    s, bond, (o, tt) = load(model, stress, torn.astype(dt), removed.astype(dt), faces, t,
+                            hard=True)
+    new = model.interior & ~torn & separated[o] & separated[tt] & (s > bond)
+    # no edge over its bond, nothing to lead: the last round of a step that tore, and every
+    # step that tears nothing (420 of the bunny's default 1,000)
+    new = jax.lax.cond(jnp.any(new), lambda n: n & (lead(
+        model, jnp.where(n, s - bond, -jnp.inf)) > 0), lambda n: n, new)
+    return new, jnp.any(new)
+
+
+def _advance_native(model, stress, torn, removed, faces, separated, t):
+    """:func:`advance` compiled: one FFI call."""
+    dt = stress.dtype
+    F = model.forces
+    const = lambda a: jax.lax.stop_gradient(jnp.asarray(a, dt))  # noqa: E731
+    i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
+    scalars = jnp.stack([const(far_field(F, t)), const(bond_strength(F, t)),
+                         const(F.defect_bond), const(F.kappa), const(F.join_bond),
+                         const(relief_edges(model))])
+    E = torn.shape[0]
+    call = jax.ffi.ffi_call(native.target("tear", dt),
+                            (jax.ShapeDtypeStruct((E,), jnp.bool_),
+                             jax.ShapeDtypeStruct((), jnp.bool_)), vmap_method="sequential")
+    return call(const(stress), jnp.asarray(torn, bool), jnp.asarray(removed, bool), i32(faces),
+                jnp.asarray(separated, bool), i32(model.edge_he), i32(model.twin0),
+                i32(model.he_edge), i32(model.edge_v), jnp.asarray(model.interior, bool),
+                jnp.asarray(model.defect, bool), const(model.bond_scale),
+                const(model.edge_length), const(model.mesh_x), const(model.stress.frame),
+                const(model.stress.edge), scalars, walk=np.int64(model.tip_walk))
 
 
 def faces_to_resolve(params, extent_edges: float, n_faces: int) -> int:

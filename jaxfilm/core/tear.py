@@ -70,18 +70,12 @@ def tear(model: FilmModel, state: FilmState, t) -> FilmState:
         if model.stress is None:
             load, bond, (o, tt) = edge_load(model, torn.astype(dt), state.removed.astype(dt),
                                             state.faces, state.n_slots, t)
+            new = model.interior & ~torn & state.separated[o] & state.separated[tt] & (
+                load > bond)
+            tore = jnp.any(new)
         else:
-            load, bond, (o, tt) = tearlaw.load(model, stress, torn.astype(dt),
-                                               state.removed.astype(dt), state.faces, t,
-                                               hard=True)
-        both = state.separated[o] & state.separated[tt]
-        new = model.interior & ~torn & both & (load > bond)
-        if model.stress is not None:
-            # no edge over its bond, nothing to lead: the last round of a step that tore, and
-            # every step that tears nothing (420 of the bunny's default 1,000)
-            new = jax.lax.cond(jnp.any(new), lambda n: n & (tearlaw.lead(
-                model, jnp.where(n, load - bond, -jnp.inf)) > 0), lambda n: n, new)
-        tore = jnp.any(new)
+            new, tore = tearlaw.advance(model, stress, torn, state.removed, state.faces,
+                                        state.separated, t)
         torn, t_torn = torn | new, jnp.where(new, state.step, t_torn)
         if model.stress is not None:
             stress = jax.lax.cond(tore, relieved, lambda torn, stress: stress, torn, stress)

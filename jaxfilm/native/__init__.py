@@ -37,7 +37,7 @@ __all__ = ["ENV", "DIR_ENV", "KERNELS", "FLAGS", "source", "status", "enabled", 
 
 ENV = "JAXFILM_NATIVE"
 DIR_ENV = "JAXFILM_NATIVE_DIR"
-KERNELS = ("gauss_seidel", "stress")
+KERNELS = ("gauss_seidel", "stress", "tear")
 """The kernels: ``NAME.cc`` beside this module defines ``jaxfilm_NAME_f32`` and ``_f64``."""
 FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math",
          "-ffp-contract=fast", "-std=c++17", "-shared", "-fPIC")
