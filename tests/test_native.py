@@ -90,7 +90,7 @@ def test_the_compiled_sweep_is_the_xla_sweep(dtype, iterations, substrate, monke
 def test_its_derivatives_are_the_xla_sweeps(monkeypatch):
     """Forward and reverse mode through a three-step rollout, per unit of phi0: the same as
     with the compiled solver off (the rule is the XLA sweep's JVP; its primal differs only by
-    rounding)."""
+    rounding), and the same as each other."""
     if not native.enabled(jnp.float64):
         pytest.skip(native.status())
     model, state, _ = _scene(jnp.float64, iterations=3)
@@ -100,15 +100,18 @@ def test_its_derivatives_are_the_xla_sweeps(monkeypatch):
         m = dataclasses.replace(model, phi0=model.phi0 * phi)
         return (pbd.rollout(m, state, 3, 0)[0].x * w).sum()
 
-    grads = {}
-    for on in (True, False):
-        monkeypatch.setenv(native.ENV, "on" if on else "off")
-        rev = jax.jit(jax.grad(loss))(1.0)
-        fwd = jax.jit(lambda p: jax.jvp(loss, (p,), (1.0,))[1])(1.0)
-        grads[on] = (float(rev), float(fwd))
-    assert grads[True][0] == pytest.approx(grads[True][1], rel=1e-9)
-    assert grads[True] == pytest.approx(grads[False], rel=1e-7)
-    assert abs(grads[True][0]) > 1e-3
+    def forward():
+        return float(jax.jit(lambda p: jax.jvp(loss, (p,), (1.0,))[1])(1.0))
+
+    # reverse mode on and forward mode on and off (reverse mode off would be one more
+    # compile of the same XLA sweep's derivative)
+    monkeypatch.setenv(native.ENV, "on")
+    rev, fwd = float(jax.jit(jax.grad(loss))(1.0)), forward()
+    monkeypatch.setenv(native.ENV, "off")
+    xla = forward()
+    assert rev == pytest.approx(fwd, rel=1e-9)
+    assert fwd == pytest.approx(xla, rel=1e-7)
+    assert abs(rev) > 1e-3
 
 
 def test_vmap_runs_each_state_as_alone(monkeypatch):

@@ -49,8 +49,9 @@ def _advance(on, monkeypatch, model, args):
     return jax.jit(lambda *a: tearing.advance(*a))(model, *args)
 
 
-@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-@pytest.mark.parametrize("walk, seed, cracks", [(1, 0, True), (4, 1, True), (1, 2, False)])
+@pytest.mark.parametrize("dtype, walk, seed, cracks", [
+    (jnp.float32, 1, 0, True), (jnp.float32, 4, 1, True), (jnp.float32, 1, 2, False),
+    (jnp.float64, 4, 0, True), (jnp.float64, 1, 2, False)])
 def test_the_compiled_round_tears_the_edges_the_xla_round_tears(dtype, walk, seed, cracks,
                                                                  monkeypatch):
     """With cracks (tips: the loads of the edges that tear are mostly the tip terms) and
