@@ -2,20 +2,23 @@
 
 On XLA's CPU backend a loop that gathers from neighbours (a Gauss–Seidel colour, a Jacobi
 sweep of the stress field) costs what a vectorised array program costs per element: gathers,
-materialised stages. The same loop written in C++ costs a third to a half of that. Two kernels,
-each one source file beside this module, each called by the module it speeds up:
+materialised stages. The same loop written in C++ costs a third to a half of that. Three
+kernels, each one source file beside this module, each called by the module it speeds up:
 
 * ``gauss_seidel.cc``: the bend solver's substep (:mod:`jaxfilm.pbd.native`);
-* ``stress.cc``: the stress field's Jacobi sweeps (:func:`jaxfilm.stress.relax`).
+* ``stress.cc``: the stress field's Jacobi sweeps (:func:`jaxfilm.stress.relax`);
+* ``tear.cc``: a tearing round's decisions in the hard model (:func:`jaxfilm.tearing.advance`),
+  which computes the loads only of the edges that could tear.
 
 Each agrees with the XLA program it replaces to rounding (XLA contracts multiply-adds and
-approximates ``1 / sqrt``), and derivatives go through that XLA program (the callers wrap the
-call in a ``custom_jvp``). The kernels are compiled on first use, side by side, with the C++
-compiler (``$CXX``, else ``c++``, ``g++`` or ``clang++``) against the FFI headers jaxlib ships,
-for this CPU (``-march=native``), into ``native/`` under the user's cache directory
-(``$JAXFILM_NATIVE_DIR`` overrides), each keyed by its source, jaxlib's version, the flags and
-the CPU; later processes load them. Without a compiler, or with ``JAXFILM_NATIVE=off``, the
-XLA programs run (:func:`status` says why). Both are read when a run is traced.
+approximates ``1 / sqrt``). Derivatives go through that XLA program (the callers wrap the
+call in a ``custom_jvp``); the tearing round's decisions are discrete and pass none. The
+kernels are compiled on first use, side by side, with the C++ compiler (``$CXX``, else
+``c++``, ``g++`` or ``clang++``) against the FFI headers jaxlib ships, for this CPU
+(``-march=native``), into ``native/`` under the user's cache directory (``$JAXFILM_NATIVE_DIR``
+overrides), each keyed by its source, jaxlib's version, the flags and the CPU; later processes
+load them. Without a compiler, or with ``JAXFILM_NATIVE=off``, the XLA programs run
+(:func:`status` says why). Both are read when a run is traced.
 """
 
 from __future__ import annotations
