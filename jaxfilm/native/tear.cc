@@ -185,8 +185,8 @@ ffi::Error advance(ffi::Buffer<D> stress, ffi::Buffer<ffi::PRED> torn,
     }
   }
   for (int32_t e : cand) {
-    const int64_t he = clamp(r.edge_he[e], H), tw = std::max<int32_t>(r.twin0[he], 0);
-    const T sigma = T(0.5) * (normal_[he] + normal_[clamp(tw, H)]);
+    const int64_t he = clamp(r.edge_he[e], H), tw = clamp(std::max<int32_t>(r.twin0[he], 0), H);
+    const T sigma = T(0.5) * (normal_[he] + normal_[tw]);
     const T base = r.defect[e] ? r.defect_bond : r.bond_t * r.bond_scale[e];
     const int64_t a = clamp(A[e], V), b = clamp(B[e], V);
     const T tip_a = count[a] == 1, tip_b = count[b] == 1;
