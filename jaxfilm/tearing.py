@@ -34,8 +34,8 @@ from .pbd.cpu import dot3
 from .topology import next_half_edge, prev_half_edge
 
 __all__ = ["far_field", "bond_strength", "free_half_edges", "free_edges", "free_count",
-           "running_direction", "hoop_factor",
-           "opening_stress", "load", "tip_chunk", "lead", "advance", "relief_edges", "rounds_per_step",
+           "running_direction", "hoop_factor", "opening_stress", "load", "tip_chunk", "lead",
+           "advance", "relief_edges", "rounds_per_step",
            "sweeps_per_step", "sweep_count", "tip_walk", "seed_fields", "MIN_RELIEF_EDGES",
            "faces_to_resolve"]
 

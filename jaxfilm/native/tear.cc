@@ -23,7 +23,6 @@ namespace {
 
 // index i into an array of n entries, as a jnp gather reads it (clamped)
 inline int64_t clamp(int64_t i, int64_t n) { return std::min(std::max<int64_t>(i, 0), n - 1); }
-inline int32_t clamp32(int32_t i, int32_t n) { return std::min(std::max(i, 0), n - 1); }
 inline int64_t next_he(int64_t h) { return h - h % 3 + (h % 3 + 1) % 3; }
 inline int64_t prev_he(int64_t h) { return h - h % 3 + (h % 3 + 2) % 3; }
 
@@ -111,26 +110,16 @@ ffi::Error advance(ffi::Buffer<D> stress, ffi::Buffer<ffi::PRED> torn,
   // half-edge separated) and whether it is free (torn, boundary or beside a flaked face;
   // jaxfilm.tearing.free_edges); no branch on the data (it is random: mispredicted branches
   // would cost more than the loads they skip).
-  static thread_local std::vector<int32_t> could, free_, cand;
-  could.resize(E); free_.resize(E); cand.resize(E);
-  {
-    const int32_t H32 = int32_t(H), S32 = int32_t(r.S), F32 = int32_t(F);
-    const int32_t *EH = r.edge_he, *FC = r.faces, *TW = r.twin0;
-    const bool *IN = r.interior, *TO = r.torn, *SE = r.separated, *RM = r.removed;
-    int32_t *CO = could.data(), *FR = free_.data();
-    for (int32_t e = 0; e < int32_t(E); ++e) {
-      const int32_t he = clamp32(EH[e], H32), k = he % 3;
-      const int32_t nx = he - k + (k == 2 ? 0 : k + 1);
-      const int32_t o = clamp32(FC[he], S32), tt = clamp32(FC[nx], S32);
-      const int32_t f2 = clamp32(std::max(TW[he], 0) / 3, F32);
-      CO[e] = int32_t(IN[e]) & int32_t(!TO[e]) & int32_t(SE[o]) & int32_t(SE[tt]);
-      FR[e] = int32_t(!IN[e]) | int32_t(TO[e]) | int32_t(RM[he / 3]) | int32_t(RM[f2]);
-    }
-  }
+  static thread_local std::vector<int32_t> free_, cand;
+  free_.resize(E); cand.resize(E);
   size_t n_cand = 0;
   for (size_t e = 0; e < E; ++e) {
+    const int64_t he = clamp(r.edge_he[e], H);
+    const int64_t o = clamp(r.faces[he], r.S), tt = clamp(r.faces[next_he(he)], r.S);
+    const int64_t f2 = clamp(std::max<int32_t>(r.twin0[he], 0) / 3, F);
     cand[n_cand] = static_cast<int32_t>(e);
-    n_cand += could[e];
+    n_cand += r.interior[e] & !r.torn[e] & r.separated[o] & r.separated[tt];
+    free_[e] = !r.interior[e] | r.torn[e] | r.removed[he / 3] | r.removed[f2];
   }
   if (n_cand == 0) return ffi::Error::Success();
   cand.resize(n_cand);
@@ -141,15 +130,14 @@ ffi::Error advance(ffi::Buffer<D> stress, ffi::Buffer<ffi::PRED> torn,
   static thread_local std::vector<int32_t> count_, ids_, around_;
   count_.assign(V, 0); ids_.assign(V, 0); around_.assign(V, 0);
   int32_t *count = count_.data(), *ids = ids_.data(), *around = around_.data();
-  const int32_t V32 = int32_t(V);
   for (size_t e = 0; e < E; ++e) {
     const int32_t cut = free_[e];
-    const int32_t a = clamp32(A[e], V32), b = clamp32(B[e], V32);
+    const int64_t a = clamp(A[e], V), b = clamp(B[e], V);
     count[a] += cut; count[b] += cut;
-    ids[a] += cut * b; ids[b] += cut * a;
+    ids[a] += cut * int32_t(b); ids[b] += cut * int32_t(a);
   }
   for (size_t e = 0; e < E; ++e) {
-    const int32_t a = clamp32(A[e], V32), b = clamp32(B[e], V32);
+    const int64_t a = clamp(A[e], V), b = clamp(B[e], V);
     around[a] += count[b] > 0; around[b] += count[a] > 0;
   }
   // the running direction at a tip: from the vertex walk - 1 edges back along its crack
@@ -234,7 +222,9 @@ ffi::Error advance(ffi::Buffer<D> stress, ffi::Buffer<ffi::PRED> torn,
   static thread_local std::vector<int32_t> top;
   first.resize(V); second.resize(V); top.resize(V);
   for (int32_t e : over) {
-    for (int64_t v : {clamp(A[e], V), clamp(B[e], V)}) { first[v] = lo; second[v] = lo; top[v] = 0; }
+    for (int64_t v : {clamp(A[e], V), clamp(B[e], V)}) {
+      first[v] = lo; second[v] = lo; top[v] = 0;
+    }
   }
   for (size_t i = 0; i < over.size(); ++i) {
     const int64_t a = clamp(A[over[i]], V), b = clamp(B[over[i]], V);
