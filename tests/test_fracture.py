@@ -68,8 +68,11 @@ def test_same_seed_is_bit_identical_and_seeds_differ():
 def test_crack_density_rises_in_time_and_sooner_with_faster_tension_growth():
     # the far-field stress approaches its ceiling at the rate tension_growth, so the crack
     # network reaches a given density sooner the faster it grows; compared while it forms
-    # (on this clock the whole plate has flaked by step 100, which freezes every density)
-    reached = []
+    # (on this clock the whole plate has flaked by step 100, which freezes every density).
+    # The first cracks, up to about 1 % of the edges, open at weak spots as fast as the film
+    # separates, whatever the growth (the same density, step for step, until step ~20): the
+    # growth sets the time of the denser networks, 2 % and 5 %, and the density at the end
+    reached, final = [], []
     for growth in (0.002, 0.004, 0.008):
         r = jaxfilm.simulate("plate", FAST.replace(tension_growth=growth), steps=70, seed=0,
                              with_pbd=False, save=jaxfilm.SaveAt(every=70))
@@ -77,9 +80,11 @@ def test_crack_density_rises_in_time_and_sooner_with_faster_tension_growth():
         assert (np.diff(d) >= 0).all()
         assert d[-1] > d[0]
         reached.append([int(np.argmax(d >= level)) if (d >= level).any() else 10 ** 6
-                        for level in (0.01, 0.05)])
+                        for level in (0.02, 0.05)])
+        final.append(d[-1])
     reached = np.array(reached)
     assert (np.diff(reached, axis=0) < 0).all(), reached
+    assert (np.diff(final) > 0).all(), final
 
 
 def _torn_clusters(model, state):
