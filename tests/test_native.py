@@ -158,3 +158,54 @@ def test_faces_naming_slots_past_the_capacity_are_left_alone(monkeypatch):
     got = _step(model, broken, True, monkeypatch)
     assert np.isfinite(got).all()
     assert np.abs(got - np.asarray(state.x)).max() / edge > 1e-2
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_a_plan_updated_from_the_last_call_is_the_plan_built_anew(dtype, monkeypatch):
+    """The solver keeps the last call's constraints and rebuilds only those whose inputs
+    changed (freed and attached vertices, torn edges, flaked faces, moved corners; other masks,
+    targets or colours rebuild all): each of a chain of such changes, solved straight after
+    the one before, must give the bits the same state gives solved after another mesh."""
+    if not native.enabled(dtype):
+        pytest.skip(native.status())
+    monkeypatch.setenv(native.ENV, "on")
+    model, state, edge = _scene(dtype, iterations=2)
+    other_model, other, _ = _scene(dtype, seed=5, n_faces=200, iterations=2)
+    rng = np.random.default_rng(3)
+    S, H = state.x.shape[0], state.twin.shape[0]
+
+    def changed(s, what):
+        free, twin = np.asarray(s.free).copy(), np.asarray(s.twin).copy()
+        alive, faces = np.asarray(s.face_alive).copy(), np.asarray(s.faces).copy()
+        if what == "free":
+            flip = rng.choice(S, 6, replace=False)
+            free[flip] = ~free[flip]
+        elif what == "torn":
+            cut = rng.choice(np.flatnonzero(twin >= 0), 4, replace=False)
+            twin[twin[cut]] = -1
+            twin[cut] = -1
+        elif what == "flaked":
+            alive[rng.choice(len(alive), 3, replace=False)] = False
+        elif what == "corners":  # as a split gives a corner another slot
+            faces[rng.choice(len(faces), 3, replace=False), 0] = rng.choice(S, 3)
+        return dataclasses.replace(s, free=jnp.asarray(free), twin=jnp.asarray(twin),
+                                   face_alive=jnp.asarray(alive), faces=jnp.asarray(faces))
+
+    chain, models = [state], [model]
+    for what in ("free", "torn", "flaked", "corners", "free", "same", "free"):
+        chain.append(changed(chain[-1], what))
+        models.append(model)
+    # the targets, then a mask changed: everything anew
+    for m in (dataclasses.replace(model, phi0=model.phi0 * 1.01),
+              dataclasses.replace(model, phi0=model.phi0 * 1.01,
+                                  bend_mask=model.bend_mask.at[: H // 2].set(1.0))):
+        chain.append(chain[-1])
+        models.append(m)
+    step = jax.jit(pbd.step)
+    kept = [np.asarray(step(m, s).x) for m, s in zip(models, chain)]
+    for k, (m, s) in enumerate(zip(models, chain)):
+        jax.block_until_ready(step(other_model, other).x)   # another mesh: built anew
+        anew = np.asarray(step(m, s).x)
+        assert np.array_equal(kept[k], anew), k
+    assert all(not np.array_equal(kept[k], kept[k + 1]) for k in (0, 1, 2, 3, 4, 6, 7, 8))
+    assert np.abs(kept[-1] - np.asarray(state.x)).max() / edge > 1e-2

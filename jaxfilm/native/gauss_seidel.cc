@@ -3,8 +3,9 @@
 //
 // One call runs a substep's iterations, as jaxfilm.pbd.gauss_seidel and
 // jaxfilm.pbd.solve.project do: it finds the active constraints (jaxfilm.pbd.activity) and
-// packs each colour's in sweep order (the plan), then per iteration sweeps the length colours,
-// the bend colours and the substrate projection. The arithmetic is jaxfilm.pbd.constraints',
+// packs each colour's in sweep order (the plan: kept from the last call, and rebuilt only where
+// its inputs changed), then per iteration sweeps the length colours, the bend colours and the
+// substrate projection. The arithmetic is jaxfilm.pbd.constraints',
 // in its order; XLA contracts multiply-adds and approximates 1 / sqrt, so the two agree to
 // rounding, not bit for bit. Constraints of one colour share no vertex, so a colour runs in
 // batches of L: gathered, computed lane by lane (vectorised) and scattered, which gives what
@@ -12,6 +13,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -52,15 +54,27 @@ template <typename T> struct Pair { int32_t o, t, q, r; T phi0, gain; };
 
 // The active constraints of each colour, in a region of its own padded to whole batches with
 // inert entries (the scratch vertex S, weight 0), so that no batch spans two colours. Kept
-// between calls (per thread), so that a step allocates nothing once the mesh's size has been
-// seen.
+// between calls (per thread), with the inputs it was built from, so that a step allocates
+// nothing once the mesh's size has been seen and rebuilds only the constraints whose inputs
+// changed: the result is the same bits a plan built anew gives.
 template <typename T> struct Plan {
   std::vector<T> w;                             // (S + 1,) inverse masses
-  std::vector<Length<T>> all_lengths;           // (H + 1,) by half-edge, then an inert one
-  std::vector<Pair<T>> all_pairs;               // (H + 1,)
+  // every colour member's constraint at its place in the colours (C M,), then a spare entry
+  // that half-edges in no colour write
+  std::vector<Length<T>> all_lengths;
+  std::vector<Pair<T>> all_pairs;
+  std::vector<int32_t> length_at, pair_at;      // (H,) each half-edge's place there
   std::vector<Length<T>> lengths;               // the active, colour by colour
   std::vector<Pair<T>> pairs;
   std::vector<size_t> length_spans, pair_spans;  // (2 C,) each colour's start and end
+  // the last call's inputs: a half-edge's constraints are rebuilt only where they changed
+  int64_t S = -1, H = -1;
+  T k_bend = T(0);
+  std::vector<int32_t> faces, twin;
+  std::vector<uint8_t> alive, free;
+  std::vector<T> length_mask, bend_mask, rest, phi0;
+  std::vector<int32_t> length_ids, bend_ids;
+  std::vector<uint8_t> moved, dirty, redo;  // (S,) free changed, (F,) face changed, rebuild
 };
 
 template <typename T>
@@ -168,16 +182,18 @@ void pair_batch(Vec<T>* x, const T* w, const Pair<T>* c, T tiny2, T folded, cons
   }
 }
 
-// A constraint and its activity for every half-edge, in order (jaxfilm.pbd.activity: a length
-// constraint on a live face's canonical half-edge with a free end; a bending half on a live face
-// whose twin's face lives and whose tip is free). Every entry is written whatever its
-// activity, which is as good as random. A function of its own: inlined into the plan, the same
-// loop ran 1.2x slower.
+// A constraint and its activity for every half-edge, at its place in the colours
+// (jaxfilm.pbd.activity: a length constraint on a live face's canonical half-edge with a free
+// end; a bending half on a live face whose twin's face lives and whose tip is free). Every
+// entry is written whatever its activity, which is as good as random. Only the faces `redo`
+// marks (F,) where it is given. A function of its own: inlined into the plan, the same loop
+// ran 1.2x slower.
 template <typename T>
 __attribute__((noinline)) void constraints(
     const int32_t* faces, const int32_t* twin, const bool* alive, const T* length_mask,
     const T* bend_mask, const T* rest, const T* phi0, const T* w, int64_t S, int64_t H,
-    T k_bend, Length<T>* al, Pair<T>* ap) {
+    T k_bend, const uint8_t* redo, const int32_t* length_at, const int32_t* pair_at,
+    Length<T>* al, Pair<T>* ap) {
   const int32_t pad = static_cast<int32_t>(S);
   // after a split that overflowed the vertex slots, faces name slots past S until the host
   // grows the capacity and reruns the step (jaxfilm.core.slots): such constraints are inactive
@@ -190,6 +206,7 @@ __attribute__((noinline)) void constraints(
     return faces[3 * f + (k == 0 ? 2 : k - 1)];
   };
   for (int32_t f = 0; f < H / 3; ++f) {
+    if (redo && !redo[f]) continue;
     const int32_t* v = faces + 3 * f;
     const bool live = alive[f];
     for (int k = 0; k < 3; ++k) {
@@ -199,7 +216,7 @@ __attribute__((noinline)) void constraints(
       o = in ? o : pad;
       g = in ? g : pad;
       bool on = in & live & ((t < 0) | (h < t)) & ((w[o] > T(0)) | (w[g] > T(0)));
-      al[h] = {o, g, rest[h], on ? length_mask[h] : T(0)};
+      al[length_at[h]] = {o, g, rest[h], on ? length_mask[h] : T(0)};
       // the pair: this half and its twin's (whose own twin is h on a whole edge)
       in = in & in_range(q) & in_range(r);
       q = in ? q : pad;
@@ -210,52 +227,149 @@ __attribute__((noinline)) void constraints(
       T sum = own + other;
       T target = (own * phi0[h] + other * phi0[u]) / (sum > T(0) ? sum : T(1));
       T gain = k_bend * (sum - std::max(sum - T(1), T(0)) * k_bend);
-      ap[h] = {o, g, q, r, sum > T(0) ? target : phi0[h], sum > T(0) ? gain : T(0)};
+      ap[pair_at[h]] = {o, g, q, r, sum > T(0) ? target : phi0[h], sum > T(0) ? gain : T(0)};
     }
   }
-  al[H] = {pad, pad, T(0), T(0)};  // what the colours' padding (id H) reads
-  ap[H] = {pad, pad, pad, pad, T(0), T(0)};
 }
 
 // Each colour's active constraints, in its order, into its own region (the end moves on only
-// for an active one): spans[2 c] and spans[2 c + 1] are colour c's start and end.
+// for an active one), padded to whole batches with `inert`: spans[2 c] and spans[2 c + 1] are
+// colour c's start and end. `all` (C M,) holds each colour's members in place (inert for its
+// padding), so this reads it in order.
 template <typename E, typename Active>
-void keep(const int32_t* ids, int64_t C, int64_t M, int64_t H, const E* all,
-          std::vector<E>& out, std::vector<size_t>& spans, Active active) {
+void keep(int64_t C, int64_t M, const E* all, E inert, std::vector<E>& out,
+          std::vector<size_t>& spans, Active active) {
   const int64_t R = (M + L - 1) / L * L;  // a colour's region, whole batches
   out.resize(C * R);
   spans.resize(2 * C);
   for (int64_t c = 0; c < C; ++c) {
     size_t n = c * R;
-    for (const int32_t* id = ids + c * M; id < ids + (c + 1) * M; ++id) {
-      int32_t h = (*id >= 0) & (*id < H) ? *id : static_cast<int32_t>(H);
-      out[n] = all[h];
-      n += active(all[h]);
+    for (const E* e = all + c * M; e < all + (c + 1) * M; ++e) {
+      out[n] = *e;
+      n += active(*e);
     }
     spans[2 * c] = c * R;
-    for (; n % L; ++n) out[n] = all[H];
+    for (; n % L; ++n) out[n] = inert;
     spans[2 * c + 1] = n;
   }
 }
 
-// The plan of a state: every half-edge's constraints (constraints), then each colour's active
-// ones (keep).
+// The place of each half-edge in colours `ids` (n,) (at (H,), n for none); false where one
+// is in two places.
+inline bool places(const int32_t* ids, int64_t n, int64_t H, std::vector<int32_t>& at) {
+  at.assign(H, static_cast<int32_t>(n));
+  for (int64_t j = 0; j < n; ++j) {
+    const int32_t h = ids[j];
+    if ((h < 0) | (h >= H)) continue;  // the padding
+    if (at[h] != n) return false;
+    at[h] = static_cast<int32_t>(j);
+  }
+  return true;
+}
+
+template <typename A> bool same(const std::vector<A>& seen, const A* now, size_t n) {
+  return seen.size() == n && std::memcmp(seen.data(), now, n * sizeof(A)) == 0;
+}
+template <typename A, typename B> void remember(std::vector<A>& seen, const B* now, size_t n) {
+  seen.assign(now, now + n);
+}
+
+// Which faces' constraints the inputs changed since the plan's last call (p.redo (F,)), or
+// false where they all must be built: another mesh, colours, masks, rest lengths, phi0 or
+// stiffness. A half-edge's constraints read its face's corners and life, its twin, its twin
+// face's corners and life, and the corners' freedom: a face is redone where any of these
+// changed (in a run, about one face in a hundred per step: the bunny's late steps).
 template <typename T>
-void plan(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
+bool changes(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
+             const T* length_mask, const T* bend_mask, const T* rest, const T* phi0,
+             const int32_t* length_ids, int64_t nl, const int32_t* bend_ids, int64_t nb,
+             int64_t S, int64_t H, T k_bend, Plan<T>& p) {
+  const int64_t F = H / 3;
+  if (p.S != S || p.H != H || std::memcmp(&p.k_bend, &k_bend, sizeof(T)) ||
+      !same(p.length_mask, length_mask, H) || !same(p.bend_mask, bend_mask, H) ||
+      !same(p.rest, rest, H) || !same(p.phi0, phi0, H) || !same(p.length_ids, length_ids, nl) ||
+      !same(p.bend_ids, bend_ids, nb) || p.faces.size() != size_t(H) ||
+      p.free.size() != size_t(S) || p.alive.size() != size_t(F))
+    return false;
+  p.moved.resize(S + 1);
+  p.dirty.resize(F);
+  p.redo.resize(F);
+  // raw pointers: stores through uint8_t may alias anything, the vectors' own fields too
+  uint8_t* __restrict moved = p.moved.data();
+  uint8_t* __restrict dirty = p.dirty.data();
+  uint8_t* __restrict redo = p.redo.data();
+  const uint8_t* __restrict was_free = p.free.data();
+  const uint8_t* __restrict was_alive = p.alive.data();
+  const int32_t* __restrict was_faces = p.faces.data();
+  const int32_t* __restrict was_twin = p.twin.data();
+  for (int64_t v = 0; v < S; ++v) moved[v] = was_free[v] != uint8_t(free[v]);
+  moved[S] = 0;
+  const uint32_t out = static_cast<uint32_t>(S);  // out-of-range corners read moved[S]
+  for (int64_t f = 0; f < F; ++f) {
+    const int32_t *v = faces + 3 * f, *was = was_faces + 3 * f;
+    uint8_t d = (v[0] != was[0]) | (v[1] != was[1]) | (v[2] != was[2]) |
+                (was_alive[f] != uint8_t(alive[f]));
+    for (int k = 0; k < 3; ++k) d |= moved[std::min(static_cast<uint32_t>(v[k]), out)];
+    dirty[f] = d;
+  }
+  for (int64_t f = 0; f < F; ++f) {
+    uint8_t r = dirty[f];
+    for (int k = 0; k < 3; ++k) {
+      const int32_t t = twin[3 * f + k];
+      r |= (t != was_twin[3 * f + k]) | ((t >= 0) & (t < H) ? dirty[t / 3] : uint8_t(0));
+    }
+    redo[f] = r;
+  }
+  return true;
+}
+
+// The plan of a state: every colour member's constraints (constraints; only those whose inputs
+// changed since the last call, when it was the same mesh), then each colour's active ones
+// (keep). False where a colour names a half-edge twice.
+template <typename T>
+bool plan(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
           const T* length_mask, const T* bend_mask, const T* rest, const T* phi0,
           const int32_t* length_ids, int64_t lc, int64_t lm, const int32_t* bend_ids,
           int64_t bc, int64_t bm, int64_t S, int64_t H, T k_bend, Plan<T>& p) {
+  const int64_t nl = lc * lm, nb = bc * bm;
+  const int32_t pad = static_cast<int32_t>(S);
+  const Length<T> inert_length{pad, pad, T(0), T(0)};
+  const Pair<T> inert_pair{pad, pad, pad, pad, T(0), T(0)};
+  const bool some = changes(faces, twin, free, alive, length_mask, bend_mask, rest, phi0,
+                            length_ids, nl, bend_ids, nb, S, H, k_bend, p);
+  if (!some) {  // everything anew: the colours' places, then every constraint
+    p.S = -1;
+    if (!places(length_ids, nl, H, p.length_at) || !places(bend_ids, nb, H, p.pair_at))
+      return false;
+    p.all_lengths.assign(nl + 1, inert_length);
+    p.all_pairs.assign(nb + 1, inert_pair);
+  }
   p.w.resize(S + 1);
   for (int64_t v = 0; v < S; ++v) p.w[v] = free[v] ? T(1) : T(0);
   p.w[S] = T(0);
-  p.all_lengths.resize(H + 1);
-  p.all_pairs.resize(H + 1);
   constraints<T>(faces, twin, alive, length_mask, bend_mask, rest, phi0, p.w.data(), S, H,
-                 k_bend, p.all_lengths.data(), p.all_pairs.data());
-  keep(length_ids, lc, lm, H, p.all_lengths.data(), p.lengths, p.length_spans,
+                 k_bend, some ? p.redo.data() : nullptr, p.length_at.data(), p.pair_at.data(),
+                 p.all_lengths.data(), p.all_pairs.data());
+  if (!some) {
+    p.S = S;
+    p.H = H;
+    p.k_bend = k_bend;
+    remember(p.length_mask, length_mask, H);
+    remember(p.bend_mask, bend_mask, H);
+    remember(p.rest, rest, H);
+    remember(p.phi0, phi0, H);
+    remember(p.length_ids, length_ids, nl);
+    remember(p.bend_ids, bend_ids, nb);
+  }
+  remember(p.faces, faces, H);
+  remember(p.twin, twin, H);
+  remember(p.alive, alive, H / 3);
+  remember(p.free, free, S);
+  keep(lc, lm, p.all_lengths.data(), inert_length, p.lengths, p.length_spans,
        [](const Length<T>& e) { return e.on != T(0); });
-  keep(bend_ids, bc, bm, H, p.all_pairs.data(), p.pairs, p.pair_spans,
+  keep(bc, bm, p.all_pairs.data(), inert_pair, p.pairs, p.pair_spans,
        [](const Pair<T>& e) { return e.gain != T(0); });
+  return true;
 }
 
 template <ffi::DataType D>
@@ -288,10 +402,11 @@ ffi::Error solve(ffi::Buffer<D> x_in, ffi::Buffer<D> rest_x, ffi::Buffer<D> rest
 
   static thread_local Plan<T> p;
   static thread_local std::vector<Vec<T>> xs;
-  plan<T>(faces.typed_data(), twin.typed_data(), free.typed_data(), face_alive.typed_data(),
-          length_mask.typed_data(), bend_mask.typed_data(), rest.typed_data(),
-          phi0.typed_data(), length_ids.typed_data(), ld[0], ld[1], bend_ids.typed_data(),
-          bd[0], bd[1], S, static_cast<int64_t>(H), k_bend, p);
+  if (!plan<T>(faces.typed_data(), twin.typed_data(), free.typed_data(),
+               face_alive.typed_data(), length_mask.typed_data(), bend_mask.typed_data(),
+               rest.typed_data(), phi0.typed_data(), length_ids.typed_data(), ld[0], ld[1],
+               bend_ids.typed_data(), bd[0], bd[1], S, static_cast<int64_t>(H), k_bend, p))
+    return ffi::Error::InvalidArgument("a colour names a half-edge twice");
 
   const T* X = x_in.typed_data();
   xs.resize(S + 1);
