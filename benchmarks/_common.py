@@ -54,14 +54,19 @@ def every_core():
 
 
 def cpu_name() -> str:
-    """The processor's model name (``/proc/cpuinfo`` on Linux) and the kernel release: virtual
-    machines of one name can sit on different hosts, and rows measured on two are not
-    comparable."""
+    """The processor's model name, family and model (``/proc/cpuinfo`` on Linux) and the kernel
+    release: virtual machines of one name can sit on different hosts, and rows measured on two
+    are not comparable."""
     name = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
-            name = next((ln.split(":", 1)[1].strip() for ln in f
-                         if ln.startswith("model name")), name)
+            info = dict(ln.split(":", 1) for ln in f.read().split("\n\n")[0].splitlines()
+                        if ":" in ln)
+        info = {k.strip(): v.strip() for k, v in info.items()}
+        name = info.get("model name", name)
+        # one model name ("AMD EPYC") covers several generations: family and model tell them
+        if "cpu family" in info:
+            name += f" (family {info['cpu family']}, model {info.get('model', '?')})"
     except OSError:
         pass
     return f"{name}, {platform.machine()}, kernel {platform.release()}"
