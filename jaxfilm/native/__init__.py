@@ -36,7 +36,8 @@ import subprocess
 import jax
 import jax.numpy as jnp
 
-__all__ = ["ENV", "DIR_ENV", "KERNELS", "FLAGS", "source", "status", "enabled", "target"]
+__all__ = ["ENV", "DIR_ENV", "KERNELS", "FLAGS", "source", "compiler", "status", "enabled",
+           "target"]
 
 ENV = "JAXFILM_NATIVE"
 DIR_ENV = "JAXFILM_NATIVE_DIR"
@@ -67,7 +68,7 @@ def _cpu() -> str:
     return text
 
 
-def _compiler() -> str | None:
+def compiler() -> str | None:
     """The C++ compiler: ``$CXX`` where set (a name on the PATH or a path), else the first of
     ``c++``, ``g++``, ``clang++`` found."""
     named = os.environ.get("CXX", "").strip()
@@ -90,7 +91,7 @@ def _build_dir() -> pathlib.Path:
 def _libraries() -> tuple[dict[str, str] | None, str]:
     """(kernel -> the FFI target prefix registered, or None; what happened) for the compiler
     and folder the environment names now."""
-    return _load(_compiler(), _build_dir())
+    return _load(compiler(), _build_dir())
 
 
 @functools.cache
