@@ -209,3 +209,18 @@ def test_a_plan_updated_from_the_last_call_is_the_plan_built_anew(dtype, monkeyp
         assert np.array_equal(kept[k], anew), k
     assert all(not np.array_equal(kept[k], kept[k + 1]) for k in (0, 1, 2, 3, 4, 6, 7, 8))
     assert np.abs(kept[-1] - np.asarray(state.x)).max() / edge > 1e-2
+
+
+def test_colours_naming_a_half_edge_twice_are_refused(monkeypatch):
+    """The plan keeps each colour member's constraint at its one place in the colours: a
+    half-edge in two places is an error, not a constraint silently left stale."""
+    if not native.enabled(jnp.float32):
+        pytest.skip(native.status())
+    monkeypatch.setenv(native.ENV, "on")
+    model, state, _ = _scene(jnp.float32, iterations=1)
+    colours = np.asarray(model.length_colours).copy()
+    colours[1, 0] = colours[0, 0]
+    bad = dataclasses.replace(model, length_colours=jnp.asarray(colours))
+    with pytest.raises(Exception, match="a colour names a half-edge twice"):
+        jax.block_until_ready(jax.jit(pbd.step)(bad, state).x)
+    assert np.isfinite(np.asarray(jax.jit(pbd.step)(model, state).x)).all()  # still works

@@ -278,7 +278,7 @@ template <typename A, typename B> void remember(std::vector<A>& seen, const B* n
 // false where they all must be built: another mesh, colours, masks, rest lengths, phi0 or
 // stiffness. A half-edge's constraints read its face's corners and life, its twin, its twin
 // face's corners and life, and the corners' freedom: a face is redone where any of these
-// changed (in a run, about one face in a hundred per step: the bunny's late steps).
+// changed (in a bunny run, about one face in a hundred per step).
 template <typename T>
 bool changes(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
              const T* length_mask, const T* bend_mask, const T* rest, const T* phi0,
