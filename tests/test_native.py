@@ -211,16 +211,18 @@ def test_a_plan_updated_from_the_last_call_is_the_plan_built_anew(dtype, monkeyp
     assert np.abs(kept[-1] - np.asarray(state.x)).max() / edge > 1e-2
 
 
-def test_colours_naming_a_half_edge_twice_are_refused(monkeypatch):
-    """The plan keeps each colour member's constraint at its one place in the colours: a
-    half-edge in two places is an error, not a constraint silently left stale."""
+def test_colours_naming_a_half_edge_twice_run_it_twice_as_the_xla_sweep_does(monkeypatch):
+    """The plan keeps each constraint at its first place in the colours; a colouring that names
+    a half-edge again (here the first length colour repeated as a last one) must still run it
+    at every place, as the XLA sweep does, not leave the later places inert."""
     if not native.enabled(jnp.float32):
         pytest.skip(native.status())
-    monkeypatch.setenv(native.ENV, "on")
-    model, state, _ = _scene(jnp.float32, iterations=1)
-    colours = np.asarray(model.length_colours).copy()
-    colours[1, 0] = colours[0, 0]
-    bad = dataclasses.replace(model, length_colours=jnp.asarray(colours))
-    with pytest.raises(Exception, match="a colour names a half-edge twice"):
-        jax.block_until_ready(jax.jit(pbd.step)(bad, state).x)
-    assert np.isfinite(np.asarray(jax.jit(pbd.step)(model, state).x)).all()  # still works
+    model, state, edge = _scene(jnp.float32, iterations=1)
+    colours = np.asarray(model.length_colours)
+    twice = dataclasses.replace(model, length_colours=jnp.asarray(
+        np.concatenate([colours, colours[:1]])))
+    got = _step(twice, state, True, monkeypatch)
+    want = _step(twice, state, False, monkeypatch)
+    once = _step(model, state, True, monkeypatch)
+    assert np.abs(got - want).max() / edge < AGREE[jnp.float32]
+    assert np.abs(got - once).max() / edge > 1e-4   # the repeated colour did something

@@ -14,6 +14,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <utility>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -63,7 +64,9 @@ template <typename T> struct Plan {
   // that half-edges in no colour write
   std::vector<Length<T>> all_lengths;
   std::vector<Pair<T>> all_pairs;
-  std::vector<int32_t> length_at, pair_at;      // (H,) each half-edge's place there
+  std::vector<int32_t> length_at, pair_at;      // (H,) each half-edge's first place there
+  // (later place, first place) of half-edges a colouring names more than once
+  std::vector<std::pair<int32_t, int32_t>> length_again, pair_again;
   std::vector<Length<T>> lengths;               // the active, colour by colour
   std::vector<Pair<T>> pairs;
   std::vector<size_t> length_spans, pair_spans;  // (2 C,) each colour's start and end
@@ -254,17 +257,25 @@ void keep(int64_t C, int64_t M, const E* all, E inert, std::vector<E>& out,
   }
 }
 
-// The place of each half-edge in colours `ids` (n,) (at (H,), n for none); false where one
-// is in two places.
-inline bool places(const int32_t* ids, int64_t n, int64_t H, std::vector<int32_t>& at) {
+// The first place of each half-edge in colours `ids` (n,) (at (H,), n for none), and the
+// later places of any named again (as (later, first); the sweep runs such a constraint once
+// per place, as the XLA sweep does).
+inline void places(const int32_t* ids, int64_t n, int64_t H, std::vector<int32_t>& at,
+                   std::vector<std::pair<int32_t, int32_t>>& again) {
   at.assign(H, static_cast<int32_t>(n));
+  again.clear();
   for (int64_t j = 0; j < n; ++j) {
     const int32_t h = ids[j];
     if ((h < 0) | (h >= H)) continue;  // the padding
-    if (at[h] != n) return false;
-    at[h] = static_cast<int32_t>(j);
+    if (at[h] != n) again.emplace_back(static_cast<int32_t>(j), at[h]);
+    else at[h] = static_cast<int32_t>(j);
   }
-  return true;
+}
+
+// The constraints of half-edges named again, copied from their first place to the others.
+template <typename E>
+void copy_again(const std::vector<std::pair<int32_t, int32_t>>& again, E* all) {
+  for (const auto& [later, first] : again) all[later] = all[first];
 }
 
 template <typename A> bool same(const std::vector<A>& seen, const A* now, size_t n) {
@@ -325,9 +336,9 @@ bool changes(const int32_t* faces, const int32_t* twin, const bool* free, const 
 
 // The plan of a state: every colour member's constraints (constraints; only those whose inputs
 // changed since the last call, when it was the same mesh), then each colour's active ones
-// (keep). False where a colour names a half-edge twice.
+// (keep).
 template <typename T>
-bool plan(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
+void plan(const int32_t* faces, const int32_t* twin, const bool* free, const bool* alive,
           const T* length_mask, const T* bend_mask, const T* rest, const T* phi0,
           const int32_t* length_ids, int64_t lc, int64_t lm, const int32_t* bend_ids,
           int64_t bc, int64_t bm, int64_t S, int64_t H, T k_bend, Plan<T>& p) {
@@ -338,9 +349,8 @@ bool plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
   const bool some = changes(faces, twin, free, alive, length_mask, bend_mask, rest, phi0,
                             length_ids, nl, bend_ids, nb, S, H, k_bend, p);
   if (!some) {  // everything anew: the colours' places, then every constraint
-    p.S = -1;
-    if (!places(length_ids, nl, H, p.length_at) || !places(bend_ids, nb, H, p.pair_at))
-      return false;
+    places(length_ids, nl, H, p.length_at, p.length_again);
+    places(bend_ids, nb, H, p.pair_at, p.pair_again);
     p.all_lengths.assign(nl + 1, inert_length);
     p.all_pairs.assign(nb + 1, inert_pair);
   }
@@ -350,6 +360,8 @@ bool plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
   constraints<T>(faces, twin, alive, length_mask, bend_mask, rest, phi0, p.w.data(), S, H,
                  k_bend, some ? p.redo.data() : nullptr, p.length_at.data(), p.pair_at.data(),
                  p.all_lengths.data(), p.all_pairs.data());
+  copy_again(p.length_again, p.all_lengths.data());
+  copy_again(p.pair_again, p.all_pairs.data());
   if (!some) {
     p.S = S;
     p.H = H;
@@ -369,7 +381,6 @@ bool plan(const int32_t* faces, const int32_t* twin, const bool* free, const boo
        [](const Length<T>& e) { return e.on != T(0); });
   keep(bc, bm, p.all_pairs.data(), inert_pair, p.pairs, p.pair_spans,
        [](const Pair<T>& e) { return e.gain != T(0); });
-  return true;
 }
 
 template <ffi::DataType D>
@@ -402,11 +413,10 @@ ffi::Error solve(ffi::Buffer<D> x_in, ffi::Buffer<D> rest_x, ffi::Buffer<D> rest
 
   static thread_local Plan<T> p;
   static thread_local std::vector<Vec<T>> xs;
-  if (!plan<T>(faces.typed_data(), twin.typed_data(), free.typed_data(),
-               face_alive.typed_data(), length_mask.typed_data(), bend_mask.typed_data(),
-               rest.typed_data(), phi0.typed_data(), length_ids.typed_data(), ld[0], ld[1],
-               bend_ids.typed_data(), bd[0], bd[1], S, static_cast<int64_t>(H), k_bend, p))
-    return ffi::Error::InvalidArgument("a colour names a half-edge twice");
+  plan<T>(faces.typed_data(), twin.typed_data(), free.typed_data(), face_alive.typed_data(),
+          length_mask.typed_data(), bend_mask.typed_data(), rest.typed_data(),
+          phi0.typed_data(), length_ids.typed_data(), ld[0], ld[1], bend_ids.typed_data(),
+          bd[0], bd[1], S, static_cast<int64_t>(H), k_bend, p);
 
   const T* X = x_in.typed_data();
   xs.resize(S + 1);
