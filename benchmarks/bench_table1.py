@@ -34,10 +34,11 @@ from jaxfilm import core, pbd  # noqa: E402
 from jaxfilm import mesh as meshmod  # noqa: E402
 
 PAPER = {"plate": (3005, 15.4), "curved_plate": (3012, 16.7), "bunny": (10000, 65.8)}
-# the default first; the last is the converged reference the curl error is taken against
-# (Gauss-Seidel 4's peel height at step 600 is 3.6 % below it on the plate), run once
-CONFIGS = [("gauss_seidel", 3), ("gauss_seidel", 2), ("gauss_seidel", 1), ("jacobi", 10),
-           ("jacobi", 2), ("gauss_seidel", 10)]
+# the default first; the last is the near-converged reference the curl error is taken against
+# (Gauss-Seidel 20's peel height at step 600 is within 0.6 and 2.4 % of it on the plates:
+# bench_curl.py), run once
+CONFIGS = [("gauss_seidel", 4), ("gauss_seidel", 3), ("gauss_seidel", 2), ("gauss_seidel", 1),
+           ("jacobi", 10), ("jacobi", 2), ("gauss_seidel", 10)]
 PEEL_STEP = 600
 
 
@@ -170,7 +171,8 @@ def main(argv=None):
              "error is the RMS relative residual of the active constraints, median over the "
              "frames saved every 100 steps; 'curl error' is the mean peel height of the "
              f"separated film at step {PEEL_STEP} against the reference row's (Gauss-Seidel "
-             "10, near converged: Gauss-Seidel 4 is 3.6 % below it on the plate), the error the bend "
+             "10, near converged on the plates), for this seed's crack pattern alone (the mean "
+             "over six seeds is in the curl block), the error the bend "
              "simulation's look depends on (the residuals stay small while the curl lags); "
              "compile 0.0 where the shapes equal an earlier row's (JAX "
              "reuses the executable). The paper's times: Unity on a Core i9-10980.")

@@ -33,6 +33,7 @@ BENCHMARKS = {
     "spacing": ("bench_spacing.py", "spacing.md", ["--sweeps", "--jobs", "2"], ["--quick"]),
     "look": ("bench_look.py", "look.md", ["--seeds", "4"], ["--seeds", "1", "--scenes", "plate"]),
     "table1": ("bench_table1.py", "table1.md", [], ["--quick"]),
+    "curl": ("bench_curl.py", "curl.md", [], ["--quick"]),
     "pbd": ("bench_pbd.py", "pbd.md", [], ["--quick"]),
     "colours": ("bench_colours.py", "colours.md", [], ["--steps", "100", "200", "--repeats",
                                                        "5", "--scene", "plate"]),

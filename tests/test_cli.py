@@ -95,7 +95,7 @@ def test_the_iteration_default_follows_the_solver():
     """Jacobi 2 leaves the curl 61 % short: a run naming Jacobi alone gets Jacobi's default."""
     from jaxfilm import pbd
 
-    assert pbd.SolverSettings().iterations == pbd.DEFAULT_ITERATIONS["gauss_seidel"] == 3
+    assert pbd.SolverSettings().iterations == pbd.DEFAULT_ITERATIONS["gauss_seidel"] == 4
     assert pbd.SolverSettings(solver="jacobi").iterations == pbd.DEFAULT_ITERATIONS["jacobi"]
     assert pbd.SolverSettings(solver="jacobi").iterations == 10
     assert pbd.SolverSettings(solver="jacobi", iterations=3).iterations == 3

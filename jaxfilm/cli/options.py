@@ -50,7 +50,7 @@ def apply_threads(spec: str, n_faces: int | None = None) -> int:
 # tests/test_cli.py holds them equal); --iterations left out takes the solver's own default
 RUN_DEFAULTS = {"steps": 1000, "seed": 0, "save_every": 50, "solver": "gauss_seidel"}
 # each solver's iterations when --iterations is left out (jaxfilm.pbd.DEFAULT_ITERATIONS)
-SOLVER_ITERATIONS = {"gauss_seidel": 3, "jacobi": 10}
+SOLVER_ITERATIONS = {"gauss_seidel": 4, "jacobi": 10}
 
 
 # the largest film the command line generates or remeshes: the plate takes about a minute per

@@ -25,11 +25,12 @@ NEVER = -1
 SOLVER_NAMES = ("jacobi", "gauss_seidel")
 """The bend solvers (the keys of :data:`jaxfilm.pbd.solve.SOLVERS`)."""
 
-DEFAULT_ITERATIONS = {"gauss_seidel": 3, "jacobi": 10}
-"""Iterations per substep each solver gets when :class:`SolverSettings` names none: the
-fewest that bring the default plate's curl within about a third of the converged one (Table 1
-in docs/benchmarks.md: Gauss-Seidel 3 is 6 % short, 2 is 13 % short; Jacobi 10 is 36 % short,
-where Jacobi 2 is 61 % short)."""
+DEFAULT_ITERATIONS = {"gauss_seidel": 4, "jacobi": 10}
+"""Iterations per substep each solver gets when :class:`SolverSettings` names none: for
+Gauss-Seidel the fewest that bring the plates' curl within 10 % of the converged one, on the
+mean over six seeds (``benchmarks/bench_curl.py``: Gauss-Seidel 4 is 8 and 6 % short, 3 is 12
+and 9 %); Jacobi 10 is about 37 % short where Jacobi 2 is about 60 % (Table 1 in
+docs/benchmarks.md)."""
 
 
 def static(default: Any = dataclasses.MISSING) -> Any:
@@ -74,15 +75,17 @@ FORCE_NAMES = tuple(f.name for f in dataclasses.fields(Forces))
 class SolverSettings:
     """Static bend-solver settings (hashable: changing one recompiles).
 
-    The defaults (Gauss-Seidel, 3 iterations, substrate on) are the fastest setting measured
-    whose curl is within 10 % of the converged one: on the default plate's 1,000-step run the
-    mean peel height at step 600 is 6.5 % below Gauss-Seidel 10's, Gauss-Seidel 2's 12.6 %
-    below (it was the default until loose pieces held on and curled for ``flake_delay``), and
-    Jacobi 10's 36 % below (docs/benchmarks.md, Table 1). Without the substrate a quarter of
-    the bunny's separated film sank into the metal.
+    The defaults (Gauss-Seidel, 4 iterations, substrate on) are the fastest setting measured
+    whose curl is within 10 % of the converged one on the plates: the mean peel height of the
+    separated film at step 600, against Gauss-Seidel 10's for the same seed and averaged over
+    six seeds, is 8.3 % short on the plate and 6.1 % on the curved plate, Gauss-Seidel 3's
+    11.6 and 9.4 % (the default until one seed's pattern stopped standing for the others),
+    Gauss-Seidel 2's 17.5 and 14.8 %, Jacobi 10's about 37 % (``benchmarks/bench_curl.py``,
+    docs/benchmarks.md). Without the substrate a quarter of the bunny's separated film sank into
+    the metal.
 
     iterations: constraint-projection sweeps per substep; None (the default) takes the
-        solver's own default, :data:`DEFAULT_ITERATIONS` (3 for Gauss-Seidel, 10 for Jacobi:
+        solver's own default, :data:`DEFAULT_ITERATIONS` (4 for Gauss-Seidel, 10 for Jacobi:
         Jacobi 2 leaves the curl 61 % short).
     substeps: predict/project cycles per step (each with ``dt / substeps``).
     solver: ``"jacobi"`` (averaged, relaxed) or ``"gauss_seidel"`` (graph-coloured).
