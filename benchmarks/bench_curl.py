@@ -112,7 +112,9 @@ def main(argv=None):
              f"'curl error' is the mean peel height of the separated film at step {PEEL_STEP} "
              "against the reference's for the same seed (every run of a seed tore the same "
              "edges: checked), averaged over the seeds, with its range; 'run s' is the median "
-             f"run time of the {PEEL_STEP} steps, compile apart; the residuals are the mean over "
+             f"run time of the {PEEL_STEP} steps over the seeds, compile apart (the settings run "
+             "one after another, not alternated: Table 1 compares their speed); the residuals "
+             "are the mean over "
              f"the seeds of the RMS relative residuals of the active constraints at step "
              f"{PEEL_STEP}. Each scene's last row is Gauss-Seidel 20 against the reference on "
              "the first seed.\n\n" + choice)

@@ -56,28 +56,47 @@ def pbd_error(m, s):
     return float(r["length_rms"]), float(r["bend_rms"])
 
 
-def timed(film, steps, repeats, **kw):
-    """The last run, the median run time and the median host time over ``repeats`` runs; the
-    PBD error level (median over saved frames with film to bend) of the last run."""
-    runs, saved = [], {}
-    for i in range(repeats):
-        hook = (lambda step, s: saved.__setitem__(step, s)) if i == repeats - 1 else None
-        t0 = time.perf_counter()
-        r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=0,
-                             save=jaxfilm.SaveAt(every=100),
-                             progress=jaxfilm.Progress(on_chunk=hook), **kw)
-        runs.append((r, time.perf_counter() - t0))
-    r = runs[-1][0]
-    # later runs of the same shapes reuse JAX's in-memory compilation cache: the first compiles
-    r.timings["compile_s"] = runs[0][0].timings["compile_s"]
-    run_s = float(np.median([q.timings["run_s"] for q, _ in runs]))
-    host_s = float(np.median([w - q.timings["run_s"] - q.timings["compile_s"]
-                              - q.timings["setup_s"] for q, w in runs]))
-    errors = [pbd_error(r.model, q) for q in saved.values()] if kw.get("with_pbd", True) else []
-    active = [e for e in errors if e[0] > 0]
-    err = (float(np.median([e[0] for e in active])), float(np.median([e[1] for e in active]))) \
-        if active else (float("nan"), float("nan"))
-    return r, run_s, host_s, err, peel_mean(film, saved.get(PEEL_STEP))
+def one_run(film, steps, hook=None, **kw):
+    """A run of ``film`` and its wall seconds."""
+    t0 = time.perf_counter()
+    r = jaxfilm.simulate(film, jaxfilm.Params(), steps=steps, seed=0,
+                         save=jaxfilm.SaveAt(every=100),
+                         progress=jaxfilm.Progress(on_chunk=hook), **kw)
+    return r, time.perf_counter() - t0
+
+
+def timed(film, steps, repeats, settings):
+    """Each of ``settings`` (None: fracture only; the last is run once) in ``repeats`` rounds
+    that take every setting in turn, the order reversed each round, so that a slow spell of
+    the machine falls on all alike. Per setting: the last run, its median run time and median
+    host time, the PBD error level (median over the saved frames with film to bend) and the
+    curl of the last run."""
+    runs = [[] for _ in settings]
+    saved = [{} for _ in settings]
+    for k in range(repeats):
+        order = range(len(settings)) if k % 2 == 0 else reversed(range(len(settings)))
+        for i in order:
+            if k and i == len(settings) - 1:
+                continue  # the reference: one run
+            hook = (lambda step, s, i=i: saved[i].__setitem__(step, s))
+            kw = {"with_pbd": False} if settings[i] is None else {"settings": settings[i]}
+            runs[i].append(one_run(film, steps, hook, **kw))
+    out = []
+    for i, setting in enumerate(settings):
+        r = runs[i][-1][0]
+        # later runs of the same shapes reuse JAX's in-memory compilation cache: the first
+        # compiles
+        r.timings["compile_s"] = runs[i][0][0].timings["compile_s"]
+        run_s = float(np.median([q.timings["run_s"] for q, _ in runs[i]]))
+        host_s = float(np.median([w - q.timings["run_s"] - q.timings["compile_s"]
+                                  - q.timings["setup_s"] for q, w in runs[i]]))
+        errors = [pbd_error(r.model, q) for q in saved[i].values()] if setting else []
+        active = [e for e in errors if e[0] > 0]
+        err = (float(np.median([e[0] for e in active])), float(np.median([e[1] for e in active]))) \
+            if active else (float("nan"), float("nan"))
+        out.append((r, run_s, host_s, err,
+                    peel_mean(film, saved[i].get(PEEL_STEP)) if setting else float("nan")))
+    return out
 
 
 def peel_mean(film, state):
@@ -140,13 +159,12 @@ def main(argv=None):
     rows, data, act = [], [], []
     for name, film in films(args.quick):
         paper_faces, paper_s = PAPER[name]
-        frac, frac_s, frac_host, _, _ = timed(film, args.steps, args.repeats, with_pbd=False)
-        results = [("off", 0, frac, frac_s, frac_host, (float("nan"),) * 2, float("nan"))]
-        for k, (solver, its) in enumerate(CONFIGS):
-            settings = pbd.SolverSettings(solver=solver, iterations=its)
-            reference = k == len(CONFIGS) - 1
-            results.append((solver, its, *timed(film, args.steps, 1 if reference else
-                                                args.repeats, settings=settings)))
+        settings = [None] + [pbd.SolverSettings(solver=solver, iterations=its)
+                             for solver, its in CONFIGS]
+        timings = timed(film, args.steps, args.repeats, settings)
+        frac_s = timings[0][1]
+        results = [("off", 0, *timings[0])] + [(solver, its, *t) for (solver, its), t
+                                               in zip(CONFIGS, timings[1:])]
         ref_peel = results[-1][-1]
         for solver, its, r, run_s, host_s, (lrms, brms), peel in results:
             scale = 1000 / args.steps
@@ -165,7 +183,9 @@ def main(argv=None):
             data.append(dict(zip(HEADER, row)))
             print(" | ".join(map(str, row)), flush=True)
         act += activity(name, film)
-    notes = (f"{args.steps} steps, default parameters, float32, median of {args.repeats} runs; "
+    notes = (f"{args.steps} steps, default parameters, float32, median of {args.repeats} runs, "
+             "taken in rounds that run every row of a mesh in turn (the order reversed each "
+             "round), so that a slow spell of the machine falls on all rows alike; "
              "run time excludes compilation; 'PBD s' is the run time minus the fracture-only "
              "run's; 'host s' is per-chunk bookkeeping (fragment counting, transfers); the PBD "
              "error is the RMS relative residual of the active constraints, median over the "
