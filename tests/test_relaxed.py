@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxfilm
-from jaxfilm import core, fit, fracture, relaxed
+from jaxfilm import core, fit, fracture, pbd, relaxed
 from jaxfilm.fit import measures
 from jaxfilm import mesh as meshmod
 
@@ -246,8 +246,12 @@ def test_fit_recovers_targets_made_by_hidden_parameters():
 
 def test_bend_gradient_and_phi0_fit_on_a_fixed_fracture_history():
     film = meshmod.scene("plate", n_faces=500, seed=0)
+    # two Gauss-Seidel iterations: what is tested is the fit through the rollout, not the
+    # solver's convergence, and the reverse-mode program compiles in half the time
     run = jaxfilm.simulate(film, FAST_V1.replace(phi0=0.8 * np.pi), steps=120, seed=0,
-                           with_pbd=False, dtype=jnp.float64, save=jaxfilm.SaveAt(every=60))
+                           with_pbd=False, dtype=jnp.float64, save=jaxfilm.SaveAt(every=60),
+                           settings=pbd.SolverSettings(iterations=2))
+    assert run.model.bend.settings.iterations == 2
     peel, _ = fit.bend_problem(run, rollout_steps=10)
     # the peel height depends on phi0 (the bend rollout's reverse-mode gradient is checked
     # against finite differences in tests/test_pbd.py; compiling it again here costs a minute)
