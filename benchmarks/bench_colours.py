@@ -1,9 +1,9 @@
 """Gauss–Seidel colours: balanced or not, swept whole or in blocks that skip the inactive.
 
-The bend step of the default bunny run (Gauss–Seidel 3, float32, one thread) in the states
-its run reaches after a few step counts, with four colourings of the same constraints: the
-maximal independent sets the colouring starts from ('independent sets') or the balanced
-colours built from them (the default), each swept whole or in blocks (the default:
+The bend step of the default bunny run (the default Gauss–Seidel iterations, float32, one
+thread) in the states its run reaches after a few step counts, with four colourings of the same
+constraints: the maximal independent sets the colouring starts from ('independent sets') or the
+balanced colours built from them (the default), each swept whole or in blocks (the default:
 :func:`jaxfilm.pbd.cpu.colour_block`). Residuals beside speed: blocks change no bit, balancing
 changes the order constraints are met in.
 

@@ -3,11 +3,12 @@
 A step is a chain of many small array operations (per constraint colour, per fracture stage,
 per block of faces), and XLA's CPU runtime splits each across its thread pool; on small meshes
 handing the pieces between threads costs more than it saves. On the 2-core machine measured
-(``benchmarks/bench_threads.py``, the default Gauss-Seidel 3 and shear-lag law) one thread ran
-the 3,000-face plate 1.64x and the 9,745-face bunny 1.12x faster than two, while on plates of
-30,000 and 100,000 faces, whose stress sweeps and tearing rounds pass over large arrays, every
-core was 1.22x and 1.67x faster. So ``jaxfilm run --threads auto`` (its default) takes one
-thread below :data:`ALL_CORES_FACES` faces and every core from there (:func:`threads_for`).
+(``benchmarks/bench_threads.py``, Gauss-Seidel 3, the default then, and the shear-lag law) one
+thread ran the 3,000-face plate 1.64x and the 9,745-face bunny 1.12x faster than two, while on
+plates of 30,000 and 100,000 faces, whose stress sweeps and tearing rounds pass over large
+arrays, every core was 1.22x and 1.67x faster. So ``jaxfilm run --threads auto`` (its default)
+takes one thread below :data:`ALL_CORES_FACES` faces and every core from there
+(:func:`threads_for`).
 (On a later host, 2026-12-25, one thread was still 1.11x faster at 30,000 faces and every core
 1.25x faster at 100,000: the crossover depends on the machine. With the compiled Gauss-Seidel
 solver, :mod:`jaxfilm.pbd.native`, which runs on one thread whatever the count, every core was
