@@ -68,9 +68,11 @@ def one_run(film, steps, hook=None, **kw):
 def timed(film, steps, repeats, settings):
     """Each of ``settings`` (None: fracture only; the last is run once) in ``repeats`` rounds
     that take every setting in turn, the order reversed each round, so that a slow spell of
-    the machine falls on all alike. Per setting: the last run, its median run time and median
-    host time, the PBD error level (median over the saved frames with film to bend) and the
-    curl of the last run."""
+    the machine falls on all alike. Per setting: the last run, its median run time, its run
+    time against the default's (``settings[1]``) in the same round (the median over rounds:
+    the speed-up of a row that a spell changing between rounds leaves alone), the median host
+    time, the PBD error level (median over the saved frames with film to bend) and the curl of
+    the last run."""
     runs = [[] for _ in settings]
     saved = [{} for _ in settings]
     for k in range(repeats):
@@ -82,8 +84,11 @@ def timed(film, steps, repeats, settings):
             kw = {"with_pbd": False} if settings[i] is None else {"settings": settings[i]}
             runs[i].append(one_run(film, steps, hook, **kw))
     out = []
+    per_round = [[q.timings["run_s"] for q, _ in runs_i] for runs_i in runs]
+    default = per_round[1 if len(settings) > 1 else 0]
     for i, setting in enumerate(settings):
         r = runs[i][-1][0]
+        against = float(np.median([t / d for t, d in zip(per_round[i], default)]))
         # later runs of the same shapes reuse JAX's in-memory compilation cache: the first
         # compiles
         r.timings["compile_s"] = runs[i][0][0].timings["compile_s"]
@@ -94,7 +99,7 @@ def timed(film, steps, repeats, settings):
         active = [e for e in errors if e[0] > 0]
         err = (float(np.median([e[0] for e in active])), float(np.median([e[1] for e in active]))) \
             if active else (float("nan"), float("nan"))
-        out.append((r, run_s, host_s, err,
+        out.append((r, run_s, against, host_s, err,
                     peel_mean(film, saved[i].get(PEEL_STEP)) if setting else float("nan")))
     return out
 
@@ -166,7 +171,7 @@ def main(argv=None):
         results = [("off", 0, *timings[0])] + [(solver, its, *t) for (solver, its), t
                                                in zip(CONFIGS, timings[1:])]
         ref_peel = results[-1][-1]
-        for solver, its, r, run_s, host_s, (lrms, brms), peel in results:
+        for solver, its, r, run_s, against, host_s, (lrms, brms), peel in results:
             scale = 1000 / args.steps
             label = "fracture only" if its == 0 else f"{solver} {its}"
             if (solver, its) == CONFIGS[0]:
@@ -174,7 +179,7 @@ def main(argv=None):
             elif (solver, its) == CONFIGS[-1]:
                 label += " (reference, 1 run)"
             row = [name, film.n_faces, args.steps, label,
-                   f"{r.timings['compile_s']:.1f}", f"{run_s:.2f}",
+                   f"{r.timings['compile_s']:.1f}", f"{run_s:.2f}", f"{against:.2f}",
                    f"{run_s - frac_s:.2f}" if its else "-", f"{host_s:.2f}",
                    f"{lrms:.1e}" if its else "-", f"{brms:.1e}" if its else "-",
                    f"{100 * (peel / ref_peel - 1):+.0f} %" if its and np.isfinite(peel) else "-",
@@ -186,7 +191,10 @@ def main(argv=None):
     notes = (f"{args.steps} steps, default parameters, float32, median of {args.repeats} runs, "
              "taken in rounds that run every row of a mesh in turn (the order reversed each "
              "round), so that a slow spell of the machine falls on all rows alike; "
-             "run time excludes compilation; 'PBD s' is the run time minus the fracture-only "
+             "run time excludes compilation; 'x default' is a row's run time over the default "
+             "row's in the same round, the median over the rounds (the reference's from its "
+             "one round), which a spell that changes between rounds leaves alone; "
+             "'PBD s' is the run time minus the fracture-only "
              "run's; 'host s' is per-chunk bookkeeping (fragment counting, transfers); the PBD "
              "error is the RMS relative residual of the active constraints, median over the "
              "frames saved every 100 steps; 'curl error' is the mean peel height of the "
@@ -210,8 +218,9 @@ def main(argv=None):
     return text
 
 
-HEADER = ["mesh", "faces", "steps", "bend solver", "compile s", "run s", "PBD s", "host s",
-          "PBD length rms", "PBD bend rms", "curl error", "paper faces", "paper s", "speed-up vs paper"]
+HEADER = ["mesh", "faces", "steps", "bend solver", "compile s", "run s", "x default", "PBD s",
+          "host s", "PBD length rms", "PBD bend rms", "curl error", "paper faces", "paper s",
+          "speed-up vs paper"]
 
 if __name__ == "__main__":
     main()
