@@ -12,7 +12,7 @@ A second table shows that the bend simulation's cost follows what is active: the
 PBD step on the film at the step its separated fraction first reaches 10 %, against the same
 film with every live vertex separated.
 
-    python benchmarks/bench_table1.py [--steps 1000] [--repeats 3] [--quick] [--out ...]
+    python benchmarks/bench_table1.py [--steps 1000] [--repeats 5] [--quick] [--out ...]
 """
 
 from __future__ import annotations
@@ -153,7 +153,7 @@ def activity(name, film):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="plates only, 300 steps, 1 repeat")
     ap.add_argument("--out", default=str(RESULTS / "table1.md"))
     add_threads_option(ap)
