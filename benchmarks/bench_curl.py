@@ -90,7 +90,7 @@ def main(argv=None):
             lrms = float(np.mean([runs[s][2][0] for s in seeds]))
             brms = float(np.mean([runs[s][2][1] for s in seeds]))
             if setting != REFERENCE and name in choose:
-                worst[setting] = max(worst[setting], -float(err.mean()))
+                worst[setting] = max(worst[setting], abs(float(err.mean())))
             label = f"{setting[0]} {setting[1]}" + (" (reference)" if setting == REFERENCE
                                                     else "")
             row = [name, film.n_faces, label, f"{run_s:.2f}", f"{100 * err.mean():+.1f} %",

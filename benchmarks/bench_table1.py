@@ -92,7 +92,7 @@ def timed(film, steps, repeats, settings):
         # later runs of the same shapes reuse JAX's in-memory compilation cache: the first
         # compiles
         r.timings["compile_s"] = runs[i][0][0].timings["compile_s"]
-        run_s = float(np.median([q.timings["run_s"] for q, _ in runs[i]]))
+        run_s = float(np.median(per_round[i]))
         host_s = float(np.median([w - q.timings["run_s"] - q.timings["compile_s"]
                                   - q.timings["setup_s"] for q, w in runs[i]]))
         errors = [pbd_error(r.model, q) for q in saved[i].values()] if setting else []

@@ -247,7 +247,7 @@ def test_fit_recovers_targets_made_by_hidden_parameters():
 def test_bend_gradient_and_phi0_fit_on_a_fixed_fracture_history():
     film = meshmod.scene("plate", n_faces=500, seed=0)
     # two Gauss-Seidel iterations: what is tested is the fit through the rollout, not the
-    # solver's convergence, and the reverse-mode program compiles in half the time
+    # solver's convergence (32 s for this test against 40 s with the default four)
     run = jaxfilm.simulate(film, FAST_V1.replace(phi0=0.8 * np.pi), steps=120, seed=0,
                            with_pbd=False, dtype=jnp.float64, save=jaxfilm.SaveAt(every=60),
                            settings=pbd.SolverSettings(iterations=2))

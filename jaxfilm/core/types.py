@@ -79,7 +79,7 @@ class SolverSettings:
     whose curl is within 10 % of the converged one on the plates: the mean peel height of the
     separated film at step 600, against Gauss-Seidel 10's for the same seed and averaged over
     six seeds, is 8.3 % short on the plate and 6.1 % on the curved plate, Gauss-Seidel 3's
-    11.6 and 9.4 % (the default until one seed's pattern stopped standing for the others),
+    11.6 and 9.4 % (the default while it was judged on one seed),
     Gauss-Seidel 2's 17.5 and 14.8 %, Jacobi 10's about 37 % (``benchmarks/bench_curl.py``,
     docs/benchmarks.md). Without the substrate a quarter of the bunny's separated film sank into
     the metal.
